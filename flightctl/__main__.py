@@ -1,0 +1,5 @@
+import sys
+
+from flightctl.cli import main
+
+sys.exit(main())

@@ -1,0 +1,225 @@
+"""The `flightctl` command line: parse, call the library, print. Nothing else lives here."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from flightctl.errors import ConfigError
+
+EXIT_OK = 0
+EXIT_FAILED = 1
+EXIT_USAGE = 2
+
+
+def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"{what}: expected {n} comma-separated numbers, "
+                                         f"got {text!r}") from exc
+    if len(values) != n:
+        raise argparse.ArgumentTypeError(f"{what}: expected {n} numbers, got {len(values)}")
+    return values
+
+
+def _range(text: str) -> tuple[float, float, int]:
+    """'LO:HI:K' -> (lo, hi, k)."""
+    parts = text.split(":")
+    try:
+        if len(parts) != 3:
+            raise ValueError
+        lo, hi, k = float(parts[0]), float(parts[1]), int(parts[2])
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected LO:HI:COUNT, got {text!r}") from exc
+    if k < 1 or hi < lo:
+        raise argparse.ArgumentTypeError(f"expected LO <= HI and COUNT >= 1, got {text!r}")
+    return lo, hi, k
+
+
+def cmd_model(args: argparse.Namespace) -> int:
+    from flightctl.model.analysis import model_report
+    from flightctl.model.linear import hover_model
+    from flightctl.vehicle import load_vehicle
+
+    vehicle = load_vehicle(args.vehicle)
+    report = model_report(hover_model(vehicle, args.ts))
+    report["vehicle"] = vehicle.source
+    if args.json:
+        print(json.dumps(report))
+        return EXIT_OK
+    print(f"vehicle {vehicle.name} ({vehicle.source}), Ts = {args.ts} s")
+    print(f"trim u* = {report['trim_u'][0]:.4f} (all four motors)")
+    print(f"spectral radius {report['spectral_radius']:.6f} (all eigenvalues 1: unstable)")
+    print(f"controllability rank {report['controllability_rank']} of 12")
+    print("B_d against the paper's appendix (ratio ours/paper where the paper is non-zero):")
+    for row in report["paper_comparison"]:
+        ratios = [f"{r:+.2f}" if r is not None else "  -  " for r in row["ratio_ours_over_paper"]]
+        print(f"  {row['row']:>5}: {' '.join(ratios)}  {row['note']}")
+    return EXIT_OK
+
+
+def _add_run_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", default="line", help="line | ellipse | figure8")
+    p.add_argument("--path", help="platform path file: CSV t,x,y[,z] or GPX")
+    p.add_argument("--path-scale", type=float, default=1.0, help="scale of a path file")
+    p.add_argument("--speed", type=float, default=1.0, help="platform speed [m/s]")
+    p.add_argument("--preset", default="default", choices=("default", "paper"))
+    p.add_argument("--terminal", choices=("dare", "dare+q"), help="terminal penalty")
+    p.add_argument("--horizon", type=int, help="override the preset's horizon N")
+    p.add_argument("--noise", default="none", choices=("none", "seed"))
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--duration", type=float, default=10.0, help="[s]")
+    p.add_argument("--start", type=lambda s: _floats(s, 3, "--start"), default=(-1.1, 0.0, 0.0),
+                   help="start offset DX,DY,DZ from the platform [m]")
+    p.add_argument("--height", type=float, default=0.0, help="tracking height above deck [m]")
+    p.add_argument("--vehicle", help="vehicle TOML file (default: the shipped Crazyflie 2.0)")
+
+
+def _build_run(args: argparse.Namespace) -> Any:
+    from flightctl.control.config import Terminal, preset
+    from flightctl.vehicle import load_vehicle
+    from sim.lockstep import LockstepConfig, LockstepRun
+    from sim.paths import make_path
+
+    if args.duration <= 0:
+        raise ConfigError(f"--duration must be positive, got {args.duration}")
+    vehicle = load_vehicle(args.vehicle)
+    path = make_path(None if args.path else args.scenario, args.path, args.speed,
+                     args.path_scale)
+    overrides: dict[str, Any] = {}
+    if args.terminal:
+        overrides["terminal"] = Terminal(args.terminal)
+    if args.horizon:
+        overrides["horizon"] = args.horizon
+    cfg = preset(args.preset, **overrides)
+    run_cfg = LockstepConfig(duration_s=args.duration, start_offset_m=args.start,
+                             target_height_m=args.height, noise=args.noise, seed=args.seed)
+    return LockstepRun(vehicle, path, cfg, run_cfg), path
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    from flightctl.plots import tracking_figures
+    from sim.lockstep import write_trace_csv
+
+    run, path = _build_run(args)
+    metrics, trace = run.run()
+    metrics = {"scenario": path.name, "preset": args.preset, "horizon": run.mpc.N, **metrics}
+    arrays = trace.arrays()
+    if args.plot:
+        files = tracking_figures(arrays, args.plot, f"{path.name}, {args.preset} preset",
+                                 run.ts)
+        metrics["plots"] = [str(f) for f in files]
+    if args.log:
+        metrics["log"] = str(write_trace_csv(arrays, Path(args.log), metrics))
+    if args.json:
+        print(json.dumps(metrics))
+    else:
+        _print_metrics(metrics)
+    return EXIT_OK
+
+
+def _print_metrics(m: dict[str, Any]) -> None:
+    conv = "never" if m["converged_s"] is None else f"{m['converged_s']:.2f} s"
+    print(f"{m['scenario']} ({m['preset']} preset, N = {m['horizon']}), {m['steps']} steps")
+    print(f"  converged: {conv}; rms error (last 3 s) {m['rms_error_m'] * 100:.2f} cm; "
+          f"min {m['min_error_m'] * 100:.2f} cm at {m['t_min_error_s']:.2f} s; "
+          f"final {m['final_error_m'] * 100:.2f} cm; diverged: {m['diverged']}")
+    s = m["solve_ms"]
+    print(f"  QP solve p50 {s['p50']:.3f} ms, p99 {s['p99']:.3f} ms, max {s['max']:.3f} ms; "
+          f"overruns {m['overruns']}; failed solves {m['failed_solves']}")
+    for key in ("plots", "log"):
+        if key in m:
+            where = m[key] if isinstance(m[key], str) else Path(m[key][0]).parent
+            print(f"  {key}: {where}")
+
+
+def cmd_tune(args: argparse.Namespace) -> int:
+    from sim.tune import run_tune
+
+    summary = run_tune(q1=args.q1, q2=args.q2, out_dir=Path(args.out), workers=args.workers,
+                       scenario=args.scenario, steps=args.steps, progress=not args.json)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"grid {summary['grid']} done ({summary['computed']} computed, "
+              f"{summary['resumed']} resumed from {summary['results']})")
+        for name, best in summary["best"].items():
+            print(f"  best {name}: Q1 = {best['q1']:.1f}, Q2 = {best['q2']:.2f} "
+                  f"({best['value']:.4g})")
+        print(f"  heatmaps: {', '.join(summary['plots'])}")
+    return EXIT_OK
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    args.path = None
+    args.path_scale = 1.0
+    args.preset = "default"
+    args.terminal = None
+    args.horizon = None
+    args.noise = "none"
+    args.seed = 0
+    args.start = (-1.1, 0.0, 0.0)
+    args.height = 0.0
+    args.vehicle = None
+    args.log = str(Path(args.out) / "flight.csv")
+    args.plot = args.out
+    return cmd_sim(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="flightctl", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("model", help="print the linearised, discretised model")
+    p.add_argument("--vehicle", help="vehicle TOML file")
+    p.add_argument("--ts", type=float, default=0.01, help="sample time [s]")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_model)
+
+    p = sub.add_parser("sim", help="lock-step closed-loop simulation (no sockets)")
+    _add_run_options(p)
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--plot", metavar="DIR", help="write the paper's figures as PNG")
+    p.add_argument("--log", metavar="FILE", help="write one CSV row per tick")
+    p.set_defaults(func=cmd_sim)
+
+    p = sub.add_parser("tune", help="Q1 x Q2 sweep of the paper preset (Figs. 2-3)")
+    p.add_argument("--q1", type=_range, default=(1.0, 250.0, 10), help="LO:HI:COUNT")
+    p.add_argument("--q2", type=_range, default=(0.0, 2.0, 5), help="LO:HI:COUNT")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--scenario", default="line")
+    p.add_argument("--steps", type=int, default=100, help="ticks per run (paper: 100)")
+    p.add_argument("--out", default="out/tune", help="results and heatmaps directory")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_tune)
+
+    p = sub.add_parser("demo", help="the main job (lock-step ellipse with plots until SITL)")
+    p.add_argument("--scenario", default="ellipse")
+    p.add_argument("--speed", type=float, default=1.0)
+    p.add_argument("--duration", type=float, default=10.0)
+    p.add_argument("--out", default="out/demo", help="where the log and plots go")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_demo)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except ConfigError as exc:
+        print(f"flightctl: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("flightctl: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,226 @@
+"""A condensed linear MPC: the QP in the input increments U = [du_0 .. du_{N-1}] (and one slack).
+
+Augmented dynamics with a known affine drift c_k (reference preview, feedforward changes):
+
+    Z_{k+1} = Aa Z_k + Ba du_k + c_k,       k = 0 .. N-1
+
+stacked as Z = Phi Z_0 + Gam U + Gc C with Z = [Z_1 .. Z_N] and C = [c_0 .. c_{N-1}].
+Cost (OSQP form, 1/2 x' P x + q' x with x = [U, s]):
+
+    J = sum_{k=1}^{N-1} Z_k' Qa Z_k + Z_N' P_N Z_N + sum_k du_k' R du_k + w2 s^2 + w1 s
+      = U' H U + 2 (Gam' Qbar (Phi Z_0 + Gc C))' U + const,     H = Gam' Qbar Gam + Rbar
+
+Constraints (rows built once, bounds updated per tick):
+    |du_k| <= du_max                                    (box)
+    u_min <= u_{-1} + sum_{j<=k} du_j <= u_max          (command range)
+    lo_k <= S Z_k (+ s for soft rows),  S Z_k <= hi_k   (state rows), s >= 0
+
+Move blocking: du is held over blocks of steps, U = Mb W with W the per-block increments, so
+the QP has 4 x (number of blocks) variables; the range and state rows are imposed at the block
+ends (u is linear in k inside a block, so its extremes are at the block ends).
+
+Matrices are fixed after construction, so OSQP factorises its KKT system once; a tick only
+updates q, l and u.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from flightctl.errors import SolverError
+
+
+def stacked_prediction(Aa: np.ndarray, Ba: np.ndarray, N: int
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Phi (N nz x nz), Gam (N nz x N nu), Gc (N nz x N nz) with Z = Phi Z0 + Gam U + Gc C."""
+    nz, nu = Ba.shape
+    powers = [np.eye(nz)]
+    for _ in range(N):
+        powers.append(Aa @ powers[-1])
+    Phi = np.vstack(powers[1:])
+    Gam = np.zeros((N * nz, N * nu))
+    Gc = np.zeros((N * nz, N * nz))
+    for k in range(N):          # row block k is Z_{k+1}
+        for j in range(k + 1):  # input du_j, drift c_j
+            Apow = powers[k - j]
+            Gam[k * nz:(k + 1) * nz, j * nu:(j + 1) * nu] = Apow @ Ba
+            Gc[k * nz:(k + 1) * nz, j * nz:(j + 1) * nz] = Apow
+    return Phi, Gam, Gc
+
+
+@dataclass(frozen=True)
+class StateRows:
+    """Rows S (nc x nz) of the augmented state constrained at every step k = 1..N.
+
+    ``soft[i]`` rows get the slack on their lower bound (lo - s <= S Z); the rest are hard.
+    """
+
+    S: np.ndarray
+    soft: tuple[bool, ...]
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    """OSQP settings. A result is accepted only with status 'solved' (never 'inaccurate')."""
+
+    eps_abs: float = 1e-4
+    eps_rel: float = 1e-4
+    max_iter: int = 400
+    time_limit_s: float = 0.005
+    polish: bool = False
+    rho: float = 0.1
+    adaptive_rho: bool = True
+    adaptive_rho_interval: int = 25
+    check_termination: int = 5
+
+
+@dataclass(frozen=True)
+class QpSolution:
+    """What one solve returned, before the controller decides whether to apply it."""
+
+    ok: bool
+    status: str
+    U: np.ndarray
+    slack: float
+    iterations: int
+    solve_time_s: float
+
+
+class CondensedQP:
+    """The QP of a condensed MPC, set up once (see the module docstring)."""
+
+    def __init__(self, Aa: np.ndarray, Ba: np.ndarray, Qa: np.ndarray, P_N: np.ndarray,
+                 R: np.ndarray, N: int, du_max: np.ndarray, u_min: np.ndarray,
+                 u_max: np.ndarray, rows: StateRows | None, slack_weights: tuple[float, float],
+                 settings: SolverSettings, blocks: tuple[int, ...] | None = None) -> None:
+        nz, nu = Ba.shape
+        if N < 1:
+            raise SolverError(f"horizon must be >= 1, got {N}")
+        blocks = tuple(blocks) if blocks else (1,) * N
+        if sum(blocks) != N or min(blocks) < 1:
+            raise SolverError(f"move blocks {blocks} must be positive and sum to N = {N}")
+        self.N, self.nz, self.nu = N, nz, nu
+        self.blocks = blocks
+        nb = len(blocks)
+        block_of_step = np.repeat(np.arange(nb), blocks)
+        Mb = np.kron(np.eye(nb)[block_of_step], np.eye(nu))  # (N nu, nb nu)
+        self.Mb = Mb
+        ends = np.cumsum(blocks) - 1  # step index (0-based: du_k) at each block end
+        self.Phi, self.Gam, self.Gc = stacked_prediction(Aa, Ba, N)
+        Qbar = sp.block_diag([Qa] * (N - 1) + [P_N]).toarray()
+        Rbar = np.kron(np.eye(N), R)
+        GamB = self.Gam @ Mb
+        H = GamB.T @ Qbar @ GamB + Mb.T @ Rbar @ Mb
+        H = 0.5 * (H + H.T)
+        GtQ = GamB.T @ Qbar
+        self._F_phi = 2.0 * GtQ @ self.Phi
+        self._F_c = 2.0 * GtQ @ self.Gc
+        self.du_max = np.asarray(du_max, float)
+        self.u_min = np.asarray(u_min, float)
+        self.u_max = np.asarray(u_max, float)
+        self.rows = rows
+        nU = nb * nu
+        self.n_free = nU
+        self.has_slack = rows is not None and any(rows.soft)
+        nx = nU + (1 if self.has_slack else 0)
+        self.n_var = nx
+
+        # The cost is scaled so that its largest curvature is 1: ADMM's step size rho is then
+        # on the same scale as the constraints (the solution does not change).
+        self.cost_scale = 1.0 / float(np.max(np.diag(2.0 * H)))
+        P = np.zeros((nx, nx))
+        P[:nU, :nU] = 2.0 * H * self.cost_scale
+        w2, w1 = slack_weights
+        self._q_slack = w1 * self.cost_scale
+        if self.has_slack:
+            P[nU, nU] = 2.0 * w2 * self.cost_scale
+        row_blocks = [np.hstack([np.eye(nU), np.zeros((nU, nx - nU))])]
+        # u_k - u_{-1} = sum_{j<=k} du_j, at the block ends.
+        cum = np.kron(np.tril(np.ones((N, N)))[ends], np.eye(nu)) @ Mb
+        row_blocks.append(np.hstack([cum, np.zeros((nU, nx - nU))]))
+        self._S_big: np.ndarray | None = None
+        self._row_steps = ends
+        if rows is not None:
+            nc = rows.S.shape[0]
+            pick = np.zeros((nb, N))
+            pick[np.arange(nb), ends] = 1.0  # Z_{k+1} after du_k: row block k of the stack
+            S_big = np.kron(pick, rows.S)
+            self._S_big = S_big
+            A_state = S_big @ GamB
+            slack_col = np.zeros((nb * nc, nx - nU))
+            if self.has_slack:
+                slack_col[:, 0] = np.tile(np.array(rows.soft, float), nb)
+            row_blocks.append(np.hstack([A_state, slack_col]))
+            self._S_Phi = S_big @ self.Phi
+            self._S_Gc = S_big @ self.Gc
+        if self.has_slack:
+            e = np.zeros((1, nx))
+            e[0, nU] = 1.0
+            row_blocks.append(e)
+        A = np.vstack(row_blocks)
+        self._n_rows = A.shape[0]
+        self._l = np.full(self._n_rows, -np.inf)
+        self._u = np.full(self._n_rows, np.inf)
+        self._l[:nU] = -np.tile(self.du_max, nb)
+        self._u[:nU] = np.tile(self.du_max, nb)
+        if self.has_slack:
+            self._l[-1] = 0.0
+        self._solver = osqp.OSQP()
+        self._solver.setup(
+            sp.csc_matrix(np.triu(P)), np.zeros(nx), sp.csc_matrix(A), self._l, self._u,
+            eps_abs=settings.eps_abs, eps_rel=settings.eps_rel, max_iter=settings.max_iter,
+            time_limit=settings.time_limit_s, polishing=settings.polish, warm_starting=True,
+            rho=settings.rho, adaptive_rho=settings.adaptive_rho,
+            adaptive_rho_interval=settings.adaptive_rho_interval,
+            check_termination=settings.check_termination, verbose=False,
+        )
+        self.H = H
+        self.A = A
+
+    def expand(self, W: np.ndarray) -> np.ndarray:
+        """Per-step increments U = Mb W (N*nu) from the per-block solution W."""
+        return self.Mb @ W
+
+    def predict(self, Z0: np.ndarray, C: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """Z = Phi Z0 + Gam U + Gc C as an (N, nz) array of Z_1..Z_N (U per step)."""
+        return (self.Phi @ Z0 + self.Gam @ U + self.Gc @ C).reshape(self.N, self.nz)
+
+    def solve(self, Z0: np.ndarray, C: np.ndarray, u_prev: np.ndarray,
+              row_lo: np.ndarray | None = None, row_hi: np.ndarray | None = None
+              ) -> QpSolution:
+        """Update the vectors for this tick and solve. ``row_lo``/``row_hi`` are (N, nc), one
+        row per step k = 1..N; only the block ends are imposed. Returns U per step."""
+        nu = self.nu
+        nb = len(self.blocks)
+        nU = self.n_free
+        q = np.empty(self.n_var)
+        q[:nU] = (self._F_phi @ Z0 + self._F_c @ C) * self.cost_scale
+        if self.has_slack:
+            q[nU] = self._q_slack
+        lo, hi = self._l, self._u
+        lo[nU:2 * nU] = np.tile(self.u_min - u_prev, nb)
+        hi[nU:2 * nU] = np.tile(self.u_max - u_prev, nb)
+        if self._S_big is not None:
+            free = self._S_Phi @ Z0 + self._S_Gc @ C
+            n_state = free.size
+            sl = slice(2 * nU, 2 * nU + n_state)
+            steps = self._row_steps
+            lo[sl] = (-np.inf if row_lo is None else row_lo[steps].ravel()) - free
+            hi[sl] = (np.inf if row_hi is None else row_hi[steps].ravel()) - free
+        t0 = time.perf_counter()
+        self._solver.update(q=q, l=lo, u=hi)
+        res = self._solver.solve(raise_error=False)
+        elapsed = time.perf_counter() - t0
+        status_val = res.info.status_val
+        x = res.x
+        ok = (status_val == osqp.SolverStatus.OSQP_SOLVED and x is not None
+              and bool(np.all(np.isfinite(x))))
+        U = self.Mb @ np.asarray(x[:nU]) if ok else np.zeros(self.N * nu)
+        slack = float(x[nU]) if ok and self.has_slack else 0.0
+        return QpSolution(ok=ok, status=str(res.info.status), U=U, slack=slack,
+                          iterations=int(res.info.iter), solve_time_s=elapsed)

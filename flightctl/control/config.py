@@ -1,0 +1,87 @@
+"""Frozen MPC configuration and its two presets."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from enum import Enum
+
+from flightctl.control.condensed import SolverSettings
+
+
+class Formulation(Enum):
+    """Which QP the controller builds."""
+
+    ERROR_STATE = "error_state"
+    """Default: deviation from a flat-output reference preview plus the last command."""
+    PAPER = "paper"
+    """The seed paper verbatim: [dx, e_p, e_v, p, v, u] with the reference held constant."""
+
+
+class Terminal(Enum):
+    """Terminal penalty P_N on the last predicted state."""
+
+    DARE = "dare"
+    """Riccati solution (the paper: of the unaugmented system, padded with zeros)."""
+    DARE_PLUS_Q = "dare+q"
+    """The Riccati solution plus the stage weight (the paper's second variant)."""
+
+
+@dataclass(frozen=True)
+class MpcConfig:
+    """Everything the MPC is built from; nothing in it changes after construction.
+
+    Weights are per unit of SI state error (m, m/s, rad, rad/s) and of motor command.
+    """
+
+    formulation: Formulation = Formulation.ERROR_STATE
+    horizon: int = 20
+    move_blocks: tuple[int, ...] | None = None
+    ts_s: float = 0.01
+    terminal: Terminal = Terminal.DARE
+    q_pos: tuple[float, float, float] = (60.0, 60.0, 60.0)
+    q_vel: tuple[float, float, float] = (4.0, 4.0, 4.0)
+    q_att: tuple[float, float, float] = (0.5, 0.5, 0.5)
+    q_rate: tuple[float, float, float] = (0.01, 0.01, 0.01)
+    r_du: float = 1.0
+    r_u: float = 0.0
+    du_max: float = 0.05
+    max_position_error_m: float = 0.3
+    floor_soft_weights: tuple[float, float] = (1e4, 1e2)
+    fallback_after: int = 3
+    solver: SolverSettings = field(default_factory=SolverSettings)
+    # Paper formulation weights (Q1 on e_p, Q2 on e_v, R on du).
+    paper_q1: float = 200.0
+    paper_q2: float = 1.0
+    paper_r: float = 0.01
+
+    def with_(self, **changes: object) -> MpcConfig:
+        return replace(self, **changes)  # type: ignore[arg-type]
+
+
+def default_move_blocks(N: int) -> tuple[int, ...]:
+    """Move blocks 1, 1, 2, 2, 2, 4, 4, 4, 8, 8, 8, ... cut to sum to N: fine near the present,
+    coarse far out (N = 20 gives 8 blocks, so 32 variables instead of 80)."""
+    pattern = [1, 1, 2, 2, 2]
+    size = 4
+    while sum(pattern) < N:
+        pattern += [size] * 3
+        size *= 2
+    out: list[int] = []
+    for b in pattern:
+        if sum(out) >= N:
+            break
+        out.append(min(b, N - sum(out)))
+    return tuple(out)
+
+
+PRESETS: dict[str, MpcConfig] = {
+    "default": MpcConfig(),
+    "paper": MpcConfig(formulation=Formulation.PAPER, horizon=5),
+}
+
+
+def preset(name: str, **overrides: object) -> MpcConfig:
+    """A preset by name ('default' or 'paper') with optional field overrides."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown MPC preset {name!r} (known: {', '.join(PRESETS)})")
+    return PRESETS[name].with_(**overrides)

@@ -1,0 +1,101 @@
+"""Reference preview: the full state and feedforward command that track a predicted target path.
+
+Given the target's predicted position p_k, velocity v_k and acceleration a_k (world ENU) at
+k = 0..N, differential flatness of the quadrotor (yaw held at psi_r) gives:
+
+    t_k     = a_k + g e3,            T_k = m |t_k|,        b_k = t_k / |t_k|
+    phi_k   = -asin(b_y'),  theta_k = atan2(b_x', b_z')    with b' = Rz(-psi_r) b_k
+    omega_k = W(phi_k, theta_k)^-1 d eta_k/dt               (central differences)
+    tau_k   = I d omega_k/dt + omega_k x I omega_k
+    f_k     = Alloc^-1 [T_k, tau_k]   and   u_ff,k = f^-1(f_k) per motor
+
+where Alloc maps motor thrusts to [T, tau_x, tau_y, tau_z] for the vehicle's layout.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from flightctl.model.dynamics import euler_rate_matrix
+from flightctl.model.layout import NX
+from flightctl.vehicle import Vehicle
+
+
+@dataclass(frozen=True)
+class TargetPreview:
+    """The predicted target over the horizon, k = 0..N (N+1 rows), world ENU, SI.
+
+    ``pos`` [m], ``vel`` [m/s], ``acc`` [m/s^2] of the point to track (deck centre plus the
+    tracking height), and ``floor_z`` [m]: the height the vehicle must stay above at each k
+    (the deck surface plus a clearance).
+    """
+
+    pos: np.ndarray
+    vel: np.ndarray
+    acc: np.ndarray
+    floor_z: np.ndarray
+
+    @property
+    def steps(self) -> int:
+        return self.pos.shape[0] - 1
+
+
+def allocation_matrix(vehicle: Vehicle) -> np.ndarray:
+    """Alloc (4x4): [T, tau_x, tau_y, tau_z - sum s_i q2] = Alloc f."""
+    xy = vehicle.motor_xy
+    return np.vstack([np.ones(4), xy[:, 1], -xy[:, 0], vehicle.yaw_sign * vehicle.q1_m])
+
+
+class FeedforwardBuilder:
+    """Turns a TargetPreview into the reference states x_r (N+1, 12) and commands u_ff (N+1, 4)."""
+
+    def __init__(self, vehicle: Vehicle, ts: float, yaw_rad: float = 0.0,
+                 max_tilt_rad: float = 0.7) -> None:
+        self.vehicle = vehicle
+        self.ts = ts
+        self.yaw = yaw_rad
+        self.max_tilt = max_tilt_rad
+        self._alloc_inv = np.linalg.inv(allocation_matrix(vehicle))
+        self._q2_yaw = float(vehicle.yaw_sign.sum() * vehicle.q2_nm)
+        self._inertia = np.asarray(vehicle.inertia_kgm2)
+
+    def build(self, target: TargetPreview) -> tuple[np.ndarray, np.ndarray]:
+        v = self.vehicle
+        n = target.pos.shape[0]
+        g = v.gravity_mps2
+        t = target.acc + np.array([0.0, 0.0, g])
+        # Keep the thrust vector upright enough to be flyable: clip its tilt.
+        t[:, 2] = np.maximum(t[:, 2], g * 0.2)
+        horiz = np.linalg.norm(t[:, :2], axis=1)
+        lim = np.tan(self.max_tilt) * t[:, 2]
+        scale = np.where(horiz > lim, lim / np.maximum(horiz, 1e-12), 1.0)
+        t[:, :2] *= scale[:, None]
+        norm = np.linalg.norm(t, axis=1)
+        b = t / norm[:, None]
+        c, s = np.cos(self.yaw), np.sin(self.yaw)
+        bx = c * b[:, 0] + s * b[:, 1]
+        by = -s * b[:, 0] + c * b[:, 1]
+        phi = -np.arcsin(np.clip(by, -1.0, 1.0))
+        theta = np.arctan2(bx, b[:, 2])
+        eta = np.column_stack([phi, theta, np.full(n, self.yaw)])
+        if n >= 3:
+            eta_dot = np.gradient(eta, self.ts, axis=0)
+        else:
+            eta_dot = np.zeros_like(eta)
+        omega = np.empty_like(eta)
+        for k in range(n):
+            omega[k] = np.linalg.solve(euler_rate_matrix(phi[k], theta[k]), eta_dot[k])
+        omega_dot = np.gradient(omega, self.ts, axis=0) if n >= 3 else np.zeros_like(omega)
+        tau = omega_dot * self._inertia + np.cross(omega, omega * self._inertia)
+        wrench = np.column_stack([v.mass_kg * norm, tau[:, 0], tau[:, 1],
+                                  tau[:, 2] - self._q2_yaw])
+        f = wrench @ self._alloc_inv.T
+        u_ff = np.asarray(v.command_for_thrust(f))
+        xr = np.zeros((n, NX))
+        xr[:, 0:3] = target.pos
+        xr[:, 3:6] = target.vel
+        xr[:, 6:9] = eta
+        xr[:, 9:12] = omega
+        return xr, u_ff

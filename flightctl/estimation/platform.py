@@ -1,0 +1,121 @@
+"""Platform estimator and predictor: where the deck will be over the MPC horizon.
+
+Filter (filterpy): per axis constant-jerk model with white snap noise,
+x = [p, v, a, j] (12, world ENU), measurements z = [p, v] (position and velocity fix).
+
+Prediction over k = 0..N (the reference preview) with a coordinated-turn extrapolation in the
+horizontal plane, from the filtered speed V, heading h, turn rate w = (v x a)_z / V^2, its rate
+w' = (v x j)_z / V^2 - 2 w (v . a) / V^2 and tangential acceleration a_t = (v . a) / V:
+
+    h(t) = h0 + w0 t + w' t^2 / 2,  V(t) = V0 + a_t t,  p'(t) = V(t) [cos h, sin h],
+    a(t) = a_t [cos h, sin h] + V(t) w(t) [-sin h, cos h],
+
+and constant acceleration vertically. Below 5 cm/s the heading is meaningless and the whole
+prediction is constant-acceleration.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from filterpy.common import Q_discrete_white_noise
+from filterpy.kalman import KalmanFilter
+from scipy.linalg import block_diag
+
+MIN_TURN_SPEED_MPS = 0.05
+MAX_TURN_RATE_RADPS = 12.0
+
+
+class PlatformPredictor:
+    """Kalman filter on position/velocity fixes plus coordinated-turn prediction."""
+
+    def __init__(self, ts: float, pos_sigma_m: float, vel_sigma_mps: float,
+                 snap_noise: float | None = None, max_turn_accel: float = 60.0) -> None:
+        self.ts = ts
+        self.max_turn_accel = max_turn_accel
+        if snap_noise is None:
+            # Clean fixes let the filter follow fast manoeuvres; noisy ones need smoothing.
+            snap_noise = 400.0 if vel_sigma_mps < 1e-3 else 20.0
+        kf = KalmanFilter(dim_x=12, dim_z=6)
+        t2, t3 = ts * ts / 2.0, ts ** 3 / 6.0
+        per_axis_F = np.array([[1.0, ts, t2, t3], [0.0, 1.0, ts, t2], [0.0, 0.0, 1.0, ts],
+                               [0.0, 0.0, 0.0, 1.0]])
+        q = Q_discrete_white_noise(dim=4, dt=ts, var=snap_noise ** 2)
+        # State order [p_xyz, v_xyz, a_xyz, j_xyz]; build per axis and permute.
+        order = [0, 4, 8, 1, 5, 9, 2, 6, 10, 3, 7, 11]
+        F = block_diag(per_axis_F, per_axis_F, per_axis_F)
+        Q = block_diag(q, q, q)
+        kf.F = F[np.ix_(order, order)]
+        kf.Q = Q[np.ix_(order, order)]
+        kf.H = np.hstack([np.eye(6), np.zeros((6, 6))])
+        kf.R = np.diag([max(pos_sigma_m, 1e-4) ** 2] * 3 + [max(vel_sigma_mps, 1e-4) ** 2] * 3)
+        kf.P = np.diag([1.0] * 6 + [25.0] * 3 + [100.0] * 3)
+        self.kf = kf
+        self._initialised = False
+
+    def update(self, pos: np.ndarray, vel: np.ndarray) -> None:
+        """Predict one tick and fuse a fix (position [m], velocity [m/s], world ENU)."""
+        z = np.r_[pos, vel].reshape(6, 1)
+        if not self._initialised:
+            self.kf.x = np.r_[pos, vel, np.zeros(6)].reshape(12, 1)
+            self._initialised = True
+            return
+        self.kf.predict()
+        self.kf.update(z)
+
+    @property
+    def state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Filtered position, velocity and acceleration."""
+        x = self.kf.x[:, 0]
+        return x[0:3].copy(), x[3:6].copy(), x[6:9].copy()
+
+    @property
+    def jerk(self) -> np.ndarray:
+        return self.kf.x[9:12, 0].copy()
+
+    def predict(self, steps: int, ts: float | None = None
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Position, velocity, acceleration at k = 0..steps (each (steps+1, 3))."""
+        dt = self.ts if ts is None else ts
+        p0, v0, a0 = self.state
+        n = steps + 1
+        pos = np.empty((n, 3))
+        vel = np.empty((n, 3))
+        acc = np.empty((n, 3))
+        tk = np.arange(n) * dt
+        pos[:, 2] = p0[2] + v0[2] * tk + 0.5 * a0[2] * tk ** 2
+        vel[:, 2] = v0[2] + a0[2] * tk
+        acc[:, 2] = a0[2]
+        speed = math.hypot(v0[0], v0[1])
+        if speed < MIN_TURN_SPEED_MPS:
+            for i in range(2):
+                pos[:, i] = p0[i] + v0[i] * tk + 0.5 * a0[i] * tk ** 2
+                vel[:, i] = v0[i] + a0[i] * tk
+                acc[:, i] = a0[i]
+            return pos, vel, acc
+        heading = math.atan2(v0[1], v0[0])
+        j0 = self.jerk
+        v2 = speed ** 2
+        w = (v0[0] * a0[1] - v0[1] * a0[0]) / v2
+        w = max(-MAX_TURN_RATE_RADPS, min(MAX_TURN_RATE_RADPS, w))
+        a_t = (v0[0] * a0[0] + v0[1] * a0[1]) / speed
+        w_dot = (v0[0] * j0[1] - v0[1] * j0[0]) / v2 - 2.0 * w * a_t / speed
+        w_dot = max(-self.max_turn_accel, min(self.max_turn_accel, w_dot))
+        x, y, V, h = p0[0], p0[1], speed, heading
+        for k in range(n):
+            ch, sh = math.cos(h), math.sin(h)
+            pos[k, 0], pos[k, 1] = x, y
+            vel[k, 0], vel[k, 1] = V * ch, V * sh
+            wk = max(-MAX_TURN_RATE_RADPS, min(MAX_TURN_RATE_RADPS, w + w_dot * k * dt))
+            acc[k, 0] = a_t * ch - V * wk * sh
+            acc[k, 1] = a_t * sh + V * wk * ch
+            # Midpoint step of the turn.
+            wm = w + w_dot * (k + 0.5) * dt
+            hm = h + 0.5 * wm * dt
+            Vm = max(V + 0.5 * a_t * dt, 0.0)
+            x += Vm * math.cos(hm) * dt
+            y += Vm * math.sin(hm) * dt
+            h += wm * dt
+            V = max(V + a_t * dt, 0.0)
+        return pos, vel, acc

@@ -1,0 +1,108 @@
+"""The paper's figures from a run's per-tick arrays, as PNG files (matplotlib, no display)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+AXES = ("x", "y", "z")
+
+
+def _save(fig: plt.Figure, out: Path, name: str) -> Path:
+    path = out / name
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def tracking_figures(a: dict[str, np.ndarray], out_dir: str | Path, title: str,
+                     ts_s: float = 0.01) -> list[Path]:
+    """Path, u and du, position error, velocity error and compute time per tick."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t = a["t"]
+    files = []
+
+    fig, ax = plt.subplots(figsize=(6, 5))
+    ax.plot(a["target_pos"][:, 0], a["target_pos"][:, 1], "k--", lw=1.2, label="platform")
+    ax.plot(a["pos"][:, 0], a["pos"][:, 1], "C0", lw=1.5, label="quadrotor")
+    if "meas_pos" in a and not np.allclose(a["meas_pos"], a["pos"]):
+        ax.plot(a["meas_pos"][:, 0], a["meas_pos"][:, 1], ".", color="goldenrod", ms=1.5,
+                alpha=0.4, label="measured")
+    ax.plot(*a["pos"][0, :2], "o", color="C0")
+    ax.set_xlabel("x [m] (east)")
+    ax.set_ylabel("y [m] (north)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_title(f"Path: {title}")
+    ax.legend()
+    files.append(_save(fig, out, "path.png"))
+
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
+    for i in range(4):
+        a1.plot(t, a["u"][:, i], lw=1, label=f"m{i + 1}")
+        a2.plot(t, a["du"][:, i], lw=1, label=f"m{i + 1}")
+    a1.set_ylabel("u (motor command)")
+    a2.set_ylabel("du per tick")
+    a2.set_xlabel("t [s]")
+    a1.legend(ncol=4, fontsize=8)
+    a1.set_title(f"Control action: {title}")
+    files.append(_save(fig, out, "control.png"))
+
+    for key, name, unit, fname in (("pos", "Position error", "m", "position_error.png"),
+                                   ("vel", "Velocity error", "m/s", "velocity_error.png")):
+        ref = a["target_pos"] if key == "pos" else a["target_vel"]
+        err = a[key] - ref
+        fig, ax = plt.subplots(figsize=(7, 4))
+        for i in range(3):
+            ax.plot(t, err[:, i], lw=1, label=AXES[i])
+        ax.plot(t, np.linalg.norm(err, axis=1), "k", lw=1.2, label="|e|")
+        ax.axhline(0.0, color="0.6", lw=0.6)
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel(f"error [{unit}]")
+        ax.set_title(f"{name}: {title}")
+        ax.legend(ncol=4)
+        files.append(_save(fig, out, fname))
+
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    ax.plot(t, a["compute_ms"], lw=0.8, label="controller tick")
+    ax.plot(t, a["solve_ms"], lw=0.8, label="QP update + solve")
+    ax.axhline(ts_s * 1e3, color="r", lw=1, ls="--", label="deadline (Ts)")
+    ax.set_yscale("log")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("time [ms]")
+    ax.set_title(f"Computation time per tick: {title}")
+    ax.legend()
+    files.append(_save(fig, out, "compute_time.png"))
+    return files
+
+
+def heatmap(values: np.ndarray, xs: np.ndarray, ys: np.ndarray, xlabel: str, ylabel: str,
+            title: str, path: Path, log: bool = True) -> Path:
+    """A (len(ys), len(xs)) grid of a metric as a heatmap (Figs. 2-3 of the paper)."""
+    from matplotlib.colors import LogNorm
+
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    finite = values[np.isfinite(values) & (values > 0)]
+    norm = LogNorm(vmin=finite.min(), vmax=finite.max()) if log and finite.size else None
+    mesh = ax.pcolormesh(xs, ys, np.ma.masked_invalid(values), shading="nearest", norm=norm,
+                         cmap="viridis")
+    fig.colorbar(mesh, ax=ax)
+    if finite.size:
+        i, j = np.unravel_index(np.nanargmin(np.where(np.isfinite(values), values, np.inf)),
+                                values.shape)
+        ax.plot(xs[j], ys[i], "r*", ms=12, label=f"min at Q1={xs[j]:.0f}, Q2={ys[i]:.2f}")
+        ax.legend(loc="upper right", fontsize=8)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,235 @@
+"""Platform paths: where the landing platform's deck centre is at time t (world ENU, SI).
+
+Each path gives position, velocity and acceleration. The closed curves (ellipse, figure-8) are
+parametrised by arc length so that the platform moves at exactly the requested speed:
+with r(theta) the curve, s'(theta) = |r'(theta)|, theta'(s) = 1/|r'|, theta''(s) = -(r'.r'')/|r'|^4,
+
+    v = r' theta'(s) V,     a = (r'' theta'(s)^2 + r' theta''(s)) V^2.
+
+File paths (CSV ``t,x,y[,z]`` in s and m; GPX tracks converted to ENU at their first point with
+pymap3d) are interpolated with a shape-preserving cubic (PCHIP), so they never overshoot
+between fixes; after the last sample the platform stays put.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.interpolate import PchipInterpolator
+
+from flightctl.errors import ConfigError
+
+SCENARIOS = ("line", "ellipse", "figure8")
+
+
+@dataclass(frozen=True)
+class PathSample:
+    pos: np.ndarray
+    vel: np.ndarray
+    acc: np.ndarray
+
+    @property
+    def heading_rad(self) -> float:
+        """Heading of the velocity (ENU, from +x towards +y); 0 when at rest."""
+        if math.hypot(self.vel[0], self.vel[1]) < 1e-6:
+            return 0.0
+        return math.atan2(self.vel[1], self.vel[0])
+
+
+class PlatformPath:
+    """Base class: ``sample(t)`` gives the deck centre's motion at time t [s]."""
+
+    name = "path"
+
+    def sample(self, t: float) -> PathSample:  # pragma: no cover - interface
+        raise NotImplementedError
+
+
+class LinePath(PlatformPath):
+    """Straight line along +x from the origin at constant speed."""
+
+    name = "line"
+
+    def __init__(self, speed_mps: float) -> None:
+        self.speed = speed_mps
+
+    def sample(self, t: float) -> PathSample:
+        return PathSample(np.array([self.speed * t, 0.0, 0.0]),
+                          np.array([self.speed, 0.0, 0.0]), np.zeros(3))
+
+
+class ArcLengthCurve(PlatformPath):
+    """A closed plane curve r(theta) travelled at constant speed (see the module docstring)."""
+
+    def __init__(self, r: Callable[[np.ndarray], np.ndarray],
+                 dr: Callable[[np.ndarray], np.ndarray],
+                 ddr: Callable[[np.ndarray], np.ndarray], speed_mps: float,
+                 samples: int = 20001) -> None:
+        self.r, self.dr, self.ddr, self.speed = r, dr, ddr, speed_mps
+        theta = np.linspace(0.0, 2.0 * np.pi, samples)
+        ds = np.linalg.norm(dr(theta), axis=0)
+        s = np.concatenate([[0.0], np.cumsum(0.5 * (ds[1:] + ds[:-1]) * np.diff(theta))])
+        self.length = float(s[-1])
+        self._s, self._theta = s, theta
+        self.origin = r(np.array([0.0]))[:, 0]
+
+    def sample(self, t: float) -> PathSample:
+        s = (self.speed * t) % self.length
+        th = np.array([float(np.interp(s, self._s, self._theta))])
+        r1 = self.dr(th)[:, 0]
+        r2 = self.ddr(th)[:, 0]
+        n2 = float(r1 @ r1)
+        dth = 1.0 / math.sqrt(n2)
+        ddth = -float(r1 @ r2) / n2 ** 2
+        pos = self.r(th)[:, 0] - self.origin
+        vel = r1 * dth * self.speed
+        acc = (r2 * dth ** 2 + r1 * ddth) * self.speed ** 2
+        return PathSample(np.r_[pos, 0.0], np.r_[vel, 0.0], np.r_[acc, 0.0])
+
+
+def ellipse_path(speed_mps: float, major_m: float = 1.0, minor_m: float = 0.5) -> ArcLengthCurve:
+    """The paper's ellipse: axes 1 m by 0.5 m (semi-axes a = 0.5, b = 0.25), counter-clockwise,
+    starting at the end of the major axis (moved to the origin)."""
+    a, b = major_m / 2.0, minor_m / 2.0
+    c = ArcLengthCurve(
+        lambda th: np.vstack([a * np.cos(th), b * np.sin(th)]),
+        lambda th: np.vstack([-a * np.sin(th), b * np.cos(th)]),
+        lambda th: np.vstack([-a * np.cos(th), -b * np.sin(th)]),
+        speed_mps)
+    c.name = "ellipse"
+    return c
+
+
+def figure8_path(speed_mps: float, width_m: float = 2.0) -> ArcLengthCurve:
+    """Lemniscate of Gerono x = A sin(theta), y = A sin(theta) cos(theta), A = width/2."""
+    A = width_m / 2.0
+    c = ArcLengthCurve(
+        lambda th: np.vstack([A * np.sin(th), A * np.sin(th) * np.cos(th)]),
+        lambda th: np.vstack([A * np.cos(th), A * np.cos(2 * th)]),
+        lambda th: np.vstack([-A * np.sin(th), -2 * A * np.sin(2 * th)]),
+        speed_mps)
+    c.name = "figure8"
+    return c
+
+
+class SampledPath(PlatformPath):
+    """A path through timed samples, PCHIP-interpolated, at rest after the last sample."""
+
+    def __init__(self, name: str, t: np.ndarray, xyz: np.ndarray, time_scale: float = 1.0
+                 ) -> None:
+        self.name = name
+        t = (t - t[0]) * time_scale
+        self.t_end = float(t[-1])
+        self._interp = PchipInterpolator(t, xyz - xyz[0], axis=0, extrapolate=False)
+        self._d1 = self._interp.derivative(1)
+        self._d2 = self._interp.derivative(2)
+        self._end = xyz[-1] - xyz[0]
+
+    def sample(self, t: float) -> PathSample:
+        if t >= self.t_end:
+            return PathSample(self._end.copy(), np.zeros(3), np.zeros(3))
+        t = max(t, 0.0)
+        return PathSample(np.asarray(self._interp(t), float), np.asarray(self._d1(t), float),
+                          np.asarray(self._d2(t), float))
+
+
+def _check_samples(source: str, t: np.ndarray, xyz: np.ndarray) -> None:
+    if t.size < 2:
+        raise ConfigError(f"{source}: a path needs at least 2 samples, got {t.size}")
+    bad = np.flatnonzero(~np.isfinite(np.column_stack([t, xyz])).all(axis=1))
+    if bad.size:
+        raise ConfigError(f"{source}: sample {bad[0] + 1} has a NaN or infinite value")
+    step = np.diff(t)
+    if np.any(step <= 0):
+        i = int(np.flatnonzero(step <= 0)[0])
+        raise ConfigError(f"{source}: time does not increase at sample {i + 2} "
+                          f"(t = {t[i + 1]} after {t[i]})")
+
+
+def load_csv_path(path: Path, scale: float = 1.0) -> SampledPath:
+    """CSV with a header ``t,x,y`` or ``t,x,y,z`` (s, m); positions multiplied by ``scale``."""
+    source = str(path)
+    try:
+        with path.open(newline="", encoding="utf-8") as fh:
+            rows = list(csv.reader(fh))
+    except OSError as exc:
+        raise ConfigError(f"{source}: cannot read: {exc}") from exc
+    if not rows:
+        raise ConfigError(f"{source}: empty file")
+    header = [h.strip().lower() for h in rows[0]]
+    for col in ("t", "x", "y"):
+        if col not in header:
+            raise ConfigError(f"{source}: missing column {col!r} in header {rows[0]}")
+    cols = [header.index(c) for c in ("t", "x", "y")]
+    has_z = "z" in header
+    if has_z:
+        cols.append(header.index("z"))
+    values = []
+    for lineno, row in enumerate(rows[1:], start=2):
+        if not row or all(not c.strip() for c in row):
+            continue
+        try:
+            values.append([float(row[c]) for c in cols])
+        except (ValueError, IndexError) as exc:
+            raise ConfigError(f"{source}: line {lineno}: cannot read a number "
+                              f"from {row}") from exc
+    arr = np.array(values, float).reshape(-1, len(cols))
+    if not has_z:
+        arr = np.column_stack([arr, np.zeros(len(arr))])
+    _check_samples(source, arr[:, 0], arr[:, 1:])
+    return SampledPath(path.stem, arr[:, 0], arr[:, 1:] * scale)
+
+
+def load_gpx_path(path: Path, scale: float = 1.0) -> SampledPath:
+    """A GPX track (gpxpy), converted to ENU at its first point (pymap3d) and scaled.
+
+    Elevation is dropped (the deck stays level): a car's GPS altitude noise is metres.
+    """
+    import gpxpy
+    import gpxpy.gpx
+    import pymap3d
+
+    source = str(path)
+    try:
+        gpx = gpxpy.parse(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ConfigError(f"{source}: cannot read: {exc}") from exc
+    except gpxpy.gpx.GPXException as exc:
+        raise ConfigError(f"{source}: not a valid GPX file: {exc}") from exc
+    points = [p for trk in gpx.tracks for seg in trk.segments for p in seg.points]
+    if any(p.time is None for p in points):
+        raise ConfigError(f"{source}: every track point needs a <time>")
+    if len(points) < 2:
+        raise ConfigError(f"{source}: a path needs at least 2 track points, got {len(points)}")
+    t0 = points[0].time
+    t = np.array([(p.time - t0).total_seconds() for p in points])  # type: ignore[operator]
+    lat = np.array([p.latitude for p in points])
+    lon = np.array([p.longitude for p in points])
+    e, n, _ = pymap3d.geodetic2enu(lat, lon, 0.0, lat[0], lon[0], 0.0)
+    xyz = np.column_stack([e, n, np.zeros_like(e)])
+    _check_samples(source, t, xyz)
+    return SampledPath(path.stem, t, xyz * scale)
+
+
+def make_path(scenario: str | None = None, path_file: str | Path | None = None,
+              speed_mps: float = 1.0, path_scale: float = 1.0) -> PlatformPath:
+    """A named scenario, or a CSV/GPX file."""
+    if path_file is not None:
+        p = Path(path_file)
+        if p.suffix.lower() == ".gpx":
+            return load_gpx_path(p, path_scale)
+        return load_csv_path(p, path_scale)
+    if not speed_mps > 0:
+        raise ConfigError(f"--speed must be positive, got {speed_mps}")
+    if scenario == "line":
+        return LinePath(speed_mps)
+    if scenario == "ellipse":
+        return ellipse_path(speed_mps)
+    if scenario == "figure8":
+        return figure8_path(speed_mps)
+    raise ConfigError(f"unknown scenario {scenario!r} (known: {', '.join(SCENARIOS)})")

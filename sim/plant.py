@@ -1,0 +1,217 @@
+"""Rigid-body quadrotor plant integrated with RK4 at 1 kHz or faster.
+
+State: position p and velocity v (world ENU), unit quaternion q = [w, x, y, z] rotating body
+FLU vectors into the world, body rates w_b, and each motor's actual thrust f_i.
+
+    p' = v
+    v' = (q (x) [0, 0, sum f_i] (x) q^-1) / m - g e3 - R D R^T v / m      (D: body drag)
+    q' = 1/2 q (x) [0, w_b]
+    w_b' = J^-1 (sum r_i x [0, 0, f_i] + e3 sum s_i (q1 f_i + q2) - w_b x J w_b)
+    f_i' = (f_cmd(u_i) - f_i) / tau_m                                    (motor lag)
+
+with f_cmd(u) = k1 u^2 + k2 u + k3, r_i the motor positions, s_i the spin signs.
+Ground contact: a flat floor (and any extra support surfaces) stop the fall, with friction.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from flightctl.vehicle import Vehicle
+
+
+def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product a (x) b of [w, x, y, z] quaternions."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return np.array([
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    ])
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a unit quaternion (body to world)."""
+    w, x, y, z = q
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def quat_to_euler_zyx(q: np.ndarray) -> np.ndarray:
+    """[roll, pitch, yaw] [rad] of a unit quaternion, ZYX convention."""
+    w, x, y, z = q
+    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
+    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return np.array([roll, pitch, yaw])
+
+
+def euler_zyx_to_quat(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    cr, sr = np.cos(roll / 2), np.sin(roll / 2)
+    cp, sp = np.cos(pitch / 2), np.sin(pitch / 2)
+    cy, sy = np.cos(yaw / 2), np.sin(yaw / 2)
+    return np.array([
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    ])
+
+
+@dataclass
+class PlantState:
+    """Ground truth of the simulated vehicle (SI; world ENU, body FLU)."""
+
+    pos: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    vel: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    quat: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
+    rates: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    thrusts: np.ndarray = field(default_factory=lambda: np.zeros(4))
+
+    def copy(self) -> PlantState:
+        return PlantState(self.pos.copy(), self.vel.copy(), self.quat.copy(),
+                          self.rates.copy(), self.thrusts.copy())
+
+    @property
+    def euler(self) -> np.ndarray:
+        return quat_to_euler_zyx(self.quat)
+
+
+class QuadrotorPlant:
+    """The nonlinear plant (see the module docstring), stepped by ``advance(u, dt)``."""
+
+    def __init__(self, vehicle: Vehicle, dt_s: float = 0.001, state: PlantState | None = None,
+                 floor_z_m: float | None = None) -> None:
+        if not 0 < dt_s <= 0.001:
+            raise ValueError(f"plant step must be in (0, 1 ms] for >= 1 kHz, got {dt_s} s")
+        self.vehicle = vehicle
+        self.dt = dt_s
+        self.state = state or PlantState()
+        self.floor_z = floor_z_m
+        self.mass = vehicle.mass_kg
+        self.g = vehicle.gravity_mps2
+        self.J = np.asarray(vehicle.inertia_kgm2, float)
+        d = vehicle.arm_length_m / np.sqrt(2.0)
+        # Motor positions written out from the X layout description (not from flightctl.model).
+        self.r = np.array([[d, -d, 0.0], [-d, -d, 0.0], [-d, d, 0.0], [d, d, 0.0]])
+        self._spin = [-1.0 if ccw else 1.0 for ccw in vehicle.spin_ccw]
+        self.drag = np.asarray(vehicle.drag_n_s_per_m, float)
+        self.tau_m = vehicle.motor_time_constant_s
+        self._xy = [(float(a), float(b)) for a, b, _ in self.r]
+        self._J = tuple(float(j) for j in self.J)
+        self._drag = tuple(float(c) for c in self.drag)
+        self._q1, self._q2 = vehicle.q1_m, vehicle.q2_nm
+        self._ext: tuple[float, ...] = (0.0, 0.0, 0.0)
+        self.time_s = 0.0
+        self.external_force = np.zeros(3)
+        self.contact = False
+
+    def commanded_thrust(self, u: np.ndarray) -> np.ndarray:
+        v = self.vehicle
+        u = np.clip(u, v.command_min, v.command_max)
+        return v.k1_n * u ** 2 + v.k2_n * u + v.k3_n
+
+    def hover_state(self, pos: np.ndarray) -> PlantState:
+        """A state at rest at ``pos`` with motors spinning at hover thrust."""
+        s = PlantState(pos=np.asarray(pos, float).copy())
+        s.thrusts = np.full(4, self.mass * self.g / 4.0)
+        return s
+
+    def _deriv(self, y: list[float], f_cmd: list[float]) -> list[float]:
+        """The right-hand side, in scalar arithmetic (small numpy arrays cost more than they
+        save at this size)."""
+        _, _, _, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, f1, f2, f3, f4 = y
+        n = (qw * qw + qx * qx + qy * qy + qz * qz) ** 0.5
+        qw, qx, qy, qz = qw / n, qx / n, qy / n, qz / n
+        r00 = 1 - 2 * (qy * qy + qz * qz)
+        r01 = 2 * (qx * qy - qw * qz)
+        r02 = 2 * (qx * qz + qw * qy)
+        r10 = 2 * (qx * qy + qw * qz)
+        r11 = 1 - 2 * (qx * qx + qz * qz)
+        r12 = 2 * (qy * qz - qw * qx)
+        r20 = 2 * (qx * qz - qw * qy)
+        r21 = 2 * (qy * qz + qw * qx)
+        r22 = 1 - 2 * (qx * qx + qy * qy)
+        total = f1 + f2 + f3 + f4
+        # Drag in the body frame: F_b = -D (R^T v), F_w = R F_b.
+        dx, dy, dz = self._drag
+        bx = -dx * (r00 * vx + r10 * vy + r20 * vz)
+        by = -dy * (r01 * vx + r11 * vy + r21 * vz)
+        bz = -dz * (r02 * vx + r12 * vy + r22 * vz)
+        ex, ey, ez = self._ext
+        m = self.mass
+        ax = (r02 * total + r00 * bx + r01 * by + r02 * bz + ex) / m
+        ay = (r12 * total + r10 * bx + r11 * by + r12 * bz + ey) / m
+        az = (r22 * total + r20 * bx + r21 * by + r22 * bz + ez) / m - self.g
+        # Torque: sum r_i x (0, 0, f_i) = (y_i f_i, -x_i f_i, 0), plus the rotor reaction.
+        fs = (f1, f2, f3, f4)
+        tx = ty = tz = 0.0
+        for (mx, my), s, f in zip(self._xy, self._spin, fs, strict=True):
+            tx += my * f
+            ty -= mx * f
+            tz += s * (self._q1 * f + self._q2)
+        jx, jy, jz = self._J
+        dwx = (tx - (wy * jz * wz - wz * jy * wy)) / jx
+        dwy = (ty - (wz * jx * wx - wx * jz * wz)) / jy
+        dwz = (tz - (wx * jy * wy - wy * jx * wx)) / jz
+        dqw = 0.5 * (-qx * wx - qy * wy - qz * wz)
+        dqx = 0.5 * (qw * wx + qy * wz - qz * wy)
+        dqy = 0.5 * (qw * wy - qx * wz + qz * wx)
+        dqz = 0.5 * (qw * wz + qx * wy - qy * wx)
+        if self.tau_m > 0:
+            k = 1.0 / self.tau_m
+            df = [(c - f) * k for c, f in zip(f_cmd, fs, strict=True)]
+        else:
+            df = [0.0, 0.0, 0.0, 0.0]
+        return [vx, vy, vz, ax, ay, az, dqw, dqx, dqy, dqz, dwx, dwy, dwz, *df]
+
+    def _pack(self) -> list[float]:
+        s = self.state
+        return [float(v) for v in np.concatenate([s.pos, s.vel, s.quat, s.rates, s.thrusts])]
+
+    def _unpack(self, y: list[float]) -> None:
+        a = np.asarray(y, float)
+        s = self.state
+        s.pos, s.vel = a[0:3].copy(), a[3:6].copy()
+        s.quat = a[6:10] / np.linalg.norm(a[6:10])
+        s.rates, s.thrusts = a[10:13].copy(), a[13:17].copy()
+
+    def advance(self, u: np.ndarray, duration_s: float) -> None:
+        """Hold motor commands ``u`` for ``duration_s`` and integrate with RK4 substeps."""
+        f_cmd = [float(v) for v in self.commanded_thrust(np.asarray(u, float))]
+        self._ext = tuple(float(v) for v in self.external_force)
+        n = max(1, round(duration_s / self.dt))
+        h = duration_s / n
+        y = self._pack()
+        if self.tau_m <= 0:
+            y[13:17] = f_cmd
+        for _ in range(n):
+            k1 = self._deriv(y, f_cmd)
+            k2 = self._deriv([a + 0.5 * h * b for a, b in zip(y, k1, strict=True)], f_cmd)
+            k3 = self._deriv([a + 0.5 * h * b for a, b in zip(y, k2, strict=True)], f_cmd)
+            k4 = self._deriv([a + h * b for a, b in zip(y, k3, strict=True)], f_cmd)
+            y = [a + (h / 6.0) * (b1 + 2 * b2 + 2 * b3 + b4)
+                 for a, b1, b2, b3, b4 in zip(y, k1, k2, k3, k4, strict=True)]
+            y = self._ground(y)
+            self.time_s += h
+        self._unpack(y)
+
+    def _ground(self, y: list[float]) -> list[float]:
+        """Floor contact: no penetration, no downward speed, strong friction while resting."""
+        if self.floor_z is None or y[2] > self.floor_z:
+            self.contact = False
+            return y
+        self.contact = True
+        y[2] = self.floor_z
+        if y[5] < 0:
+            y[5] = 0.0
+        y[3] *= 0.9
+        y[4] *= 0.9
+        return y

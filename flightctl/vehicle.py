@@ -150,12 +150,12 @@ def load_vehicle(path: str | Path | None = None) -> Vehicle:
         k3_n=v["thrust"]["k3_n"],
         q1_m=v["torque"]["q1_m"],
         q2_nm=v["torque"]["q2_nm"],
-        spin_ccw=tuple(motors["spin_ccw"]),  # type: ignore[arg-type]
+        spin_ccw=tuple(motors["spin_ccw"]),
         motor_time_constant_s=motors["time_constant_s"],
         command_min=motors["command_min"],
         command_max=motors["command_max"],
         pwm_max=motors["pwm_max"],
-        drag_n_s_per_m=tuple(v["aero"]["drag_n_s_per_m"]),  # type: ignore[arg-type]
+        drag_n_s_per_m=tuple(v["aero"]["drag_n_s_per_m"]),
         source=source,
     )
     if vehicle.max_total_thrust_n <= vehicle.weight_n:

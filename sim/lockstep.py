@@ -9,9 +9,8 @@ current measured position and velocity, never the path's future.
 from __future__ import annotations
 
 import math
-from pathlib import Path
-import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -22,6 +21,7 @@ from flightctl.control.reference import TargetPreview
 from flightctl.estimation.platform import PlatformPredictor
 from flightctl.estimation.vehicle_kf import VehicleKalmanFilter
 from flightctl.model.linear import hover_model
+from flightctl.realtime import TickTimer, single_threaded_blas
 from flightctl.vehicle import Vehicle
 from sim.paths import PlatformPath
 from sim.plant import QuadrotorPlant
@@ -65,6 +65,7 @@ class Trace:
     du: list[np.ndarray] = field(default_factory=list)
     solve_ms: list[float] = field(default_factory=list)
     compute_ms: list[float] = field(default_factory=list)
+    compute_wall_ms: list[float] = field(default_factory=list)
     iterations: list[int] = field(default_factory=list)
     applied: list[str] = field(default_factory=list)
 
@@ -143,27 +144,32 @@ class LockstepRun:
         return np.concatenate([pos, vel, s.euler, s.rates])
 
     def run(self) -> tuple[dict[str, Any], Trace]:
+        with single_threaded_blas():
+            return self._run()
+
+    def _run(self) -> tuple[dict[str, Any], Trace]:
         cfg, N = self.cfg, self.mpc.N
         steps = round(cfg.duration_s / self.ts)
         height = np.array([0.0, 0.0, cfg.target_height_m])
         trace = Trace()
         u = self.mpc.u_prev.copy()
-        overruns = 0
+        overruns = overruns_wall = 0
+        timer = TickTimer()
         for k in range(steps):
             t = k * self.ts
             truth = self.path.sample(t)
             meas = self.vehicle_measurement()
             p_pos, p_vel = self._measure(truth.pos, truth.vel)
-            c0 = time.perf_counter()
-            x_est = meas if self.vehicle_kf is None else self.vehicle_kf.update(meas, u)
-            self.platform.update(p_pos, p_vel)
-            pp, pv, pa = self.platform.predict(N)
-            preview = TargetPreview(pos=pp + height, vel=pv, acc=pa,
-                                    floor_z=pp[:, 2] + cfg.floor_clearance_m)
-            res = self.mpc.step(x_est, preview, force_failure=k in cfg.force_failures_at)
-            compute = time.perf_counter() - c0
-            if compute > self.ts:
-                overruns += 1
+            with timer:
+                x_est = meas if self.vehicle_kf is None else self.vehicle_kf.update(meas, u)
+                self.platform.update(p_pos, p_vel)
+                pp, pv, pa = self.platform.predict(N)
+                preview = TargetPreview(pos=pp + height, vel=pv, acc=pa,
+                                        floor_z=pp[:, 2] + cfg.floor_clearance_m)
+                res = self.mpc.step(x_est, preview, force_failure=k in cfg.force_failures_at)
+            compute = timer.cpu_s
+            overruns += compute > self.ts
+            overruns_wall += timer.wall_s > self.ts
             u = res.u
             s = self.plant.state
             trace.t.append(t)
@@ -178,6 +184,7 @@ class LockstepRun:
             trace.du.append(res.du.copy())
             trace.solve_ms.append(res.solve_time_s * 1e3)
             trace.compute_ms.append(compute * 1e3)
+            trace.compute_wall_ms.append(timer.wall_s * 1e3)
             trace.iterations.append(res.iterations)
             trace.applied.append(res.applied.value)
             self.plant.advance(u, self.ts)
@@ -191,7 +198,9 @@ class LockstepRun:
         metrics.update({
             "solve_ms": percentiles_ms(a["solve_ms"]),
             "compute_ms": percentiles_ms(a["compute_ms"]),
-            "overruns": overruns,
+            "compute_wall_ms": percentiles_ms(a["compute_wall_ms"]),
+            "overruns": int(overruns),
+            "overruns_wall": int(overruns_wall),
             "failed_solves": int(self.mpc.failed_solves),
             "held_ticks": int(np.sum(applied == Applied.HOLD.value)),
             "fallback_ticks": int(np.sum(applied == Applied.FALLBACK.value)),

@@ -38,14 +38,15 @@ class MpcConfig:
     move_blocks: tuple[int, ...] | None = None
     ts_s: float = 0.01
     terminal: Terminal = Terminal.DARE
-    q_pos: tuple[float, float, float] = (60.0, 60.0, 60.0)
-    q_vel: tuple[float, float, float] = (4.0, 4.0, 4.0)
-    q_att: tuple[float, float, float] = (0.5, 0.5, 0.5)
-    q_rate: tuple[float, float, float] = (0.01, 0.01, 0.01)
-    r_du: float = 1.0
+    # Chosen by a lock-step sweep (line convergence, ellipse rms, solve p99; see the README).
+    q_pos: tuple[float, float, float] = (150.0, 150.0, 150.0)
+    q_vel: tuple[float, float, float] = (6.0, 6.0, 6.0)
+    q_att: tuple[float, float, float] = (5.0, 5.0, 5.0)
+    q_rate: tuple[float, float, float] = (0.3, 0.3, 0.3)
+    r_du: float = 200.0
     r_u: float = 0.0
     du_max: float = 0.05
-    max_position_error_m: float = 0.3
+    max_position_error_m: float = 0.4
     floor_soft_weights: tuple[float, float] = (1e4, 1e2)
     fallback_after: int = 3
     solver: SolverSettings = field(default_factory=SolverSettings)

@@ -61,11 +61,16 @@ def _lqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray
 class ErrorStateModel:
     """Augmented error model Z_k = [x_k - x_r,k ; u_{k-1} - u_ff,k-1] (16 states), input du:
 
-        e_{k+1} = Ad e_k + Bd v_k + d_k,    v_k = v_{k-1} + du_k - (u_ff,k - u_ff,k-1)
-        d_k     = Ad x_r,k + Bd (u_ff,k - u*) - x_r,k+1
+        e_{k+1} = Ad e_k + Bd v_k,    v_k = v_{k-1} + du_k - (u_ff,k - u_ff,k-1)
 
     so  Z_{k+1} = [[Ad, Bd], [0, I]] Z_k + [[Bd], [I]] du_k + c_k,
-        c_k = [d_k - Bd du_ff,k ; -du_ff,k].
+        c_k = [-Bd du_ff,k ; -du_ff,k].
+
+    The deviation dynamics use the hover Jacobians. The reference (x_r, u_ff) comes from the
+    nonlinear flatness map, so it is consistent with the nonlinear model and its one-step
+    residual is taken as zero: the hover-linear residual Ad x_r + Bd (u_ff - u*) - x_r,k+1
+    would only report the linear model's own error at tilt (measured: it doubled the ellipse
+    tracking error, 2.5 -> 5 cm).
     With no output integrators this pair is stabilisable, and the DARE terminal cost makes the
     unconstrained MPC equal the infinite-horizon LQR (its closed loop is checked stable).
     """
@@ -96,7 +101,7 @@ class ErrorStateModel:
               floor_z: np.ndarray
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Z0, C (N*16), the floor rows' bounds (N, 1) and the (governed) reference used."""
-        A, B, u_star = self.model.Ad, self.model.Bd, self.model.trim_u
+        B = self.model.Bd
         N = xr.shape[0] - 1
         # Reference governor: a far target is brought to within max_error of the vehicle by a
         # constant shift of the whole preview. The model is translation invariant, so the
@@ -108,9 +113,8 @@ class ErrorStateModel:
             xr = xr.copy()
             xr[:, POS] += err * (1.0 - self.max_error / dist)
         Z0 = np.concatenate([x - xr[0], u_prev - u_ff[0]])
-        d = xr[:-1] @ A.T + (u_ff[:-1] - u_star) @ B.T - xr[1:]
         du_ff = np.diff(u_ff[:-1], axis=0, prepend=u_ff[:1])
-        C = np.hstack([d - du_ff @ B.T, -du_ff]).ravel()
+        C = np.hstack([-du_ff @ B.T, -du_ff]).ravel()
         lo = (floor_z[1:] - xr[1:, IZ]).reshape(N, 1)
         return Z0, C, lo, np.full((N, 1), np.inf), xr
 

@@ -80,10 +80,7 @@ class FeedforwardBuilder:
         phi = -np.arcsin(np.clip(by, -1.0, 1.0))
         theta = np.arctan2(bx, b[:, 2])
         eta = np.column_stack([phi, theta, np.full(n, self.yaw)])
-        if n >= 3:
-            eta_dot = np.gradient(eta, self.ts, axis=0)
-        else:
-            eta_dot = np.zeros_like(eta)
+        eta_dot = np.gradient(eta, self.ts, axis=0) if n >= 3 else np.zeros_like(eta)
         omega = np.empty_like(eta)
         for k in range(n):
             omega[k] = np.linalg.solve(euler_rate_matrix(phi[k], theta[k]), eta_dot[k])

@@ -36,7 +36,7 @@ class PlatformPredictor:
         self.max_turn_accel = max_turn_accel
         if snap_noise is None:
             # Clean fixes let the filter follow fast manoeuvres; noisy ones need smoothing.
-            snap_noise = 400.0 if vel_sigma_mps < 1e-3 else 20.0
+            snap_noise = 400.0 if vel_sigma_mps < 1e-3 else 0.5
         kf = KalmanFilter(dim_x=12, dim_z=6)
         t2, t3 = ts * ts / 2.0, ts ** 3 / 6.0
         per_axis_F = np.array([[1.0, ts, t2, t3], [0.0, 1.0, ts, t2], [0.0, 0.0, 1.0, ts],

@@ -1,0 +1,76 @@
+"""Closed-loop behaviour of the default preset on the nonlinear plant (the issue's targets).
+
+These assert behaviour (convergence, tracking error, no failed solves), not timing: timing is
+measured by `flightctl sim --json` and reported in the README.
+"""
+
+import numpy as np
+import pytest
+
+from flightctl.control.config import preset
+from flightctl.vehicle import load_vehicle
+from sim.lockstep import LockstepConfig, LockstepRun
+from sim.paths import make_path
+
+V = load_vehicle()
+
+
+def _run(scenario=None, path_file=None, scale=1.0, noise="none", seed=0, duration=10.0,
+         name="default"):
+    path = make_path(scenario, path_file, 1.0, scale)
+    run = LockstepRun(V, path, preset(name), LockstepConfig(duration_s=duration, noise=noise,
+                                                             seed=seed))
+    return run.run()
+
+
+def test_line_converges_within_two_seconds():
+    m, _ = _run("line")
+    assert m["converged_s"] is not None and m["converged_s"] <= 2.0
+    assert m["rms_error_m"] < 0.01 and not m["diverged"] and m["failed_solves"] == 0
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_line_with_seed_noise(seed):
+    m, _ = _run("line", noise="seed", seed=seed)
+    assert m["converged_s"] is not None and m["converged_s"] <= 3.0
+    assert m["rms_error_m"] <= 0.03
+
+
+def test_ellipse_is_tracked_without_divergence():
+    m, trace = _run("ellipse")
+    a = trace.arrays()
+    assert not m["diverged"] and m["failed_solves"] == 0
+    # The issue's target is rms <= 2 cm; the paper's best was a minimum of 8 cm, never converging.
+    assert m["rms_error_m"] <= 0.02
+    err = np.linalg.norm(a["pos"] - a["target_pos"], axis=1)[a["t"] >= 3.0]
+    assert err.max() < 0.08
+
+
+def test_figure8_and_gpx_track():
+    m, _ = _run("figure8")
+    assert not m["diverged"] and m["converged_s"] is not None and m["rms_error_m"] <= 0.03
+    from pathlib import Path
+
+    gpx = Path(__file__).parents[1] / "data" / "around-visnjan-with-car.gpx"
+    m, _ = _run(path_file=gpx, scale=0.1, duration=30.0)
+    assert m["converged_s"] is not None and m["rms_error_m"] <= 0.03
+
+
+def test_paper_preset_runs_and_reports_its_divergence_honestly():
+    # Seed notes: the literal formulation (reference held over N = 5, hard e_z >= 0) diverges.
+    m, trace = _run("line", name="paper", duration=5.0)
+    a = trace.arrays()
+    assert m["diverged"] and m["converged_s"] is None
+    assert m["failed_solves"] > 0 and m["failed_solves"] == m["held_ticks"] + m["fallback_ticks"]
+    assert "mpc" in set(a["applied"])
+
+
+def test_forced_failures_are_held_and_counted():
+    path = make_path("line")
+    run = LockstepRun(V, path, preset("default"),
+                      LockstepConfig(duration_s=3.0, force_failures_at=(150, 151)))
+    m, trace = run.run()
+    assert m["failed_solves"] == 2 and m["held_ticks"] == 2
+    a = trace.arrays()
+    assert np.array_equal(a["u"][150], a["u"][149]) and np.array_equal(a["u"][151], a["u"][149])
+    assert m["converged_s"] is not None

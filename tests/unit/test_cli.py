@@ -1,0 +1,61 @@
+import json
+
+import numpy as np
+
+from flightctl.cli import main
+
+
+def test_model_json_has_the_documented_fields(capsys):
+    assert main(["model", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert len(out["trim_u"]) == 4
+    assert np.array(out["Ad"]).shape == (12, 12) and np.array(out["Bd"]).shape == (12, 4)
+    assert len(out["eigenvalues"]) == 12 and out["controllability_rank"] == 12
+    rows = {r["row"]: r for r in out["paper_comparison"]}
+    assert rows["vz"]["agrees"] and not rows["p"]["agrees"] and rows["p"]["note"]
+
+
+def test_bad_vehicle_file_exits_nonzero_naming_the_key(tmp_path, capsys):
+    f = tmp_path / "v.toml"
+    f.write_text("[vehicle]\nname = 'x'\nmass_kg = -1\ngravity_mps2 = 9.81\n")
+    assert main(["model", "--vehicle", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert "vehicle.mass_kg" in err and str(f) in err
+
+
+def test_bad_path_file_and_unknown_scenario_exit_nonzero(tmp_path, capsys):
+    f = tmp_path / "p.csv"
+    f.write_text("t,x,y\n0,0,0\n1,nan,0\n")
+    assert main(["sim", "--path", str(f), "--duration", "1"]) == 2
+    assert "NaN" in capsys.readouterr().err
+    assert main(["sim", "--scenario", "spiral", "--duration", "1"]) == 2
+    assert "unknown scenario 'spiral'" in capsys.readouterr().err
+
+
+def test_sim_json_plots_and_log(tmp_path, capsys):
+    code = main(["sim", "--scenario", "line", "--duration", "3", "--json",
+                 "--plot", str(tmp_path / "plots"), "--log", str(tmp_path / "run.csv")])
+    assert code == 0
+    out = json.loads(capsys.readouterr().out)
+    for key in ("converged_s", "min_error_m", "t_min_error_s", "rms_error_m", "final_error_m",
+                "diverged", "solve_ms", "overruns", "failed_solves", "steps"):
+        assert key in out
+    assert out["steps"] == 300 and set(out["solve_ms"]) == {"p50", "p99", "max"}
+    names = {p.name for p in (tmp_path / "plots").iterdir()}
+    assert {"path.png", "control.png", "position_error.png", "velocity_error.png",
+            "compute_time.png"} <= names
+    lines = (tmp_path / "run.csv").read_text().splitlines()
+    assert len(lines) == 301 and lines[0].startswith("t_s,")
+
+
+def test_tune_sweeps_and_resumes(tmp_path, capsys):
+    args = ["tune", "--q1", "50:200:2", "--q2", "0:1:2", "--steps", "30", "--workers", "1",
+            "--out", str(tmp_path), "--json"]
+    assert main(args) == 0
+    first = json.loads(capsys.readouterr().out)
+    assert first["computed"] == 4 and first["resumed"] == 0
+    assert (tmp_path / "tune_mse.png").exists() and (tmp_path / "tune_final.png").exists()
+    assert main(args) == 0
+    second = json.loads(capsys.readouterr().out)
+    assert second["computed"] == 0 and second["resumed"] == 4
+    assert second["best"] == first["best"]

@@ -1,0 +1,82 @@
+import numpy as np
+import pytest
+
+from flightctl.control.config import Terminal, preset
+from flightctl.control.mpc import Applied, MpcController
+from flightctl.control.reference import TargetPreview
+from flightctl.model import hover_model
+from flightctl.vehicle import load_vehicle
+
+V = load_vehicle()
+M = hover_model(V, 0.01)
+
+
+def _preview(N, offset=(0.0, 0.0, 0.0), vel=(0.0, 0.0, 0.0), floor=-10.0):
+    t = np.arange(N + 1)[:, None] * 0.01
+    pos = np.asarray(offset) + np.asarray(vel) * t
+    return TargetPreview(pos=pos, vel=np.tile(vel, (N + 1, 1)), acc=np.zeros((N + 1, 3)),
+                         floor_z=np.full(N + 1, floor))
+
+
+@pytest.mark.parametrize("name", ["default", "paper"])
+@pytest.mark.parametrize("terminal", [Terminal.DARE, Terminal.DARE_PLUS_Q])
+def test_presets_build_and_solve(name, terminal):
+    c = MpcController(V, M, preset(name, terminal=terminal))
+    # The target is below the vehicle: the paper's hard e_z >= 0 is feasible.
+    r = c.step(np.zeros(12), _preview(c.N, offset=(0.3, 0.0, -0.2)))
+    assert r.applied is Applied.MPC and r.solver_status == "solved"
+    assert r.predicted_x.shape == (c.N + 1, 12)
+
+
+def test_default_unconstrained_loop_is_stable():
+    c = MpcController(V, M, preset("default"))
+    assert c.fallback.closed_loop_radius() < 1.0
+
+
+def test_constraints_hold_on_every_predicted_step():
+    c = MpcController(V, M, preset("default"))
+    x = np.zeros(12)
+    x[0], x[3] = -1.0, -1.0  # far behind and moving away: the increments saturate
+    r = c.step(x, _preview(c.N, floor=0.0))
+    U = c.qp.expand(c.qp._solver.solve(raise_error=False).x[:c.qp.n_free])
+    du = U.reshape(c.N, 4)
+    assert np.all(np.abs(du) <= c.cfg.du_max + 1e-4)
+    assert np.max(np.abs(du)) > 0.9 * c.cfg.du_max  # the bound is active, not vacuous
+    u = M.trim_u + np.cumsum(du, axis=0)
+    assert np.all(u >= -1e-4) and np.all(u <= 1 + 1e-4)
+    # The soft floor e_z >= 0 holds at the imposed steps when it can be met.
+    assert np.min(r.predicted_x[1:, 2]) > -0.01
+
+
+def test_a_failed_solve_is_never_applied_and_leads_to_the_fallback():
+    cfg = preset("default", fallback_after=3)
+    c = MpcController(V, M, cfg)
+    x = np.zeros(12)
+    x[0] = 0.2
+    c.step(x, _preview(c.N))
+    u_before = c.u_prev.copy()
+    r = c.step(x, _preview(c.N), force_failure=True)
+    assert r.applied is Applied.HOLD and np.array_equal(r.u, u_before)
+    assert np.array_equal(r.du, np.zeros(4))
+    c.step(x, _preview(c.N), force_failure=True)
+    r = c.step(x, _preview(c.N), force_failure=True)
+    assert r.applied is Applied.FALLBACK and c.failed_solves == 3
+    assert np.all(np.abs(r.du) <= cfg.du_max + 1e-12) and not np.array_equal(r.u, u_before)
+    r = c.step(x, _preview(c.N))
+    assert r.applied is Applied.MPC and r.failures_in_row == 0
+
+
+def test_an_infeasible_paper_qp_is_held_not_applied():
+    c = MpcController(V, M, preset("paper"))
+    x = np.zeros(12)
+    x[2], x[5] = -0.5, -3.0  # below the platform and falling: e_z >= 0 is hard there
+    u_before = c.u_prev.copy()
+    r = c.step(x, _preview(c.N))
+    assert r.applied is Applied.HOLD and r.solver_status != "solved"
+    assert np.array_equal(r.u, u_before)
+
+
+def test_wrong_preview_length_is_an_error():
+    c = MpcController(V, M, preset("default"))
+    with pytest.raises(ValueError, match="horizon"):
+        c.step(np.zeros(12), _preview(c.N - 1))

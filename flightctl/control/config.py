@@ -34,7 +34,7 @@ class MpcConfig:
     """
 
     formulation: Formulation = Formulation.ERROR_STATE
-    horizon: int = 20
+    horizon: int = 10
     move_blocks: tuple[int, ...] | None = None
     ts_s: float = 0.01
     terminal: Terminal = Terminal.DARE

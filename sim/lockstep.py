@@ -8,7 +8,6 @@ current measured position and velocity, never the path's future.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -207,8 +206,6 @@ class LockstepRun:
             "iterations_p50": float(np.median(a["iterations"])) if len(a["iterations"]) else 0,
             "steps": len(trace.t),
         })
-        if metrics["converged_s"] is not None and not math.isfinite(metrics["converged_s"]):
-            metrics["converged_s"] = None
         return metrics, trace
 
 

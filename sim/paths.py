@@ -33,13 +33,6 @@ class PathSample:
     vel: np.ndarray
     acc: np.ndarray
 
-    @property
-    def heading_rad(self) -> float:
-        """Heading of the velocity (ENU, from +x towards +y); 0 when at rest."""
-        if math.hypot(self.vel[0], self.vel[1]) < 1e-6:
-            return 0.0
-        return math.atan2(self.vel[1], self.vel[0])
-
 
 class PlatformPath:
     """Base class: ``sample(t)`` gives the deck centre's motion at time t [s]."""

@@ -179,8 +179,6 @@ class CondensedQP:
             adaptive_rho_interval=settings.adaptive_rho_interval,
             check_termination=settings.check_termination, verbose=False,
         )
-        self.H = H
-        self.A = A
 
     def expand(self, W: np.ndarray) -> np.ndarray:
         """Per-step increments U = Mb W (N*nu) from the per-block solution W."""

@@ -43,6 +43,7 @@ class MpcResult:
     solver_status: str
     u: np.ndarray
     du: np.ndarray
+    planned_du: np.ndarray  # (N, 4) the solved increments du_0..du_{N-1} (zeros when not MPC)
     predicted_x: np.ndarray  # (N+1, 12) predicted states x_0..x_N, world ENU
     iterations: int
     solve_time_s: float
@@ -221,11 +222,6 @@ class MpcController:
         self.failed_solves = 0
         self.fallback_ticks = 0
 
-    def reset(self, u_prev: np.ndarray | None = None) -> None:
-        self.u_prev = (self.model.trim_u if u_prev is None else np.asarray(u_prev)).copy()
-        self._x_prev = None
-        self.failures_in_row = 0
-
     def _clip(self, du: np.ndarray) -> np.ndarray:
         du = np.clip(du, -self.du_max, self.du_max)
         return np.clip(self.u_prev + du, self.u_min, self.u_max) - self.u_prev
@@ -247,6 +243,7 @@ class MpcController:
         ok = sol.ok and not force_failure
         if ok:
             U = sol.U
+            planned = U.reshape(self.N, NU)
             du = U[:NU].copy()
             Z = self.qp.predict(Z0, C, U)
             if isinstance(self.form, PaperModel):
@@ -267,10 +264,12 @@ class MpcController:
                 du = np.zeros(NU)
                 applied = Applied.HOLD
             pred = np.vstack([x] * (self.N + 1))
+            planned = np.zeros((self.N, NU))
         du = self._clip(du)
         u = self.u_prev + du
         self.u_prev = u
         return MpcResult(applied=applied, solver_status=sol.status if not force_failure
-                         else "forced_failure", u=u.copy(), du=du, predicted_x=pred,
+                         else "forced_failure", u=u.copy(), du=du, planned_du=planned,
+                         predicted_x=pred,
                          iterations=sol.iterations, solve_time_s=sol.solve_time_s,
                          slack=sol.slack, failures_in_row=self.failures_in_row)

@@ -18,7 +18,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flightctl.model.dynamics import euler_rate_matrix
 from flightctl.model.layout import NX
 from flightctl.vehicle import Vehicle
 
@@ -81,9 +80,14 @@ class FeedforwardBuilder:
         theta = np.arctan2(bx, b[:, 2])
         eta = np.column_stack([phi, theta, np.full(n, self.yaw)])
         eta_dot = np.gradient(eta, self.ts, axis=0) if n >= 3 else np.zeros_like(eta)
-        omega = np.empty_like(eta)
-        for k in range(n):
-            omega[k] = np.linalg.solve(euler_rate_matrix(phi[k], theta[k]), eta_dot[k])
+        # omega = W^-1 eta_dot with W^-1 = [[1, 0, -s_theta], [0, c_phi, s_phi c_theta],
+        #                                  [0, -s_phi, c_phi c_theta]]
+        cf, sf, ct, st = np.cos(phi), np.sin(phi), np.cos(theta), np.sin(theta)
+        omega = np.column_stack([
+            eta_dot[:, 0] - st * eta_dot[:, 2],
+            cf * eta_dot[:, 1] + sf * ct * eta_dot[:, 2],
+            -sf * eta_dot[:, 1] + cf * ct * eta_dot[:, 2],
+        ])
         omega_dot = np.gradient(omega, self.ts, axis=0) if n >= 3 else np.zeros_like(omega)
         tau = omega_dot * self._inertia + np.cross(omega, omega * self._inertia)
         wrench = np.column_stack([v.mass_kg * norm, tau[:, 0], tau[:, 1],

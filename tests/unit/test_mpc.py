@@ -38,8 +38,8 @@ def test_constraints_hold_on_every_predicted_step():
     x = np.zeros(12)
     x[0], x[3] = -1.0, -1.0  # far behind and moving away: the increments saturate
     r = c.step(x, _preview(c.N, floor=0.0))
-    U = c.qp.expand(c.qp._solver.solve(raise_error=False).x[:c.qp.n_free])
-    du = U.reshape(c.N, 4)
+    assert r.applied is Applied.MPC
+    du = r.planned_du
     assert np.all(np.abs(du) <= c.cfg.du_max + 1e-4)
     assert np.max(np.abs(du)) > 0.9 * c.cfg.du_max  # the bound is active, not vacuous
     u = M.trim_u + np.cumsum(du, axis=0)
@@ -80,3 +80,19 @@ def test_wrong_preview_length_is_an_error():
     c = MpcController(V, M, preset("default"))
     with pytest.raises(ValueError, match="horizon"):
         c.step(np.zeros(12), _preview(c.N - 1))
+
+
+def test_feedforward_rates_invert_the_euler_kinematics():
+    from flightctl.control.reference import FeedforwardBuilder
+    from flightctl.model.dynamics import euler_rate_matrix
+
+    N = 10
+    t = np.arange(N + 1)[:, None] * 0.01
+    acc = np.column_stack([3 * np.sin(5 * t[:, 0]), 2 * np.cos(4 * t[:, 0]), np.zeros(N + 1)])
+    prev = TargetPreview(pos=np.zeros((N + 1, 3)), vel=np.zeros((N + 1, 3)), acc=acc,
+                         floor_z=np.zeros(N + 1))
+    xr, _ = FeedforwardBuilder(V, 0.01).build(prev)
+    eta_dot = np.gradient(xr[:, 6:9], 0.01, axis=0)
+    for k in range(N + 1):
+        np.testing.assert_allclose(euler_rate_matrix(xr[k, 6], xr[k, 7]) @ xr[k, 9:12],
+                                   eta_dot[k], atol=1e-9)

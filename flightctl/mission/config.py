@@ -1,0 +1,85 @@
+"""Frozen configuration of the landing mission (heights, gates, rates and timeouts, SI units)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields, replace
+
+from flightctl.errors import ConfigError
+
+# Fields that may be zero (a zero duration means "at once"); every other number must be > 0.
+_MAY_BE_ZERO = frozenset({"gate_hold_s", "touchdown_idle_s", "land_in_place_min_s"})
+
+
+@dataclass(frozen=True)
+class MissionConfig:
+    """Thresholds of the landing state machine.
+
+    Heights are above the deck surface (or the floor, where so named), distances and speeds are
+    horizontal in world ENU unless stated, times are in seconds.
+    """
+
+    hover_height_m: float = 0.4
+    """APPROACH (and ABORT, TAKEOFF) height above the deck surface [m]."""
+    takeoff_tolerance_m: float = 0.05
+    """|z - target z| below which TAKEOFF and ABORT count as at the hover height [m]."""
+    takeoff_speed_tolerance_mps: float = 0.2
+    """Vehicle speed (3-D norm) below which TAKEOFF counts as settled [m/s]."""
+    gate_horizontal_m: float = 0.03
+    """DESCEND entry gate: horizontal distance vehicle to deck centre [m]."""
+    gate_rel_speed_mps: float = 0.15
+    """DESCEND entry gate: horizontal speed of the vehicle relative to the deck [m/s]."""
+    gate_position_std_m: float = 0.03
+    """DESCEND entry gate: estimator 1-sigma position uncertainty [m]."""
+    gate_hold_s: float = 0.2
+    """The three gates must hold continuously this long before DESCEND [s]."""
+    abort_horizontal_m: float = 0.06
+    """In DESCEND, a horizontal distance to the deck centre above this aborts [m]."""
+    abort_rel_speed_mps: float = 0.4
+    """In DESCEND, a horizontal relative speed above this aborts [m/s]."""
+    descend_speed_mps: float = 0.5
+    """Rate at which the reference height above the deck decreases in DESCEND [m/s]."""
+    touchdown_height_m: float = 0.03
+    """Vehicle height above the deck surface below which TOUCHDOWN starts [m]."""
+    touchdown_idle_s: float = 0.3
+    """Motors at idle this long in TOUCHDOWN, then stop and LANDED [s]."""
+    max_aborts: int = 2
+    """Aborts tolerated; the abort that makes the count exceed this lands in place."""
+    land_in_place_speed_mps: float = 0.3
+    """Rate at which the reference height above the floor decreases in LAND_IN_PLACE [m/s]."""
+    ground_height_m: float = 0.03
+    """Height above the floor counted as down in LAND_IN_PLACE [m]."""
+    land_in_place_min_s: float = 0.5
+    """LAND_IN_PLACE lasts at least this long before it may count as LANDED [s]."""
+    preflight_timeout_s: float = 10.0
+    """Preflight not ok for this long after start: STOPPED [s]."""
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name == "max_aborts":
+                if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                    raise ConfigError(
+                        f"MissionConfig.max_aborts must be an integer >= 0, got {value!r}")
+                continue
+            if isinstance(value, bool) or not isinstance(value, int | float) \
+                    or not math.isfinite(value):
+                raise ConfigError(f"MissionConfig.{f.name} must be a finite number, got {value!r}")
+            if value < 0 or (value == 0 and f.name not in _MAY_BE_ZERO):
+                bound = ">= 0" if f.name in _MAY_BE_ZERO else "> 0"
+                raise ConfigError(f"MissionConfig.{f.name} must be {bound}, got {value!r}")
+        _order(self, "touchdown_height_m", "hover_height_m")
+        _order(self, "gate_horizontal_m", "abort_horizontal_m")
+        _order(self, "gate_rel_speed_mps", "abort_rel_speed_mps")
+
+    def with_(self, **changes: object) -> MissionConfig:
+        """A copy with the named fields changed (validated again)."""
+        return replace(self, **changes)  # type: ignore[arg-type]
+
+
+def _order(config: MissionConfig, lower: str, upper: str) -> None:
+    """Raise ConfigError naming both fields unless ``lower`` < ``upper``."""
+    lo, hi = getattr(config, lower), getattr(config, upper)
+    if not lo < hi:
+        raise ConfigError(f"MissionConfig.{lower} ({lo!r}) must be below "
+                          f"MissionConfig.{upper} ({hi!r})")

@@ -1,0 +1,187 @@
+"""The landing transition table: ordered rows of (source phases, condition, predicate, target).
+
+:func:`flightctl.mission.machine.step` evaluates the rows in order against the state after this
+step's timers were updated; the first row whose source matches the phase and whose predicate
+holds wins, so there is at most one transition per step. A row with target None is a guard: the
+phase stays and no later row is looked at (a HOLD demand freezes the phase this way).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import NamedTuple
+
+from flightctl.mission.config import MissionConfig
+from flightctl.mission.geometry import horizontal_error, relative_speed
+from flightctl.mission.phases import Demand, Phase
+from flightctl.mission.state import MissionInputs, MissionState
+
+Predicate = Callable[[MissionState, MissionInputs, MissionConfig], bool]
+
+TIME_EPS_S = 1e-9
+"""Slack on elapsed-time comparisons so loop times summed from a period still trip on time."""
+
+STOP_SOURCES = frozenset({Phase.PREFLIGHT, Phase.TAKEOFF, Phase.APPROACH, Phase.DESCEND,
+                          Phase.TOUCHDOWN, Phase.ABORT, Phase.LAND_IN_PLACE})
+"""Phases a STOP demand ends: every non-terminal one (PREFLIGHT too: never take off then)."""
+LAND_SOURCES = frozenset({Phase.TAKEOFF, Phase.APPROACH, Phase.DESCEND, Phase.ABORT})
+"""Phases a LAND_IN_PLACE demand ends (TOUCHDOWN is landing already)."""
+HOLD_SOURCES = LAND_SOURCES
+"""Phases a HOLD demand freezes (LAND_IN_PLACE and TOUCHDOWN carry on: they are the safe way
+down already; PREFLIGHT does not take off, see :func:`preflight_passed`)."""
+
+
+class Row(NamedTuple):
+    """One row of the table."""
+
+    source: Phase | frozenset[Phase]
+    condition: str
+    predicate: Predicate
+    target: Phase | None
+
+    def applies_to(self, phase: Phase) -> bool:
+        """Whether this row is looked at in ``phase``."""
+        return phase in self.source if isinstance(self.source, frozenset) else phase is self.source
+
+
+def elapsed(since_s: float | None, t_s: float, duration_s: float) -> bool:
+    """At least ``duration_s`` [s] has passed from ``since_s`` to ``t_s`` (False if None)."""
+    return since_s is not None and t_s - since_s >= duration_s - TIME_EPS_S
+
+
+def deck_surface_z(state: MissionState, inputs: MissionInputs) -> float:
+    """Deck surface height [m], world ENU: the feed's, else the last known, else the floor."""
+    if inputs.platform_pos_m is not None:
+        return inputs.platform_pos_m[2]
+    if state.last_deck_z_m is not None:
+        return state.last_deck_z_m
+    return inputs.floor_z_m
+
+
+def gates_ok(inputs: MissionInputs, config: MissionConfig) -> bool:
+    """All three DESCEND entry gates hold right now (False without a feed or on NaN)."""
+    if inputs.platform_pos_m is None or inputs.platform_vel_mps is None:
+        return False
+    return (horizontal_error(inputs.vehicle_pos_m, inputs.platform_pos_m)
+            <= config.gate_horizontal_m
+            and relative_speed(inputs.vehicle_vel_mps, inputs.platform_vel_mps)
+            <= config.gate_rel_speed_mps
+            and inputs.position_std_m <= config.gate_position_std_m)
+
+
+def _demand_is(demand: Demand) -> Predicate:
+    def predicate(state: MissionState, inputs: MissionInputs, config: MissionConfig) -> bool:
+        return inputs.demand is demand
+    predicate.__name__ = f"demand_is_{demand.name.lower()}"
+    return predicate
+
+
+def preflight_passed(state: MissionState, inputs: MissionInputs, config: MissionConfig) -> bool:
+    """Preflight ok and the safety monitor demands nothing."""
+    return inputs.preflight_ok and inputs.demand is Demand.NONE
+
+
+def preflight_timed_out(state: MissionState, inputs: MissionInputs,
+                        config: MissionConfig) -> bool:
+    """PREFLIGHT has lasted preflight_timeout_s (this row comes after preflight_ok)."""
+    return elapsed(state.phase_since_s, inputs.t_s, config.preflight_timeout_s)
+
+
+def takeoff_reached(state: MissionState, inputs: MissionInputs, config: MissionConfig) -> bool:
+    """Within takeoff_tolerance_m of deck surface + hover height, and slower than the tolerance."""
+    target_z = deck_surface_z(state, inputs) + config.hover_height_m
+    return (abs(inputs.vehicle_pos_m[2] - target_z) <= config.takeoff_tolerance_m
+            and math.hypot(*inputs.vehicle_vel_mps) <= config.takeoff_speed_tolerance_mps)
+
+
+def gates_held(state: MissionState, inputs: MissionInputs, config: MissionConfig) -> bool:
+    """The descent gates have held continuously for gate_hold_s."""
+    return elapsed(state.gates_ok_since_s, inputs.t_s, config.gate_hold_s)
+
+
+def feed_lost(state: MissionState, inputs: MissionInputs, config: MissionConfig) -> bool:
+    """No valid platform feed."""
+    return not inputs.feed_valid
+
+
+def horizontal_exceeded(state: MissionState, inputs: MissionInputs,
+                        config: MissionConfig) -> bool:
+    """Horizontal distance to the deck centre above abort_horizontal_m (or NaN)."""
+    if inputs.platform_pos_m is None:
+        return False
+    err = horizontal_error(inputs.vehicle_pos_m, inputs.platform_pos_m)
+    return not err <= config.abort_horizontal_m
+
+
+def rel_speed_exceeded(state: MissionState, inputs: MissionInputs,
+                       config: MissionConfig) -> bool:
+    """Horizontal speed relative to the deck above abort_rel_speed_mps (or NaN)."""
+    if inputs.platform_vel_mps is None:
+        return False
+    speed = relative_speed(inputs.vehicle_vel_mps, inputs.platform_vel_mps)
+    return not speed <= config.abort_rel_speed_mps
+
+
+def below_touchdown_height(state: MissionState, inputs: MissionInputs,
+                           config: MissionConfig) -> bool:
+    """Vehicle height above the deck surface below touchdown_height_m."""
+    if inputs.platform_pos_m is None:
+        return False
+    return inputs.vehicle_pos_m[2] - inputs.platform_pos_m[2] < config.touchdown_height_m
+
+
+def idle_elapsed(state: MissionState, inputs: MissionInputs, config: MissionConfig) -> bool:
+    """TOUCHDOWN has lasted touchdown_idle_s."""
+    return elapsed(state.phase_since_s, inputs.t_s, config.touchdown_idle_s)
+
+
+def aborts_exhausted(state: MissionState, inputs: MissionInputs, config: MissionConfig) -> bool:
+    """More aborts than max_aborts."""
+    return state.aborts > config.max_aborts
+
+
+def back_at_hover(state: MissionState, inputs: MissionInputs, config: MissionConfig) -> bool:
+    """With a feed, within takeoff_tolerance_m of the hover height above the deck surface."""
+    if inputs.platform_pos_m is None or not inputs.feed_valid:
+        return False
+    height = inputs.vehicle_pos_m[2] - inputs.platform_pos_m[2]
+    return abs(height - config.hover_height_m) <= config.takeoff_tolerance_m
+
+
+def on_ground(state: MissionState, inputs: MissionInputs, config: MissionConfig) -> bool:
+    """After land_in_place_min_s: below ground_height_m above the floor, or not airborne."""
+    if not elapsed(state.phase_since_s, inputs.t_s, config.land_in_place_min_s):
+        return False
+    return (inputs.vehicle_pos_m[2] - inputs.floor_z_m < config.ground_height_m
+            or not inputs.airborne)
+
+
+TRANSITIONS: tuple[Row, ...] = (
+    Row(STOP_SOURCES, "demand_stop", _demand_is(Demand.STOP), Phase.STOPPED),
+    Row(LAND_SOURCES, "demand_land_in_place", _demand_is(Demand.LAND_IN_PLACE),
+        Phase.LAND_IN_PLACE),
+    Row(HOLD_SOURCES, "demand_hold", _demand_is(Demand.HOLD), None),
+    Row(Phase.PREFLIGHT, "preflight_ok", preflight_passed, Phase.TAKEOFF),
+    Row(Phase.PREFLIGHT, "preflight_timeout", preflight_timed_out, Phase.STOPPED),
+    Row(Phase.TAKEOFF, "takeoff_reached", takeoff_reached, Phase.APPROACH),
+    Row(Phase.APPROACH, "gates_held", gates_held, Phase.DESCEND),
+    Row(Phase.DESCEND, "feed_lost", feed_lost, Phase.ABORT),
+    Row(Phase.DESCEND, "abort_horizontal", horizontal_exceeded, Phase.ABORT),
+    Row(Phase.DESCEND, "abort_rel_speed", rel_speed_exceeded, Phase.ABORT),
+    Row(Phase.DESCEND, "touchdown_height", below_touchdown_height, Phase.TOUCHDOWN),
+    Row(Phase.TOUCHDOWN, "idle_elapsed", idle_elapsed, Phase.LANDED),
+    Row(Phase.ABORT, "aborts_exhausted", aborts_exhausted, Phase.LAND_IN_PLACE),
+    Row(Phase.ABORT, "back_at_hover", back_at_hover, Phase.APPROACH),
+    Row(Phase.LAND_IN_PLACE, "on_ground", on_ground, Phase.LANDED),
+)
+"""The landing state machine; see the module docstring for how it is evaluated."""
+
+
+def first_match(state: MissionState, inputs: MissionInputs,
+                config: MissionConfig) -> Row | None:
+    """The first row of TRANSITIONS that applies to the phase and whose predicate holds."""
+    for row in TRANSITIONS:
+        if row.applies_to(state.phase) and row.predicate(state, inputs, config):
+            return row
+    return None

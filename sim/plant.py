@@ -15,6 +15,7 @@ Ground contact: a flat floor (and any extra support surfaces) stop the fall, wit
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -29,6 +30,17 @@ def quat_to_euler_zyx(q: np.ndarray) -> np.ndarray:
     pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
     yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
     return np.array([roll, pitch, yaw])
+
+
+@dataclass(frozen=True)
+class Impact:
+    """The first instant of a contact: velocity relative to the surface, attitude, time."""
+
+    t_s: float
+    surface: str
+    pos: tuple[float, float, float]
+    rel_vel: tuple[float, float, float]
+    quat: tuple[float, float, float, float]
 
 
 @dataclass
@@ -78,6 +90,12 @@ class QuadrotorPlant:
         self.time_s = 0.0
         self.external_force = np.zeros(3)
         self.contact = False
+        # support(x, y) -> (top z, surface vx, vy, name) of a raised surface under (x, y), or
+        # None; the floor is always there when floor_z is set.
+        self.support: Callable[[float, float], tuple[float, float, float, str] | None] | None \
+            = None
+        self.contact_surface: str | None = None
+        self.impact: Impact | None = None
 
     def commanded_thrust(self, u: np.ndarray) -> np.ndarray:
         v = self.vehicle
@@ -170,14 +188,30 @@ class QuadrotorPlant:
         self._unpack(y)
 
     def _ground(self, y: list[float]) -> list[float]:
-        """Floor contact: no penetration, no downward speed, strong friction while resting."""
-        if self.floor_z is None or y[2] > self.floor_z:
+        """Contact with the floor or a raised support: no penetration, no downward speed
+        relative to the surface, strong friction dragging the body to the surface's velocity."""
+        top, svx, svy, name = (self.floor_z, 0.0, 0.0, "floor") if self.floor_z is not None \
+            else (-np.inf, 0.0, 0.0, "")
+        if self.support is not None:
+            raised = self.support(y[0], y[1])
+            if raised is not None and raised[0] > top:
+                top, svx, svy, name = raised
+        if y[2] > top:
             self.contact = False
+            self.contact_surface = None
             return y
+        if not self.contact or self.contact_surface != name:
+            self.impact = Impact(self.time_s + self.dt, name, (y[0], y[1], top),
+                                 (y[3] - svx, y[4] - svy, y[5]), (y[6], y[7], y[8], y[9]))
         self.contact = True
-        y[2] = self.floor_z
+        self.contact_surface = name
+        y[2] = top
         if y[5] < 0:
             y[5] = 0.0
-        y[3] *= 0.9
-        y[4] *= 0.9
+        y[3] = svx + 0.9 * (y[3] - svx)
+        y[4] = svy + 0.9 * (y[4] - svy)
+        if sum(y[13:17]) < self.mass * self.g:
+            y[10] *= 0.9
+            y[11] *= 0.9
+            y[12] *= 0.9
         return y

@@ -1,0 +1,100 @@
+"""``python -m sim``: run the SITL world (simulated Crazyflie on udp://HOST:PORT)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from flightctl.errors import ConfigError
+from sim.impair import Impairments
+from sim.paths import SCENARIOS
+from sim.platform import DeckGeometry
+from sim.world import World, WorldConfig, install_signal_handlers
+
+
+def _outage(text: str) -> tuple[float, float]:
+    try:
+        start, duration = (float(v) for v in text.split(":"))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"--outage wants AT_S:DURATION_S, got {text!r}") from exc
+    return start, duration
+
+
+def _pair(text: str) -> tuple[float, float]:
+    try:
+        a, b = (float(v) for v in text.split(","))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected X,Y, got {text!r}") from exc
+    return a, b
+
+
+def _hostport(text: str) -> tuple[str, int]:
+    host, _, port = text.rpartition(":")
+    if not host or not port.isdigit():
+        raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}")
+    return host, int(port)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m sim", description=__doc__)
+    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--port", type=int, default=19850, help="UDP port (0: any free port)")
+    p.add_argument("--scenario", choices=SCENARIOS, default="ellipse")
+    p.add_argument("--path", help="platform path file (CSV or GPX) instead of a scenario")
+    p.add_argument("--speed", type=float, default=1.0, help="platform speed [m/s]")
+    p.add_argument("--params", help="firmware_params YAML applied at boot")
+    p.add_argument("--latency-ms", type=float, default=0.0)
+    p.add_argument("--jitter-ms", type=float, default=0.0)
+    p.add_argument("--loss", type=float, default=0.0, help="packet loss probability, each way")
+    p.add_argument("--outage", type=_outage, action="append", default=[],
+                   help="radio outage AT_S:DURATION_S (repeatable)")
+    p.add_argument("--state-noise", type=float, default=0.0,
+                   help="onboard position estimate noise sigma [m] (velocity: 10x per s)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--truth-log", help="write ground truth at 1 kHz to this CSV on exit")
+    p.add_argument("--report", help="write the exit report (JSON) to this file")
+    p.add_argument("--exit-after", type=float, help="stop after this many seconds")
+    p.add_argument("--deck-height", type=float, default=0.1, help="deck surface height [m]")
+    p.add_argument("--start", type=_pair, default=(-1.1, 0.0),
+                   help="vehicle start X,Y relative to the deck start [m]")
+    p.add_argument("--platform-start", type=float, default=2.0,
+                   help="the deck waits this long [s] before moving")
+    p.add_argument("--battery-soc", type=float, default=1.0, help="initial state of charge")
+    p.add_argument("--platform-feed", type=_hostport,
+                   help="send the deck pose as JSON datagrams to HOST:PORT (interim feed)")
+    p.add_argument("--platform-noise", type=float, default=0.0, help="feed noise sigma [m]")
+    p.add_argument("--vehicle", help="vehicle TOML (default: the Crazyflie 2.0 file)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        cfg = WorldConfig(
+            host=args.host, port=args.port, scenario=args.scenario, path_file=args.path,
+            speed_mps=args.speed, params_file=args.params,
+            impairments=Impairments(args.latency_ms, args.jitter_ms, args.loss,
+                                    tuple(args.outage)),
+            state_noise_m=args.state_noise, state_noise_mps=10 * args.state_noise,
+            seed=args.seed, truth_log=args.truth_log, report_file=args.report,
+            exit_after_s=args.exit_after, deck=DeckGeometry(height_m=args.deck_height),
+            start_xy_m=args.start, platform_start_s=args.platform_start,
+            battery_soc=args.battery_soc, platform_feed=args.platform_feed,
+            platform_noise_m=args.platform_noise, vehicle_file=args.vehicle)
+        world = World(cfg)
+        port = world.bind()
+    except (ConfigError, ValueError, OSError) as exc:
+        print(f"sim: error: {exc}", file=sys.stderr)
+        return 2
+    install_signal_handlers(world)
+    print(f"SITL ready on udp://{cfg.host}:{port}", flush=True)
+    report = world.run()
+    summary = {k: report[k] for k in ("sim_time_s", "lateness_ms", "cpu_percent", "malformed",
+                                      "supervisor_state", "touchdowns")}
+    print(json.dumps({"sitl_exit": summary}), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

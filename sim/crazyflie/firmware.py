@@ -1,0 +1,376 @@
+"""The simulated Crazyflie 2.0 firmware: CRTP services and the 1 kHz onboard loop.
+
+``receive()`` answers one datagram; ``tick()`` runs one millisecond of the firmware
+(estimator output, commander and watchdog, supervisor at 25 Hz, position loop at 100 Hz,
+attitude/rate loops at 500 Hz, mixer, battery, log blocks) and returns the log data packets due.
+Units inside are SI; degrees, the legacy pitch and PWM live in the log/commander edges only.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from flightctl.link.quatcompress import compress
+from sim.crazyflie import supervisor as sup
+from sim.crazyflie.battery import Battery, PmState
+from sim.crazyflie.commander import (
+    STOP,
+    CommanderError,
+    Mode,
+    Setpoint,
+    decode_generic,
+    decode_rpyt,
+)
+from sim.crazyflie.controller import ControlOutput, PidController, legacy_mixer
+from sim.crazyflie.crtp import MalformedPacketError, Port, encode, parse
+from sim.crazyflie.logsvc import LogService
+from sim.crazyflie.params import ParamService
+from sim.crazyflie.tables import default_params
+from sim.crazyflie.toc import LogVariable
+
+PROTOCOL_VERSION = 12
+LINK_SOURCE = b"Bitcraze Crazyflie"
+ESTOP_WATCHDOG_MS = 1000
+G = 9.81
+
+
+@dataclass
+class Sensors:
+    """Ground truth handed to the firmware each millisecond (world ENU, body FLU)."""
+
+    pos: np.ndarray
+    vel: np.ndarray
+    quat: np.ndarray          # [w, x, y, z]
+    rates: np.ndarray         # body rad/s
+    acc_world: np.ndarray     # m/s^2, gravity removed
+    acc_body_g: tuple[float, float, float]   # specific force, body frame [g]
+
+
+@dataclass
+class Estimate:
+    pos: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    vel: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    euler: tuple[float, float, float] = (0.0, 0.0, 0.0)   # rad, ZYX
+    quat_wxyz: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    rates: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    acc_world: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    acc_body_g: tuple[float, float, float] = (0.0, 0.0, 1.0)
+
+
+@dataclass
+class FirmwareCounters:
+    malformed: Counter[str] = field(default_factory=Counter)
+    handled: Counter[str] = field(default_factory=Counter)
+
+
+def _euler_zyx(q: np.ndarray) -> tuple[float, float, float]:
+    w, x, y, z = (float(v) for v in q)
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+class SimulatedCrazyflie:
+    def __init__(self, rng: np.random.Generator, state_noise_m: float = 0.0,
+                 state_noise_mps: float = 0.0, battery_soc: float = 1.0,
+                 hover_thrust_n: float = 0.275) -> None:
+        self.rng = rng
+        self.noise_m, self.noise_mps = state_noise_m, state_noise_mps
+        self.params = ParamService(default_params())
+        self._param_version = self.params.version
+        self.controller = PidController(self.params.value)
+        self.log = LogService(self._log_variables())
+        self.battery = Battery(battery_soc)
+        self.hover_thrust_n = hover_thrust_n
+        self.status = sup.Status(sup.State.NOT_INITIALIZED, 0)
+        self.tumble = sup.TumbleDetector()
+        self.tumbled = False
+        self.setpoint: Setpoint = STOP
+        self.setpoint_ms: int | None = None
+        self.thrust_locked = True
+        self.estop = False
+        self.estop_reason = ""
+        self.estop_watchdog_until: int | None = None
+        self.recover_requested = False
+        self.motors: tuple[int, int, int, int] = (0, 0, 0, 0)
+        self.motors_on_ms: int | None = None
+        self.control = ControlOutput()
+        self.est = Estimate()
+        self.last_rx_ms = 0
+        self.now_ms = 0
+        self.counters = FirmwareCounters()
+        self._noise_p = np.zeros(3)
+        self._noise_v = np.zeros(3)
+
+    # ---- radio side -------------------------------------------------------------------
+    def receive(self, datagram: bytes, now_ms: int) -> list[bytes]:
+        """Replies (encoded datagrams) to one received datagram; malformed input is counted
+        by reason and never raises."""
+        try:
+            pkt = parse(datagram)
+        except MalformedPacketError as exc:
+            self.counters.malformed[exc.reason] += 1
+            return []
+        self.last_rx_ms = now_ms
+        try:
+            replies = self._dispatch(pkt.port, pkt.channel, pkt.data, now_ms)
+        except (ValueError, struct.error, IndexError, KeyError) as exc:
+            name = Port(pkt.port).name.lower() if pkt.port in Port._value2member_map_ else "port"
+            self.counters.malformed[f"bad_{name}"] += 1
+            del exc
+            return []
+        if self.params.version != self._param_version:
+            self._param_version = self.params.version
+            self.controller.reload()
+            if self.params.value("stabilizer.stop"):
+                self.emergency_stop("stabilizer.stop")
+        self.counters.handled[Port(pkt.port).name.lower()] += 1
+        return [encode(pkt.port, ch, data) for ch, data in replies]
+
+    def _dispatch(self, port: int, ch: int, data: bytes, now_ms: int) -> list[tuple[int, bytes]]:
+        if port == Port.LINK:
+            if ch == 0:
+                return [(0, data)]
+            if ch == 1:
+                return [(1, LINK_SOURCE.ljust(30, b"\0"))]
+            if ch == 3:
+                return [(3, b"")]
+            raise ValueError("unknown link channel")
+        if port == Port.PLATFORM:
+            return self._platform(ch, data)
+        if port == Port.LOG:
+            return self.log.handle(ch, data, now_ms)
+        if port == Port.PARAM:
+            return self.params.handle(ch, data)
+        if port == Port.MEM:
+            if ch == 0 and data[:1] == b"\x01":
+                return [(0, bytes([1, 0]))]
+            raise ValueError("no memories are simulated")
+        if port == Port.COMMANDER:
+            self._rpyt(data, now_ms)
+            return []
+        if port == Port.COMMANDER_GENERIC:
+            self._generic(ch, data, now_ms)
+            return []
+        if port == Port.SUPERVISOR:
+            return self._supervisor(ch, data, now_ms)
+        if port == Port.LOCALIZATION:
+            if ch == 1 and data[:1] == b"\x03":
+                self.emergency_stop("legacy e-stop")
+            elif ch == 1 and data[:1] == b"\x04":
+                self.estop_watchdog_until = now_ms + ESTOP_WATCHDOG_MS
+            return []
+        raise ValueError(f"port {port} is not simulated")
+
+    def _platform(self, ch: int, data: bytes) -> list[tuple[int, bytes]]:
+        cmd = data[0]
+        if ch == 1:
+            if cmd == 0:
+                return [(1, struct.pack("<Bi", 0, PROTOCOL_VERSION))]
+            if cmd == 1:
+                return [(1, bytes([1]) + b"flightctl-sitl")]
+            if cmd == 2:
+                return [(1, bytes([2]) + b"CF20")]
+        return [(ch, bytes([cmd]))]
+
+    def _rpyt(self, data: bytes, now_ms: int) -> None:
+        p = self.params
+        sp = decode_rpyt(data, bool(p.value("flightmode.stabModeRoll")),
+                         bool(p.value("flightmode.stabModePitch")),
+                         bool(p.value("flightmode.stabModeYaw")))
+        if self.thrust_locked:
+            if sp.thrust == 0:
+                self.thrust_locked = False
+            sp = Setpoint(Mode.ATTITUDE, roll=sp.roll, pitch=sp.pitch, yaw_rate=sp.yaw_rate)
+        self._accept(sp, now_ms)
+
+    def _generic(self, ch: int, data: bytes, now_ms: int) -> None:
+        if ch == 1:
+            if data[:1] != b"\x00" or len(data) != 5:
+                raise CommanderError("unknown commander meta command")
+            self._accept(STOP, now_ms)  # priority relaxed; no high-level planner is simulated
+            return
+        self._accept(decode_generic(data), now_ms)
+
+    def _accept(self, sp: Setpoint, now_ms: int) -> None:
+        self.setpoint, self.setpoint_ms = sp, now_ms
+
+    def _supervisor(self, ch: int, data: bytes, now_ms: int) -> list[tuple[int, bytes]]:
+        cmd = data[0]
+        if ch == 0:
+            bits = self.info_bits
+            if cmd == 0x0C:
+                return [(0, struct.pack("<BH", 0x8C, bits))]
+            if 1 <= cmd <= 0x0B:
+                return [(0, bytes([cmd | 0x80, (bits >> (cmd - 1)) & 1]))]
+        elif ch == 1:
+            if cmd == 0x01:
+                armed = self.status.state in sup.ARMED
+                return [(1, bytes([0x81, 1, int(armed)]))]
+            if cmd == 0x02:
+                ok = self.status.state == sup.State.CRASHED and not self.tumbled
+                self.recover_requested = ok
+                return [(1, bytes([0x82, 1, int(ok)]))]
+            if cmd == 0x03:
+                self.emergency_stop("supervisor e-stop")
+                return []
+            if cmd == 0x04:
+                self.estop_watchdog_until = now_ms + ESTOP_WATCHDOG_MS
+                return []
+        raise ValueError(f"unknown supervisor request {ch}/{cmd}")
+
+    def emergency_stop(self, reason: str) -> None:
+        if not self.estop:
+            self.estop, self.estop_reason = True, reason
+
+    # ---- onboard loop -----------------------------------------------------------------
+    @property
+    def info_bits(self) -> int:
+        return sup.info_bits(self.status.state, self.tumbled)
+
+    @property
+    def is_flying(self) -> bool:
+        return self.motors_on_ms is not None and \
+            self.now_ms - self.motors_on_ms < sup.IS_FLYING_HYSTERESIS_MS
+
+    def tick(self, now_ms: int, s: Sensors) -> list[bytes]:
+        self.now_ms = now_ms
+        self._estimate(s)
+        if self.estop_watchdog_until is not None and now_ms > self.estop_watchdog_until:
+            self.emergency_stop("e-stop watchdog expired")
+        if self.battery.state == PmState.SHUT_DOWN:
+            self.emergency_stop("battery shut down")
+        if now_ms % (1000 // sup.RATE_HZ) == 0:
+            self._supervise(now_ms)
+        state = self.status.state
+        allowed = state in sup.MOTORS_ALLOWED and not self.estop
+        level_out = state == sup.State.WARNING_LEVEL_OUT
+        sp = self.setpoint if allowed else STOP
+        if now_ms % 10 == 0 and sp.mode in (Mode.VELOCITY_WORLD, Mode.HOVER, Mode.POSITION):
+            self.controller.position_step(sp, self.est.pos, self.est.vel, self.est.euler[2])
+        if now_ms % 2 == 0:
+            if sp.mode == Mode.STOP:
+                self.controller.reset()
+                self.controller.yaw_desired_deg = math.degrees(self.est.euler[2])
+                self.control = ControlOutput()
+            else:
+                self.control = self.controller.attitude_step(
+                    sp, tuple(math.degrees(a) for a in self.est.euler),  # type: ignore[arg-type]
+                    tuple(math.degrees(w) for w in self.est.rates),  # type: ignore[arg-type]
+                    level_out)
+            self.motors = legacy_mixer(self.control) if allowed else (0, 0, 0, 0)
+            self._motor_power_override()
+        if any(self.motors):
+            self.motors_on_ms = now_ms
+        if now_ms % 10 == 0:
+            self.battery.update(0.01, self.thrust_ratio(s))
+        return [encode(Port.LOG, 2, p) for p in self.log.tick(now_ms, self.last_rx_ms)]
+
+    def _motor_power_override(self) -> None:
+        """motorPowerSet sits inside motorsSetRatio(): it overrides even a stopped, locked
+        drone (firmware behaviour, the reason never to fly on it)."""
+        mode = int(self.params.value("motorPowerSet.enable"))
+        if mode == 0:
+            return
+        m = [int(self.params.value(f"motorPowerSet.m{i}")) for i in range(1, 5)]
+        self.motors = (m[0], m[1], m[2], m[3]) if mode == 1 else (m[0],) * 4  # type: ignore
+
+    def thrust_ratio(self, s: Sensors) -> float:
+        """Total motor thrust / hover thrust, for the battery's current draw."""
+        return sum(self.motors) / 65535.0 / 4.0 / 0.57
+
+    def _estimate(self, s: Sensors) -> None:
+        """Onboard estimate = truth + first-order Gauss-Markov noise (20 ms correlation), as
+        a mocap or Lighthouse deck would give."""
+        if self.noise_m > 0 or self.noise_mps > 0:
+            a = math.exp(-1.0 / 20.0)
+            k = math.sqrt(1 - a * a)
+            self._noise_p = a * self._noise_p + k * self.noise_m * self.rng.standard_normal(3)
+            self._noise_v = a * self._noise_v + k * self.noise_mps * self.rng.standard_normal(3)
+        p, v = s.pos + self._noise_p, s.vel + self._noise_v
+        e = self.est
+        e.pos = (float(p[0]), float(p[1]), float(p[2]))
+        e.vel = (float(v[0]), float(v[1]), float(v[2]))
+        e.quat_wxyz = tuple(float(q) for q in s.quat)  # type: ignore[assignment]
+        e.euler = _euler_zyx(s.quat)
+        e.rates = (float(s.rates[0]), float(s.rates[1]), float(s.rates[2]))
+        e.acc_world = (float(s.acc_world[0]), float(s.acc_world[1]), float(s.acc_world[2]))
+        e.acc_body_g = s.acc_body_g
+
+    def _supervise(self, now_ms: int) -> None:
+        if self.params.value("supervisor.tmblChckEn"):
+            self.tumbled = self.tumble.update(now_ms, self.est.acc_body_g)
+        else:
+            self.tumbled = False
+        age = now_ms - self.setpoint_ms if self.setpoint_ms is not None else 10 ** 9
+        inputs = sup.Inputs(now_ms, age, self.is_flying, self.tumbled, self.estop,
+                            self.recover_requested)
+        self.status = sup.step(self.status, inputs)
+        self.recover_requested = False
+
+    # ---- log table --------------------------------------------------------------------
+    def _log_variables(self) -> list[LogVariable]:
+        e = self
+        v: list[LogVariable] = []
+
+        def add(group: str, name: str, type_name: str, read) -> None:  # type: ignore[no-untyped-def]
+            v.append(LogVariable(group, name, type_name, read))
+
+        for i, axis in enumerate("xyz"):
+            add("stateEstimate", axis, "float", lambda i=i: e.est.pos[i])
+        for i, axis in enumerate("xyz"):
+            add("stateEstimate", f"v{axis}", "float", lambda i=i: e.est.vel[i])
+        for i, axis in enumerate("xyz"):
+            add("stateEstimate", f"a{axis}", "float", lambda i=i: e.est.acc_world[i] / G)
+        add("stateEstimate", "roll", "float", lambda: math.degrees(e.est.euler[0]))
+        add("stateEstimate", "pitch", "float", lambda: -math.degrees(e.est.euler[1]))
+        add("stateEstimate", "yaw", "float", lambda: math.degrees(e.est.euler[2]))
+        for i, name in ((1, "qx"), (2, "qy"), (3, "qz"), (0, "qw")):
+            add("stateEstimate", name, "float", lambda i=i: e.est.quat_wxyz[i])
+        for i, axis in enumerate("xyz"):
+            add("stateEstimateZ", axis, "i16", lambda i=i: e.est.pos[i] * 1000.0)
+        for i, axis in enumerate("xyz"):
+            add("stateEstimateZ", f"v{axis}", "i16", lambda i=i: e.est.vel[i] * 1000.0)
+        for i, axis in enumerate("xyz"):
+            add("stateEstimateZ", f"a{axis}", "i16", lambda i=i: e.est.acc_world[i] * 1000.0)
+        add("stateEstimateZ", "quat", "u32", lambda: compress(
+            (e.est.quat_wxyz[1], e.est.quat_wxyz[2], e.est.quat_wxyz[3], e.est.quat_wxyz[0])))
+        add("stateEstimateZ", "rateRoll", "i16", lambda: e.est.rates[0] * 1000.0)
+        add("stateEstimateZ", "ratePitch", "i16", lambda: -e.est.rates[1] * 1000.0)
+        add("stateEstimateZ", "rateYaw", "i16", lambda: e.est.rates[2] * 1000.0)
+        add("stabilizer", "roll", "float", lambda: math.degrees(e.est.euler[0]))
+        add("stabilizer", "pitch", "float", lambda: -math.degrees(e.est.euler[1]))
+        add("stabilizer", "yaw", "float", lambda: math.degrees(e.est.euler[2]))
+        add("stabilizer", "thrust", "float", lambda: e.control.thrust)
+        for i in range(4):
+            add("motor", f"m{i + 1}", "u16", lambda i=i: e.motors[i])
+        add("pm", "vbat", "float", lambda: e.battery.voltage)
+        add("pm", "vbatMV", "u16", lambda: e.battery.voltage * 1000.0)
+        add("pm", "state", "i8", lambda: int(e.battery.state))
+        add("pm", "batteryLevel", "u8", lambda: e.battery.level_percent)
+        add("supervisor", "info", "u16", lambda: e.info_bits)
+        for name, sigma in (("varX", "m"), ("varY", "m"), ("varZ", "m"), ("varPX", "v"),
+                            ("varPY", "v"), ("varPZ", "v")):
+            add("kalman", name, "float",
+                lambda s=sigma: (e.noise_m if s == "m" else e.noise_mps) ** 2 + 1e-6)
+        for i in range(3):
+            add("kalman", f"varD{i}", "float", lambda: 1e-6)
+        for i, axis in enumerate("xyz"):
+            add("acc", axis, "float", lambda i=i: e.est.acc_body_g[i])
+        for i, axis in enumerate("xyz"):
+            add("gyro", axis, "float", lambda i=i: math.degrees(e.est.rates[i]))
+        add("controller", "cmd_thrust", "float", lambda: e.control.thrust)
+        add("controller", "cmd_roll", "float", lambda: e.control.roll)
+        add("controller", "cmd_pitch", "float", lambda: e.control.pitch)
+        add("controller", "cmd_yaw", "float", lambda: e.control.yaw)
+        add("sys", "canfly", "u8", lambda: (e.info_bits >> 3) & 1)
+        add("sys", "isFlying", "u8", lambda: (e.info_bits >> 4) & 1)
+        add("sys", "isTumbled", "u8", lambda: int(e.tumbled))
+        add("radio", "isConnected", "u8", lambda: int(e.now_ms - e.last_rx_ms < 1000))
+        return v

@@ -1,0 +1,305 @@
+"""The SITL world: the simulated Crazyflie on a UDP socket, the plant in real time at 1 kHz,
+the moving deck, link impairments, ground truth and touchdown records.
+
+One thread, one loop: receive datagrams, deliver those whose (impaired) time has come to the
+firmware, run every physics millisecond that is due, send due replies, then sleep in select()
+until the next event. Each physics step's lateness (wall time at execution minus its scheduled
+time) is recorded; a stall longer than ``MAX_CATCH_UP_S`` is skipped rather than replayed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import heapq
+import json
+import select
+import signal
+import socket
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from flightctl.vehicle import Vehicle, load_vehicle
+from sim.crazyflie.firmware import Sensors, SimulatedCrazyflie
+from sim.impair import ImpairedDirection, Impairments
+from sim.paramfile import read_stored_params
+from sim.paths import make_path
+from sim.plant import QuadrotorPlant
+from sim.platform import DeckGeometry, MovingPlatform
+from sim.touchdown import TouchdownTracker
+
+DT_S = 0.001
+MAX_CATCH_UP_S = 0.2
+TRUTH_COLUMNS = ("t", "x", "y", "z", "vx", "vy", "vz", "qw", "qx", "qy", "qz", "p", "q", "r",
+                 "m1", "m2", "m3", "m4", "deck_x", "deck_y", "deck_z", "deck_heading",
+                 "supervisor_state")
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    host: str = "127.0.0.1"
+    port: int = 19850
+    scenario: str = "ellipse"
+    path_file: str | None = None
+    speed_mps: float = 1.0
+    params_file: str | None = None
+    impairments: Impairments = field(default_factory=Impairments)
+    state_noise_m: float = 0.0
+    state_noise_mps: float = 0.0
+    seed: int = 0
+    truth_log: str | None = None
+    report_file: str | None = None
+    exit_after_s: float | None = None
+    deck: DeckGeometry = field(default_factory=DeckGeometry)
+    start_xy_m: tuple[float, float] = (-1.1, 0.0)    # vehicle start, relative to deck start
+    platform_start_s: float = 2.0
+    battery_soc: float = 1.0
+    platform_feed: tuple[str, int] | None = None     # interim truth feed (JSON over UDP)
+    platform_feed_hz: float = 10.0
+    platform_noise_m: float = 0.0
+    vehicle_file: str | None = None
+
+
+@dataclass
+class WorldStats:
+    steps: int = 0
+    slips: int = 0
+    lateness_s: list[np.ndarray] = field(default_factory=list)
+    cpu_s: float = 0.0
+    wall_s: float = 0.0
+    uplink_datagrams: int = 0
+
+
+class World:
+    def __init__(self, cfg: WorldConfig, vehicle: Vehicle | None = None) -> None:
+        self.cfg = cfg
+        self.vehicle = vehicle or load_vehicle(cfg.vehicle_file)
+        self.rng = np.random.default_rng(cfg.seed)
+        path = make_path(cfg.scenario if cfg.path_file is None else None, cfg.path_file,
+                         cfg.speed_mps)
+        self.platform = MovingPlatform(path, cfg.deck, cfg.platform_start_s)
+        self.deck_pose = self.platform.pose(0.0)
+        floor = float(path.sample(0.0).pos[2])
+        self.plant = QuadrotorPlant(self.vehicle, DT_S, floor_z_m=floor)
+        x0, y0, _ = self.deck_pose.pos
+        self.plant.state.pos = np.array([x0 + cfg.start_xy_m[0], y0 + cfg.start_xy_m[1], floor])
+        self.plant.support = self._deck_support
+        hover = self.vehicle.mass_kg * self.vehicle.gravity_mps2
+        self.fw = SimulatedCrazyflie(np.random.default_rng(cfg.seed + 1), cfg.state_noise_m,
+                                     cfg.state_noise_mps, cfg.battery_soc, hover)
+        if cfg.params_file:
+            for name, value in read_stored_params(cfg.params_file).items():
+                if name not in self.fw.params.by_name:
+                    raise ValueError(f"{cfg.params_file}: unknown parameter {name}")
+                self.fw.params.store_at_boot(name, value)
+            self.fw.controller.reload()
+        self.uplink = ImpairedDirection(cfg.impairments, np.random.default_rng(cfg.seed + 2))
+        self.downlink = ImpairedDirection(cfg.impairments, np.random.default_rng(cfg.seed + 3))
+        self.tracker = TouchdownTracker(self.platform)
+        self._prev_vel = self.plant.state.vel.copy()
+        self.stats = WorldStats()
+        self._truth: list[np.ndarray] = []
+        self._truth_chunk = np.zeros((1000, len(TRUTH_COLUMNS)))
+        self._truth_n = 0
+        self._stop = False
+        self.sock: socket.socket | None = None
+        self.client: tuple[str, int] | None = None
+        self._feed_next_s = 0.0
+
+    # ---- physics ----------------------------------------------------------------------
+    def _deck_support(self, x: float, y: float) -> tuple[float, float, float, str] | None:
+        pose = self.deck_pose
+        if self.platform.inside(pose, x, y):
+            return pose.pos[2], pose.vel[0], pose.vel[1], "deck"
+        return None
+
+    def step(self, k: int) -> list[bytes]:
+        """One millisecond: firmware tick on the current truth, then the plant."""
+        t = k * DT_S
+        self.deck_pose = self.platform.pose(t)
+        s = self.plant.state
+        acc_world = (s.vel - self._prev_vel) / DT_S
+        self._prev_vel = s.vel.copy()
+        w, x, y, z = s.quat
+        # Specific force in the body frame: R^T (a + g e3) / g.
+        f = acc_world + np.array([0.0, 0.0, self.vehicle.gravity_mps2])
+        rt = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)],
+                       [2 * (x * y - w * z), 1 - 2 * (x * x + z * z), 2 * (y * z + w * x)],
+                       [2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)]])
+        fb = rt @ f / self.vehicle.gravity_mps2
+        out = self.fw.tick(k, Sensors(s.pos, s.vel, s.quat, s.rates, acc_world,
+                                      (float(fb[0]), float(fb[1]), float(fb[2]))))
+        u = np.asarray(self.fw.motors, float) / self.vehicle.pwm_max
+        self.plant.advance(u, DT_S)
+        self.tracker.update(t + DT_S, self.plant, self.deck_pose)
+        self._record_truth(t + DT_S)
+        return out
+
+    def _record_truth(self, t: float) -> None:
+        if self.cfg.truth_log is None:
+            return
+        s, d = self.plant.state, self.deck_pose
+        self._truth_chunk[self._truth_n] = (
+            t, *s.pos, *s.vel, *s.quat, *s.rates, *self.fw.motors, *d.pos, d.heading_rad,
+            int(self.fw.status.state))
+        self._truth_n += 1
+        if self._truth_n == len(self._truth_chunk):
+            self._truth.append(self._truth_chunk)
+            self._truth_chunk = np.zeros_like(self._truth_chunk)
+            self._truth_n = 0
+
+    # ---- real time --------------------------------------------------------------------
+    def bind(self) -> int:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((self.cfg.host, self.cfg.port))
+        self.sock.setblocking(False)
+        return int(self.sock.getsockname()[1])
+
+    def request_stop(self, *_: Any) -> None:
+        self._stop = True
+
+    def run(self) -> dict[str, Any]:
+        """Run until SIGINT/SIGTERM, ``request_stop`` or ``exit_after_s``; return the report."""
+        if self.sock is None:
+            self.bind()
+        sock = self.sock
+        assert sock is not None
+        feed_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM) \
+            if self.cfg.platform_feed else None
+        inbound: list[tuple[float, int, bytes]] = []
+        outbound: list[tuple[float, int, bytes]] = []
+        seq = 0
+        k = 0
+        lateness = np.zeros(1000)
+        n_late = 0
+        cpu0, epoch = time.process_time(), time.perf_counter()
+        self.epoch = epoch
+        limit = self.cfg.exit_after_s
+        while not self._stop:
+            now = time.perf_counter() - epoch
+            if limit is not None and now >= limit:
+                break
+            while True:
+                try:
+                    data, addr = sock.recvfrom(256)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError:
+                    continue
+                self.client = addr
+                self.stats.uplink_datagrams += 1
+                when = self.uplink.schedule(now)
+                if when is not None:
+                    heapq.heappush(inbound, (when, seq, data))
+                    seq += 1
+            while inbound and inbound[0][0] <= now:
+                _, _, data = heapq.heappop(inbound)
+                for reply in self.fw.receive(data, k):
+                    seq = self._queue_down(outbound, now, reply, seq)
+            if now - k * DT_S > MAX_CATCH_UP_S:
+                skipped = int((now - k * DT_S) / DT_S)
+                epoch += skipped * DT_S
+                now -= skipped * DT_S
+                self.stats.slips += 1
+            while k * DT_S <= now:
+                lateness[n_late] = now - k * DT_S
+                n_late += 1
+                if n_late == len(lateness):
+                    self.stats.lateness_s.append(lateness)
+                    lateness, n_late = np.zeros(1000), 0
+                for pkt in self.step(k):
+                    seq = self._queue_down(outbound, now, pkt, seq)
+                k += 1
+                now = time.perf_counter() - epoch
+            while outbound and outbound[0][0] <= now:
+                _, _, data = heapq.heappop(outbound)
+                if self.client is not None:
+                    with contextlib.suppress(OSError):
+                        sock.sendto(data, self.client)
+            if feed_sock is not None and now >= self._feed_next_s:
+                self._send_feed(feed_sock, now)
+            wake = k * DT_S
+            if inbound:
+                wake = min(wake, inbound[0][0])
+            if outbound:
+                wake = min(wake, outbound[0][0])
+            timeout = wake - (time.perf_counter() - epoch)
+            if timeout > 0:
+                with contextlib.suppress(InterruptedError):
+                    select.select([sock], [], [], timeout)
+        self.stats.steps = k
+        self.stats.lateness_s.append(lateness[:n_late])
+        self.stats.cpu_s = time.process_time() - cpu0
+        self.stats.wall_s = time.perf_counter() - epoch
+        if feed_sock is not None:
+            feed_sock.close()
+        sock.close()
+        report = self.report()
+        self._write_outputs(report)
+        return report
+
+    def _queue_down(self, outbound: list[tuple[float, int, bytes]], now: float, data: bytes,
+                    seq: int) -> int:
+        when = self.downlink.schedule(now)
+        if when is not None:
+            heapq.heappush(outbound, (when, seq, data))
+        return seq + 1
+
+    def _send_feed(self, feed_sock: socket.socket, now: float) -> None:
+        """Interim platform feed (until the signed beacon): deck pose + noise as JSON."""
+        assert self.cfg.platform_feed is not None
+        self._feed_next_s = now + 1.0 / self.cfg.platform_feed_hz
+        d = self.deck_pose
+        noise = self.rng.normal(0.0, self.cfg.platform_noise_m, 3) \
+            if self.cfg.platform_noise_m > 0 else np.zeros(3)
+        msg = {"t": d.t_s, "pos": [d.pos[i] + float(noise[i]) for i in range(3)],
+               "vel": list(d.vel), "heading": d.heading_rad}
+        with contextlib.suppress(OSError):
+            feed_sock.sendto(json.dumps(msg).encode(), self.cfg.platform_feed)
+
+    # ---- outputs ----------------------------------------------------------------------
+    def report(self) -> dict[str, Any]:
+        late = np.concatenate(self.stats.lateness_s) if self.stats.lateness_s else np.zeros(0)
+        lat_ms = {"p50": float(np.percentile(late, 50) * 1e3) if late.size else 0.0,
+                  "p99": float(np.percentile(late, 99) * 1e3) if late.size else 0.0,
+                  "max": float(late.max() * 1e3) if late.size else 0.0}
+        fw = self.fw
+        return {
+            "steps": self.stats.steps,
+            "sim_time_s": self.stats.steps * DT_S,
+            "lateness_ms": lat_ms,
+            "slips": self.stats.slips,
+            "cpu_percent": 100.0 * self.stats.cpu_s / max(self.stats.wall_s, 1e-9),
+            "malformed": dict(fw.counters.malformed),
+            "handled": dict(fw.counters.handled),
+            "uplink": {"received": self.stats.uplink_datagrams, "lost": self.uplink.dropped,
+                       "outage": self.uplink.blacked_out},
+            "downlink": {"lost": self.downlink.dropped, "outage": self.downlink.blacked_out},
+            "supervisor_state": fw.status.state.name,
+            "estop": fw.estop_reason or None,
+            "log_resets_by_silence": fw.log.dropped_resets,
+            "toc_item_requests": {"log": fw.log.toc_item_requests,
+                                  "param": fw.params.toc_item_requests},
+            "log_variables": len(fw.log.variables),
+            "params": len(fw.params.params),
+            "refused_param_writes": fw.params.refused_writes,
+            "touchdowns": [asdict(t) for t in self.tracker.touchdowns],
+            "final_position_m": [float(v) for v in self.plant.state.pos],
+        }
+
+    def _write_outputs(self, report: dict[str, Any]) -> None:
+        if self.cfg.report_file:
+            Path(self.cfg.report_file).write_text(json.dumps(report, indent=2))
+        if self.cfg.truth_log:
+            chunks = [*self._truth, self._truth_chunk[:self._truth_n]]
+            rows = np.concatenate(chunks) if chunks else np.zeros((0, len(TRUTH_COLUMNS)))
+            np.savetxt(self.cfg.truth_log, rows, delimiter=",", header=",".join(TRUTH_COLUMNS),
+                       comments="", fmt="%.6g")
+
+
+def install_signal_handlers(world: World) -> None:
+    signal.signal(signal.SIGINT, world.request_stop)
+    signal.signal(signal.SIGTERM, world.request_stop)

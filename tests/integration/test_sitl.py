@@ -1,0 +1,278 @@
+"""The SITL through the unmodified cflib over udp:// (no mocks)."""
+
+from __future__ import annotations
+
+import os
+import random
+import socket
+import struct
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+from cflib.localization.param_io import ParamFileManager
+from cflib.utils.param_file_helper import ParamFileHelper
+
+from flightctl.sitl import Sitl
+from flightctl.vehicle import load_vehicle
+from tests.integration.cfclient import (
+    SUPERVISOR_FLYING_BIT,
+    SUPERVISOR_LOCKED_BIT,
+    Recorder,
+    connect,
+    stream,
+)
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture
+def sitl():
+    with Sitl(["--platform-start", "1000"]) as s:
+        yield s
+
+
+def test_connect_fast_and_toc_cache_hit_on_second_connect(tmp_path):
+    with Sitl() as s:
+        t0 = time.monotonic()
+        with connect(s.uri, str(tmp_path)) as scf:
+            connected = time.monotonic() - t0
+            scf.wait_for_params()
+            fully = time.monotonic() - t0
+            assert scf.cf.param.get_value("pid_rate.roll_kp") == "250.0"
+        assert list(tmp_path.glob("*.json")), "rw_cache wrote no TOC files"
+        with connect(s.uri, str(tmp_path)) as scf:
+            scf.wait_for_params()
+            assert scf.cf.log.toc.get_element_by_complete_name("stateEstimate.x") is not None
+    report = s.report
+    assert report is not None
+    assert fully < 1.0 and connected <= fully
+    # Both TOCs were fetched item by item once only: the second connect hit the cache.
+    assert report["toc_item_requests"]["log"] == report["log_variables"]
+    assert report["toc_item_requests"]["param"] == report["params"]
+
+
+def test_sync_logger_10ms_block_delivers_at_least_95_per_second(sitl):
+    with connect(sitl.uri) as scf:
+        rec = Recorder(scf.cf, ["stateEstimate.x", "stateEstimate.z", "pm.vbat",
+                                "supervisor.info"]).start()
+        time.sleep(0.3)
+        t0 = time.monotonic()
+        time.sleep(3.0)
+        n = len([1 for t, _ in rec.samples if t0 <= t < t0 + 3.0])
+        rec.stop()
+    assert n >= 3 * 95, f"{n} samples in 3 s"
+
+
+def test_param_read_write_persist_and_param_file_upload(sitl, tmp_path):
+    upload = tmp_path / "upload.yaml"
+    ParamFileManager.write(str(upload), {})  # the real cflib writer; we fill it below
+    doc = yaml.safe_load(upload.read_text())
+    doc["params"] = {"pid_rate.roll_kp": {"default_value": 250.0, "is_stored": True,
+                                          "stored_value": 280.0},
+                     "supervisor.tmblChckEn": {"default_value": 1, "is_stored": True,
+                                               "stored_value": 0}}
+    upload.write_text(yaml.safe_dump(doc))
+    with connect(sitl.uri) as scf:
+        cf = scf.cf
+        scf.wait_for_params()
+        cf.param.set_value("pid_attitude.roll_kp", 7.5)
+        deadline = time.monotonic() + 2
+        while cf.param.get_value("pid_attitude.roll_kp") != "7.5" and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert cf.param.get_value("pid_attitude.roll_kp") == "7.5"
+        with pytest.raises(AttributeError):
+            cf.param.set_value("firmware.revision0", 1)
+        assert ParamFileHelper(cf).store_params_from_file(str(upload))
+        states: dict[str, object] = {}
+        # cflib matches get-state replies by command only, so ask one at a time.
+        for name in ("pid_rate.roll_kp", "supervisor.tmblChckEn", "pid_rate.yaw_kp"):
+            cf.param.persistent_get_state(name, lambda n, st: states.__setitem__(n, st))
+            deadline = time.monotonic() + 2
+            while name not in states and time.monotonic() < deadline:
+                time.sleep(0.01)
+        roll = states["pid_rate.roll_kp"]
+        assert roll.is_stored and roll.stored_value == pytest.approx(280.0)  # type: ignore
+        assert roll.default_value == pytest.approx(250.0)  # type: ignore[attr-defined]
+        assert states["supervisor.tmblChckEn"].stored_value == 0  # type: ignore[attr-defined]
+        assert not states["pid_rate.yaw_kp"].is_stored  # type: ignore[attr-defined]
+
+
+def test_read_only_param_write_is_refused_on_the_wire(sitl):
+    """A raw write to a read-only param echoes the unchanged value and is counted."""
+    with connect(sitl.uri) as scf:
+        scf.wait_for_params()
+        element = scf.cf.param.toc.get_element_by_complete_name("firmware.revision0")
+        ident = element.ident
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.settimeout(1.0)
+    s.connect(("127.0.0.1", sitl.port))
+    s.send(bytes([0x2E]) + struct.pack("<HI", ident, 1234))
+    reply = s.recv(64)
+    s.close()
+    assert reply[0] >> 4 == 2 and reply[0] & 3 == 2
+    assert struct.unpack("<HI", reply[1:7]) == (ident, 0x5117E000)
+    report = sitl.stop()
+    assert report["refused_param_writes"] == 1
+
+
+def test_boot_params_file_is_applied(tmp_path):
+    params = REPO / "firmware_params" / "crazyflie2-sitl.yaml"
+    got: dict[str, object] = {}
+    with Sitl(["--params", str(params)]) as s, connect(s.uri) as scf:
+        scf.cf.param.persistent_get_state("pid_rate.roll_kp",
+                                          lambda n, st: got.__setitem__(n, st))
+        deadline = time.monotonic() + 2
+        while not got and time.monotonic() < deadline:
+            time.sleep(0.01)
+    assert got["pid_rate.roll_kp"].is_stored  # type: ignore[attr-defined]
+
+
+def _flight_vars() -> list[str]:
+    return ["stateEstimate.z", "stateEstimate.roll", "motor.m1", "motor.m3",
+            "supervisor.info"]
+
+
+def _expected_climb_acc(thrust_pwm: int) -> float:
+    """a = (4 f(u) - m g) / m with u = PWM / 65535 through the vehicle's thrust curve."""
+    v = load_vehicle()
+    u = thrust_pwm / v.pwm_max
+    return (4 * float(v.thrust_n(u)) - v.mass_kg * v.gravity_mps2) / v.mass_kg
+
+
+def _mean_acc(rec: Recorder, t0: float, t1: float) -> float:
+    pts = [(t, d["stateEstimate.vz"]) for t, d in rec.samples if t0 + 0.1 <= t <= t1 - 0.05]
+    (ta, va), (tb, vb) = pts[0], pts[-1]
+    return (vb - va) / (tb - ta)
+
+
+def test_scripted_legacy_flight_behaves_physically(sitl):
+    with connect(sitl.uri) as scf:
+        cf = scf.cf
+        rec = Recorder(cf, [*_flight_vars(), "stateEstimate.vz"]).start()
+        stream(cf, 0.1, thrust=0)                  # release the thrust lock
+        stream(cf, 0.3, thrust=20000)              # below hover: stays on the floor
+        z_ground = rec.last("stateEstimate.z")
+        t_climb = time.monotonic()
+        stream(cf, 0.8, thrust=44000)              # above hover: accelerates up
+        t_hold = time.monotonic()
+        flying = int(rec.last("supervisor.info"))
+        stream(cf, 1.2, thrust=30000)              # below hover: decelerates
+        t_end = time.monotonic()
+        stream(cf, 2.0, thrust=0)
+        rec.stop()
+    assert z_ground == pytest.approx(0.0, abs=1e-3)
+    assert flying >> SUPERVISOR_FLYING_BIT & 1
+    # Radio timing blurs the phase edges; the measured accelerations still match the thrust
+    # curve within 25 %.
+    assert _mean_acc(rec, t_climb, t_hold) == pytest.approx(_expected_climb_acc(44000), rel=0.25)
+    assert _mean_acc(rec, t_hold, t_end) == pytest.approx(_expected_climb_acc(30000), rel=0.25)
+    assert max(rec.series("motor.m1", since=t_climb)) > 40000
+    roll = rec.series("stateEstimate.roll", since=t_climb)
+    assert max(abs(r) for r in roll) < 5.0, "a level climb must stay level"
+
+
+def test_watchdog_levels_out_at_500ms_and_locks_at_2s(sitl):
+    with connect(sitl.uri) as scf:
+        cf = scf.cf
+        rec = Recorder(cf, _flight_vars()).start()
+        stream(cf, 0.1, thrust=0)
+        stream(cf, 0.8, thrust=42000)
+        stream(cf, 0.4, roll=8.0, thrust=38000)    # tilted when the stream stops
+        roll_before = rec.last("stateEstimate.roll")
+        t_stop = time.monotonic()
+        # Only the latency ping keeps the radio alive: no setpoints.
+        time.sleep(1.2)
+        roll_leveled = rec.last("stateEstimate.roll")
+        m_mid = rec.last("motor.m1")
+        time.sleep(1.4)
+        info_end = int(rec.last("supervisor.info"))
+        m_end = [rec.last("motor.m1"), rec.last("motor.m3")]
+        rec.stop()
+    assert roll_before > 4.0
+    assert abs(roll_leveled) < 1.5, "WarningLevelOut must level the attitude"
+    assert m_mid > 10000, "WarningLevelOut keeps the thrust"
+    assert m_end == [0, 0]
+    assert info_end >> SUPERVISOR_LOCKED_BIT & 1, "2 s without setpoints locks the drone"
+    assert time.monotonic() - t_stop > 2.0
+
+
+def test_emergency_stop_stops_motors_and_latches(sitl):
+    with connect(sitl.uri) as scf:
+        cf = scf.cf
+        rec = Recorder(cf, _flight_vars()).start()
+        stream(cf, 0.1, thrust=0)
+        stream(cf, 0.5, thrust=42000)
+        assert rec.last("motor.m1") > 30000
+        cf.supervisor.send_emergency_stop()
+        stream(cf, 0.5, thrust=42000)              # setpoints keep coming: motors stay off
+        m = rec.series("motor.m1")[-10:]
+        info = int(rec.last("supervisor.info"))
+        rec.stop()
+    assert all(v == 0 for v in m)
+    assert info >> SUPERVISOR_LOCKED_BIT & 1
+    assert sitl.stop()["estop"] == "supervisor e-stop"
+
+
+def test_malformed_datagrams_are_counted_and_never_stall(sitl):
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.settimeout(1.0)
+    s.connect(("127.0.0.1", sitl.port))
+    rng = random.Random(7)
+    junk = [b"", bytes(40), bytes([0xA0, 1, 2]), bytes([0x5C]), bytes([0x2D, 1]),
+            bytes([0x3C, 1, 2, 3]), bytes([0x7C, 0x08, 1]), bytes([0x9D, 0x7E])]
+    junk += [bytes(rng.randrange(256) for _ in range(rng.randrange(1, 31))) for _ in range(300)]
+    for j in junk:
+        s.send(j)
+    time.sleep(0.2)
+    s.send(bytes([0xFC, 1, 2, 3]))                  # echo still answers
+    deadline = time.monotonic() + 1.0
+    reply = b""
+    while time.monotonic() < deadline:
+        reply = s.recv(64)
+        if reply == bytes([0xF0, 1, 2, 3]):
+            break
+    s.close()
+    with connect(sitl.uri) as scf:                # and a real client still connects
+        scf.wait_for_params()
+    report = sitl.stop()
+    assert reply == bytes([0xF0, 1, 2, 3])
+    m = report["malformed"]
+    assert m["empty"] == 1 and m["oversize"] == 1
+    assert sum(m.values()) >= 8
+
+
+def test_touchdown_on_the_floor_is_recorded(sitl):
+    with connect(sitl.uri) as scf:
+        cf = scf.cf
+        stream(cf, 0.1, thrust=0)
+        stream(cf, 0.8, thrust=42000)
+        stream(cf, 2.0, thrust=33000)
+        stream(cf, 2.2, thrust=0)
+    report = sitl.stop()
+    assert report["touchdowns"], "no touchdown recorded"
+    td = report["touchdowns"][0]
+    assert td["surface"] == "floor" and not td["inside_deck"]
+    assert td["rel_speed_mps"][1] > 0
+
+
+@pytest.mark.skipif(os.environ.get("FLIGHTCTL_SKIP_SCAN") == "1", reason="scan disabled")
+def test_cflib_scan_finds_the_sitl():
+    import cflib.crtp
+    free = None
+    for port in range(19850, 19860):
+        probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            probe.bind(("127.0.0.1", port))
+            free = port
+            break
+        except OSError:
+            continue
+        finally:
+            probe.close()
+    if free is None:
+        pytest.skip("every scan port 19850-19859 is taken on this machine")
+    with Sitl(port=free) as s:
+        found = [uri for uri, _ in cflib.crtp.scan_interfaces() if uri.startswith("udp://")]
+    assert s.uri in found

@@ -171,6 +171,39 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return cmd_sim(args)
 
 
+def cmd_sitl(args: argparse.Namespace) -> int:
+    """Replace this process with the SITL world (signals then reach it directly)."""
+    import os
+
+    os.execv(sys.executable, [sys.executable, "-m", "sim", *args.sim_args])
+    return EXIT_OK  # pragma: no cover - execv does not return
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    if args.sitl:
+        from flightctl.bench import sitl_rt
+
+        result = sitl_rt.run(seconds=args.seconds, probe_s=0.0 if args.quick else 5.0)
+        if args.json:
+            print(json.dumps({"sitl": result}))
+        else:
+            lat = result["lateness_ms"]
+            print(f"SITL real time over {result['seconds']:.0f} s with 100 Hz setpoints and two "
+                  f"100 Hz log blocks:")
+            print(f"  physics step lateness p50 {lat['p50']:.3f} ms, p99 {lat['p99']:.3f} ms, "
+                  f"max {lat['max']:.1f} ms (target p99 < 2 ms); CPU "
+                  f"{result['sitl_cpu_percent']:.0f} % of one core")
+            rates = result["log_samples_per_s"]
+            print(f"  log samples/s received: {rates[0]:.1f}, {rates[1]:.1f}")
+            st = result["machine_stalls_before"]
+            if st:
+                print(f"  this machine alone: {st['gaps_over_3ms']} stalls > 3 ms in "
+                      f"{st['seconds']:.0f} s, worst {st['worst_ms']:.1f} ms")
+        return EXIT_OK
+    print("flightctl bench: the MPC benchmark is not built yet; use --sitl", file=sys.stderr)
+    return EXIT_USAGE
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="flightctl", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -205,6 +238,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="out/demo", help="where the log and plots go")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("sitl", help="run the SITL world (same options as python -m sim)")
+    p.add_argument("sim_args", nargs=argparse.REMAINDER)
+    p.set_defaults(func=cmd_sitl)
+
+    p = sub.add_parser("bench", help="benchmarks (speed and real-time targets)")
+    p.add_argument("--sitl", action="store_true", help="SITL real-time benchmark")
+    p.add_argument("--seconds", type=float, default=20.0)
+    p.add_argument("--quick", action="store_true")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_bench)
     return parser
 
 

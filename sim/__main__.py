@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 
 from flightctl.errors import ConfigError
@@ -63,8 +64,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--battery-soc", type=float, default=1.0, help="initial state of charge")
     p.add_argument("--platform-feed", type=_hostport,
                    help="send the deck pose as JSON datagrams to HOST:PORT (interim feed)")
+    p.add_argument("--platform-feed-hz", type=float, default=10.0, help="feed rate [Hz]")
     p.add_argument("--platform-noise", type=float, default=0.0, help="feed noise sigma [m]")
     p.add_argument("--vehicle", help="vehicle TOML (default: the Crazyflie 2.0 file)")
+    p.add_argument("--realtime", type=int, default=0, metavar="PRIO",
+                   help="SCHED_FIFO priority 1-99 for the world (needs root or CAP_SYS_NICE)")
     return p
 
 
@@ -81,6 +85,7 @@ def main(argv: list[str] | None = None) -> int:
             exit_after_s=args.exit_after, deck=DeckGeometry(height_m=args.deck_height),
             start_xy_m=args.start, platform_start_s=args.platform_start,
             battery_soc=args.battery_soc, platform_feed=args.platform_feed,
+            platform_feed_hz=args.platform_feed_hz,
             platform_noise_m=args.platform_noise, vehicle_file=args.vehicle)
         world = World(cfg)
         port = world.bind()
@@ -88,6 +93,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sim: error: {exc}", file=sys.stderr)
         return 2
     install_signal_handlers(world)
+    if args.realtime:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.realtime))
+        except (PermissionError, OSError) as exc:
+            print(f"sim: warning: real-time scheduling refused ({exc}); running normally",
+                  file=sys.stderr)
     print(f"SITL ready on udp://{cfg.host}:{port}", flush=True)
     report = world.run()
     summary = {k: report[k] for k in ("sim_time_s", "lateness_ms", "cpu_percent", "malformed",

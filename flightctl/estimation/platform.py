@@ -119,3 +119,37 @@ class PlatformPredictor:
             h += wm * dt
             V = max(V + a_t * dt, 0.0)
         return pos, vel, acc
+
+
+class JerkPredictor:
+    """:class:`PlatformPredictor` behind the fix-time interface of the turn predictor: one fix
+    per control tick (the paper's setup, where it is the better model); a fix older than
+    ``now`` is extrapolated by whole ticks. With noisy fixes it follows manoeuvres harder
+    (snap noise 50) than the bare predictor: the flight loop caps the acceleration it feeds
+    forward, which keeps the occasional noisy spike harmless."""
+
+    def __init__(self, ts: float, pos_sigma_m: float, vel_sigma_mps: float) -> None:
+        self.ts = ts
+        snap = 400.0 if vel_sigma_mps < 1e-3 else 50.0
+        self.p = PlatformPredictor(ts, pos_sigma_m, vel_sigma_mps, snap_noise=snap)
+        self.t_fix: float | None = None
+        self.rejected = 0
+        self.accepted = 0
+
+    def update(self, t_s: float, pos: np.ndarray, vel: np.ndarray) -> bool:
+        if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))) or \
+                (self.t_fix is not None and t_s <= self.t_fix):
+            self.rejected += 1
+            return False
+        self.p.update(pos, vel)
+        self.t_fix = t_s
+        self.accepted += 1
+        return True
+
+    def predict(self, t0_s: float, steps: int, ts: float
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if self.t_fix is None:
+            raise RuntimeError("no platform fix fused yet")
+        lag = max(0, round((t0_s - self.t_fix) / self.ts))
+        pos, vel, acc = self.p.predict(steps + lag, ts)
+        return pos[lag:], vel[lag:], acc[lag:]

@@ -41,6 +41,12 @@ class MissionConfig:
     """Rate at which the reference height above the deck decreases in DESCEND [m/s]."""
     touchdown_height_m: float = 0.03
     """Vehicle height above the deck surface below which TOUCHDOWN starts [m]."""
+    touchdown_max_deck_acc_mps2: float = 2.5
+    """TOUCHDOWN only starts while the deck's predicted horizontal acceleration over the
+    touchdown window stays below this (a drone tilted to follow a hard turn cannot land
+    level); otherwise the descent waits at ``wait_height_m`` [m/s^2]."""
+    wait_height_m: float = 0.06
+    """Height above the deck where DESCEND waits for a calm deck [m]."""
     touchdown_idle_s: float = 0.3
     """Motors at idle this long in TOUCHDOWN, then stop and LANDED [s]."""
     max_aborts: int = 2

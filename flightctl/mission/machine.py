@@ -13,7 +13,7 @@ from dataclasses import replace
 from flightctl.mission.config import MissionConfig
 from flightctl.mission.phases import Demand, GuidanceMode, Phase
 from flightctl.mission.state import Guidance, MissionInputs, MissionState, Transition, Vec3
-from flightctl.mission.table import HOLD_SOURCES, deck_surface_z, first_match, gates_ok
+from flightctl.mission.table import HOLD_SOURCES, deck_calm, deck_surface_z, first_match, gates_ok
 
 _ZERO: Vec3 = (0.0, 0.0, 0.0)
 _IDLE = Guidance(GuidanceMode.IDLE, None, None, None)
@@ -50,7 +50,8 @@ def _advance(state: MissionState, inputs: MissionInputs, config: MissionConfig) 
     descent = state.descent_z_m
     if descent is not None and not holding(state, inputs):
         if state.phase is Phase.DESCEND:
-            descent = max(0.0, descent - config.descend_speed_mps * dt)
+            floor = 0.0 if deck_calm(inputs, config) else min(descent, config.wait_height_m)
+            descent = max(floor, descent - config.descend_speed_mps * dt)
         elif state.phase is Phase.LAND_IN_PLACE:
             descent = max(0.0, descent - config.land_in_place_speed_mps * dt)
     gates_since = None
@@ -127,7 +128,8 @@ def guidance_for(state: MissionState, inputs: MissionInputs, config: MissionConf
     if inputs.platform_pos_m is None or inputs.platform_vel_mps is None:
         return _hold((x, y, z))  # unreachable: a blind APPROACH/ABORT has a hold point
     if phase is Phase.DESCEND and state.descent_z_m is not None:
-        sink = config.descend_speed_mps if state.descent_z_m > 0.0 else 0.0
+        waiting = not deck_calm(inputs, config) and state.descent_z_m <= config.wait_height_m
+        sink = config.descend_speed_mps if state.descent_z_m > 0.0 and not waiting else 0.0
         return _track(inputs.platform_pos_m, inputs.platform_vel_mps, state.descent_z_m, sink)
     return _track(inputs.platform_pos_m, inputs.platform_vel_mps, config.hover_height_m, 0.0)
 

@@ -33,6 +33,9 @@ class MissionInputs:
     """The safety monitor's demand (the most severe one)."""
     airborne: bool
     """The vehicle supervisor says flying (false on the ground and after a stop)."""
+    deck_acc_mps2: float | None = None
+    """Peak predicted horizontal deck acceleration over the touchdown window [m/s^2]; None
+    when unknown (then the deck is taken as calm)."""
 
     @property
     def feed_valid(self) -> bool:

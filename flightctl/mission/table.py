@@ -125,10 +125,16 @@ def rel_speed_exceeded(state: MissionState, inputs: MissionInputs,
 
 def below_touchdown_height(state: MissionState, inputs: MissionInputs,
                            config: MissionConfig) -> bool:
-    """Vehicle height above the deck surface below touchdown_height_m."""
-    if inputs.platform_pos_m is None:
+    """Vehicle height above the deck surface below touchdown_height_m, and the deck calm."""
+    if inputs.platform_pos_m is None or not deck_calm(inputs, config):
         return False
     return inputs.vehicle_pos_m[2] - inputs.platform_pos_m[2] < config.touchdown_height_m
+
+
+def deck_calm(inputs: MissionInputs, config: MissionConfig) -> bool:
+    """The deck's predicted acceleration allows a level touchdown (unknown counts as calm)."""
+    acc = inputs.deck_acc_mps2
+    return acc is None or acc <= config.touchdown_max_deck_acc_mps2
 
 
 def idle_elapsed(state: MissionState, inputs: MissionInputs, config: MissionConfig) -> bool:

@@ -114,8 +114,9 @@ class LogService:
         return bytes([cmd, ident, 0])
 
     def _create_or_append(self, cmd: int, ident: int, spec: bytes) -> int:
-        if len(spec) % 3:
-            return ENOEXEC
+        # The firmware counts (len - 2) / 3 whole operations and ignores a trailing partial
+        # one; cflib relies on it (it leaves a dangling type byte when a packet fills up).
+        spec = spec[: len(spec) - len(spec) % 3]
         if cmd == CREATE_V2:
             if ident in self.blocks:
                 return EEXIST

@@ -1,0 +1,2 @@
+"""Benchmarks run by ``flightctl bench`` (speed and real-time targets are measured here, not in
+timed unit tests)."""

@@ -1,0 +1,64 @@
+"""Does the SITL keep real time under a realistic client load?
+
+A client connects through cflib, streams 100 Hz attitude setpoints at hover thrust and two
+100 Hz log blocks for ``seconds``; the SITL reports the lateness of every physics step
+(wall time at execution minus its 1 ms schedule) and its CPU use. A spinning probe before the
+run measures how often this machine itself stalls (gaps > 3 ms), for context.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+from flightctl.link.crazyflie import CrazyflieLink
+from flightctl.sitl import Sitl
+from flightctl.vehicle import load_vehicle
+
+
+def machine_stalls(seconds: float) -> dict[str, float]:
+    """Gaps > 3 ms between consecutive clock reads of a spinning loop (time not running)."""
+    gaps: list[float] = []
+    end = time.perf_counter() + seconds
+    prev = time.perf_counter()
+    while prev < end:
+        now = time.perf_counter()
+        if now - prev > 0.003:
+            gaps.append(now - prev)
+        prev = now
+    return {"seconds": seconds, "gaps_over_3ms": len(gaps),
+            "worst_ms": max(gaps) * 1e3 if gaps else 0.0,
+            "stalled_ms_total": sum(gaps) * 1e3}
+
+
+def run(seconds: float = 20.0, probe_s: float = 5.0, realtime: int = 0) -> dict[str, Any]:
+    vehicle = load_vehicle()
+    stalls = machine_stalls(probe_s) if probe_s > 0 else None
+    hover = vehicle.mass_kg * vehicle.gravity_mps2
+    with Sitl(["--platform-start", "1e6", "--realtime", str(realtime)]) as sitl:
+        link = CrazyflieLink(sitl.uri, vehicle, fast_period_ms=10, slow_period_ms=10)
+        link.connect()
+        link.unlock_thrust()
+        t_end = time.monotonic() + seconds
+        t_next = time.monotonic()
+        sent = 0
+        while time.monotonic() < t_end:
+            link.send_attitude(0.0, 0.0, 0.0, 0.99 * hover)
+            sent += 1
+            t_next += 0.01
+            time.sleep(max(0.0, t_next - time.monotonic()))
+        state_n, health_n = link.stats.state_samples, link.stats.health_samples
+        link.shutdown(timeout_s=3.0)
+        report = sitl.stop()
+    assert report is not None
+    return {
+        "seconds": seconds,
+        "physics_steps": report["steps"],
+        "lateness_ms": report["lateness_ms"],
+        "slips": report["slips"],
+        "sitl_cpu_percent": report["cpu_percent"],
+        "setpoints_sent": sent,
+        "log_samples_per_s": [state_n / seconds, health_n / seconds],
+        "machine_stalls_before": stalls,
+        "target_p99_ms": 2.0,
+    }

@@ -1,0 +1,154 @@
+"""Platform estimator for a manoeuvring ground vehicle: an unscented Kalman filter (filterpy)
+on a turn model with a varying turn rate and speed, run at the fix rate, with innovation gating,
+latency compensation (fixes are fused at their measurement time) and prediction of position,
+velocity and acceleration over the MPC horizon.
+
+State x = [px, py, pz, vx, vy, vz, w, w_dot, a_t] (world ENU; w the turn rate [rad/s], a_t
+the tangential acceleration [m/s^2]). With speed V = |v_xy| and heading h:
+
+    V' = a_t,   h' = w,   w' = w_dot,   (w_dot, a_t: random walks)
+    p_xy' = V [cos h, sin h],   pz' = vz,  vz' = 0
+    a_xy = a_t [cos h, sin h] + V w [-sin h, cos h]
+
+integrated with midpoint substeps of at most ``SUBSTEP_S``. A fix [p, v] whose squared
+Mahalanobis distance exceeds ``gate_chi2`` is rejected (a glitch) and counted.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+
+NX = 9
+GATE_CHI2_6DOF = 22.46        # 99.9 % of chi-square with 6 degrees of freedom
+MAX_TURN_RATE = 8.0           # rad/s
+MAX_TURN_ACCEL = 60.0         # rad/s^2
+SUBSTEP_S = 0.02
+MIN_TURN_SPEED = 0.05         # m/s: below this the heading is undefined; no turning
+
+
+def turn_propagate(x: np.ndarray, dt: float) -> np.ndarray:
+    """The turn motion over ``dt`` (module docstring)."""
+    px, py, pz, vx, vy, vz, w, wd, at = (float(v) for v in x)
+    V = math.hypot(vx, vy)
+    if V < MIN_TURN_SPEED:
+        return np.array([px + vx * dt, py + vy * dt, pz + vz * dt, vx, vy, vz, w, wd, at])
+    h = math.atan2(vy, vx)
+    n = max(1, math.ceil(abs(dt) / SUBSTEP_S))
+    step = dt / n
+    for _ in range(n):
+        wm = w + 0.5 * wd * step
+        hm = h + 0.5 * wm * step
+        Vm = max(V + 0.5 * at * step, 0.0)
+        px += Vm * math.cos(hm) * step
+        py += Vm * math.sin(hm) * step
+        h += wm * step
+        w += wd * step
+        V = max(V + at * step, 0.0)
+    return np.array([px, py, pz + vz * dt, V * math.cos(h), V * math.sin(h), vz, w, wd, at])
+
+
+@dataclass(frozen=True)
+class TurnFilterConfig:
+    pos_sigma_m: float = 0.02
+    vel_sigma_mps: float = 0.02
+    accel_sigma_mps2: float = 0.5      # white acceleration on p, v (unmodelled motion)
+    turn_jerk_sigma: float = 60.0      # rad/s^3, random walk on w_dot
+    tangential_jerk_sigma: float = 3.0  # m/s^3, random walk on a_t
+    gate_chi2: float = GATE_CHI2_6DOF
+
+
+class TurnPredictor:
+    """Fuse fixes (position and velocity with their measurement time) and predict ahead."""
+
+    def __init__(self, cfg: TurnFilterConfig = TurnFilterConfig()) -> None:
+        self.cfg = cfg
+        points = MerweScaledSigmaPoints(NX, alpha=0.3, beta=2.0, kappa=0.0)
+        ukf = UnscentedKalmanFilter(dim_x=NX, dim_z=6, dt=0.1, fx=turn_propagate,
+                                    hx=lambda x: x[:6], points=points)
+        ukf.R = np.diag([cfg.pos_sigma_m ** 2] * 3 + [cfg.vel_sigma_mps ** 2] * 3)
+        self.ukf = ukf
+        self.t_fix: float | None = None
+        self.rejected = 0
+        self.accepted = 0
+
+    def _q(self, dt: float) -> np.ndarray:
+        """Process noise over dt: white acceleration on [p, v] per axis, integrated random
+        walks on [w, w_dot] and on a_t."""
+        c = self.cfg
+        q = np.zeros((NX, NX))
+        sa = c.accel_sigma_mps2 ** 2
+        for i in range(3):
+            q[i, i] = sa * dt ** 3 / 3
+            q[i, i + 3] = q[i + 3, i] = sa * dt ** 2 / 2
+            q[i + 3, i + 3] = sa * dt
+        sj = c.turn_jerk_sigma ** 2
+        q[6, 6], q[6, 7], q[7, 6], q[7, 7] = sj * dt ** 3 / 3, sj * dt ** 2 / 2, \
+            sj * dt ** 2 / 2, sj * dt
+        q[8, 8] = c.tangential_jerk_sigma ** 2 * dt
+        return q
+
+    @property
+    def initialised(self) -> bool:
+        return self.t_fix is not None
+
+    def update(self, t_s: float, pos: np.ndarray, vel: np.ndarray) -> bool:
+        """Fuse a fix measured at ``t_s``; return False when it is rejected (non-finite, out of
+        order, or gated out as a glitch)."""
+        z = np.r_[pos, vel]
+        if not np.all(np.isfinite(z)):
+            self.rejected += 1
+            return False
+        if self.t_fix is None:
+            self.ukf.x = np.r_[z, 0.0, 0.0, 0.0]
+            self.ukf.P = np.diag([self.cfg.pos_sigma_m ** 2] * 3 + [self.cfg.vel_sigma_mps ** 2]
+                                 * 3 + [4.0, 100.0, 1.0])
+            self.t_fix = t_s
+            self.accepted += 1
+            return True
+        dt = t_s - self.t_fix
+        if dt <= 0:
+            self.rejected += 1
+            return False
+        ukf = self.ukf
+        ukf.Q = self._q(dt)
+        ukf.predict(dt=dt)
+        self.t_fix = t_s
+        y = z - ukf.x[:6]
+        S = ukf.P[:6, :6] + ukf.R
+        d2 = float(y @ np.linalg.solve(S, y))
+        if d2 > self.cfg.gate_chi2:
+            self.rejected += 1
+            return False
+        ukf.update(z)
+        ukf.x[6] = max(-MAX_TURN_RATE, min(MAX_TURN_RATE, ukf.x[6]))
+        ukf.x[7] = max(-MAX_TURN_ACCEL, min(MAX_TURN_ACCEL, ukf.x[7]))
+        self.accepted += 1
+        return True
+
+    @property
+    def turn_rate(self) -> float:
+        return float(self.ukf.x[6])
+
+    def predict(self, t0_s: float, steps: int, ts: float
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Position, velocity and acceleration at t0 + k ts, k = 0..steps (each (steps+1, 3)),
+        propagated from the last fused fix."""
+        if self.t_fix is None:
+            raise RuntimeError("no platform fix fused yet")
+        n = steps + 1
+        pos, vel, acc = np.empty((n, 3)), np.empty((n, 3)), np.zeros((n, 3))
+        xk = turn_propagate(self.ukf.x, max(0.0, t0_s - self.t_fix))
+        for k in range(n):
+            if k:
+                xk = turn_propagate(xk, ts)
+            pos[k], vel[k] = xk[0:3], xk[3:6]
+            V = math.hypot(xk[3], xk[4])
+            if V >= MIN_TURN_SPEED:
+                c, s = xk[3] / V, xk[4] / V
+                acc[k, 0] = xk[8] * c - V * xk[6] * s
+                acc[k, 1] = xk[8] * s + V * xk[6] * c
+        return pos, vel, acc

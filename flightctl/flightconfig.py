@@ -1,0 +1,64 @@
+"""The frozen configuration of a flight: controller, mission, safety, actuation, estimation."""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field, replace
+
+from flightctl.control.config import MpcConfig
+from flightctl.mission import MissionConfig
+from flightctl.safety import SafetyConfig
+
+
+class Actuation(enum.Enum):
+    """What the loop sends to the vehicle."""
+
+    ATTITUDE = "attitude"
+    """Roll, pitch, yaw rate and collective thrust: the only safe path on the real firmware."""
+    MOTORS = "motors"
+    """Normalised motor commands: lock-step simulation only."""
+
+
+class AttitudeSource(enum.Enum):
+    """How the attitude setpoint is derived from the MPC."""
+
+    PLANNED = "planned"
+    """The motor-model MPC's predicted attitude ``lookahead`` steps ahead, its collective
+    thrust sum f(u_i) and its predicted yaw rate."""
+
+
+class PlatformModel(enum.Enum):
+    """The platform estimator."""
+
+    TURN = "turn"
+    """Unscented KF on a turn model with varying turn rate and speed: for a beacon (10 Hz)."""
+    JERK = "jerk"
+    """Constant-jerk KF with coordinated-turn prediction: for a fix every control tick."""
+
+
+@dataclass(frozen=True)
+class FlightConfig:
+    mpc: MpcConfig = field(default_factory=MpcConfig)
+    mission: MissionConfig = field(default_factory=lambda: MissionConfig(
+        descend_speed_mps=0.3, touchdown_height_m=0.015, gate_hold_s=0.2, wait_height_m=0.15))
+    touchdown_window_s: float = 1.0       # deck acceleration look-ahead below the wait height
+    safety: SafetyConfig = field(default_factory=lambda: SafetyConfig(
+        geofence_min_m=(-30.0, -30.0, -0.1), geofence_max_m=(30.0, 30.0, 2.5)))
+    actuation: Actuation = Actuation.ATTITUDE
+    attitude_source: AttitudeSource = AttitudeSource.PLANNED
+    attitude_lookahead: int = 2
+    telemetry_sigma_m: float = 0.0        # vehicle KF measurement noise (0: use telemetry raw)
+    telemetry_sigma_mps: float = 0.0
+    platform_model: PlatformModel = PlatformModel.TURN
+    platform_sigma_m: float = 0.02        # platform fix noise the predictor assumes
+    platform_sigma_mps: float = 0.02
+    command_delay_s: float = 0.0          # extra prediction for the uplink (added to telemetry age)
+    deck_length_m: float = 0.20
+    deck_width_m: float = 0.10
+    floor_z_m: float = 0.0
+    touchdown_thrust_fraction: float = 1.0   # TOUCHDOWN thrust cap start, x hover thrust
+    max_duration_s: float = 40.0
+    max_target_acc_mps2: float = 6.0          # cap on the platform acceleration fed forward
+
+    def with_(self, **changes: object) -> FlightConfig:
+        return replace(self, **changes)  # type: ignore[arg-type]

@@ -1,0 +1,1 @@
+"""Flight logs: the per-tick recorder and its reader."""

@@ -1,0 +1,239 @@
+"""The Crazyflie link over cflib (radio:// or udp://; nothing else differs).
+
+cflib's ``open_link`` waits without a timeout and sends no request twice over UDP, so the
+connect runs in a helper thread with a deadline and bounded retries. Log callbacks store the
+latest samples under a lock; the loop reads them without blocking. Setpoints are converted here
+and only here: radians -> degrees, cflib's yaw-rate sign (positive = clockwise), collective
+thrust [N] -> the 0..60000 thrust scale through the vehicle's thrust curve.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+
+import cflib.crtp
+from cflib.crazyflie import Crazyflie
+from cflib.crazyflie.log import LogConfig
+
+from flightctl.link.telemetry import (
+    FAST_VARIABLES,
+    SLOW_VARIABLES,
+    HealthSample,
+    StateSample,
+    decode_health,
+    decode_state,
+)
+from flightctl.vehicle import Vehicle
+
+THRUST_MAX = 60000
+STOP_STREAM_HZ = 20.0
+_drivers_ready = False
+
+
+class LinkError(RuntimeError):
+    """The link could not be opened or was lost; the message says what to do."""
+
+
+def _init_drivers() -> None:
+    global _drivers_ready
+    if not _drivers_ready:
+        cflib.crtp.init_drivers()
+        logging.getLogger("cflib").setLevel(logging.CRITICAL)
+        _drivers_ready = True
+
+
+@dataclass
+class LinkStats:
+    state_samples: int = 0
+    health_samples: int = 0
+    setpoints_sent: int = 0
+    link_errors: list[str] = field(default_factory=list)
+    connect_attempts: int = 0
+
+
+class CrazyflieLink:
+    """Connect, stream telemetry, send setpoints, and shut down without tripping the watchdog."""
+
+    def __init__(self, uri: str, vehicle: Vehicle, connect_timeout_s: float = 5.0,
+                 retries: int = 2, cache_dir: str | None = None,
+                 fast_period_ms: int = 10, slow_period_ms: int = 100) -> None:
+        if not (uri.startswith("radio://") or uri.startswith("udp://")):
+            raise LinkError(f"unsupported URI {uri!r}: use radio://... or udp://...")
+        self.uri, self.vehicle = uri, vehicle
+        self.connect_timeout_s, self.retries = connect_timeout_s, retries
+        self.cache_dir = cache_dir
+        self.fast_period_ms, self.slow_period_ms = fast_period_ms, slow_period_ms
+        self.cf: Crazyflie | None = None
+        self._lock = threading.Lock()
+        self._state: StateSample | None = None
+        self._health: HealthSample | None = None
+        self._connected = threading.Event()
+        self._lost = threading.Event()
+        self.stats = LinkStats()
+        self._configs: list[LogConfig] = []
+
+    # ---- connection -------------------------------------------------------------------
+    def connect(self) -> None:
+        _init_drivers()
+        last = "no attempt"
+        for attempt in range(1, self.retries + 2):
+            self.stats.connect_attempts = attempt
+            try:
+                self._connect_once()
+                return
+            except LinkError as exc:
+                last = str(exc)
+                if "Crazyradio" in last:
+                    raise
+                self._teardown()
+        raise LinkError(f"could not connect to {self.uri} after {self.retries + 1} attempts: "
+                        f"{last}")
+
+    def _connect_once(self) -> None:
+        self._connected.clear()
+        self._lost.clear()
+        cf = Crazyflie(rw_cache=self.cache_dir) if self.cache_dir else Crazyflie()
+        failure: list[str] = []
+        cf.fully_connected.add_callback(lambda uri: self._connected.set())
+
+        def failed(uri: str, msg: str) -> None:
+            failure.append(str(msg))
+            self._connected.set()
+
+        cf.connection_failed.add_callback(failed)
+        cf.connection_lost.add_callback(self._on_lost)
+        self.cf = cf
+        try:
+            cf.open_link(self.uri)
+        except Exception as exc:  # cflib raises bare Exception for a missing dongle
+            text = str(exc)
+            if "Crazyradio" in text:
+                raise LinkError(f"no Crazyradio found for {self.uri}: plug in the dongle and "
+                                "check its USB permissions (udev rules)") from exc
+            raise LinkError(f"cannot open {self.uri}: {text.strip()}") from exc
+        if not self._connected.wait(self.connect_timeout_s):
+            raise LinkError(f"{self.uri}: not fully connected within "
+                            f"{self.connect_timeout_s:.1f} s (no answer to the TOC/param fetch)")
+        if failure:
+            raise LinkError(f"{self.uri}: connection failed: {failure[0]}")
+        self._start_logging(cf)
+
+    def _on_lost(self, uri: str, msg: str) -> None:
+        self.stats.link_errors.append(str(msg))
+        self._lost.set()
+
+    @property
+    def lost(self) -> bool:
+        return self._lost.is_set()
+
+    def _start_logging(self, cf: Crazyflie) -> None:
+        fast = LogConfig("flightctl_state", period_in_ms=self.fast_period_ms)
+        for name in FAST_VARIABLES:
+            fast.add_variable(name)
+        slow = LogConfig("flightctl_health", period_in_ms=self.slow_period_ms)
+        for name in SLOW_VARIABLES:
+            slow.add_variable(name)
+        for config, cb in ((fast, self._on_state), (slow, self._on_health)):
+            cf.log.add_config(config)
+            if not config.valid:
+                raise LinkError(f"log block {config.name} rejected by the firmware TOC")
+            config.data_received_cb.add_callback(cb)
+            config.start()
+            self._configs.append(config)
+
+    def _on_state(self, fw_ms: int, data: dict[str, float], _: LogConfig) -> None:
+        sample = decode_state(int(fw_ms), time.monotonic(), data)
+        with self._lock:
+            self._state = sample
+            self.stats.state_samples += 1
+
+    def _on_health(self, fw_ms: int, data: dict[str, float], _: LogConfig) -> None:
+        sample = decode_health(int(fw_ms), time.monotonic(), data)
+        with self._lock:
+            self._health = sample
+            self.stats.health_samples += 1
+
+    def latest(self) -> tuple[StateSample | None, HealthSample | None]:
+        with self._lock:
+            return self._state, self._health
+
+    @property
+    def round_trip_s(self) -> float:
+        """cflib's ping round trip (95th percentile of recent pings) [s]."""
+        if self.cf is None:
+            return math.nan
+        return float(self.cf.link_statistics.latency.latency) / 1e3
+
+    # ---- setpoints --------------------------------------------------------------------
+    def thrust_command(self, thrust_n: float) -> int:
+        """Collective thrust [N] -> legacy thrust 0..60000 (u = f^-1(T / 4), scaled to PWM)."""
+        if not thrust_n > 0:
+            return 0
+        u = float(self.vehicle.command_for_thrust(thrust_n / 4.0))
+        return int(max(0, min(THRUST_MAX, round(u * self.vehicle.pwm_max))))
+
+    def send_attitude(self, roll_rad: float, pitch_rad: float, yaw_rate_rads: float,
+                      thrust_n: float) -> None:
+        """Roll, pitch (ZYX, FLU: positive pitch = nose down), yaw rate (CCW positive) and
+        collective thrust. cflib negates the pitch on the wire itself; its yaw rate is
+        clockwise-positive, hence the minus."""
+        if self.cf is None:
+            return
+        self.cf.commander.send_setpoint(math.degrees(roll_rad), math.degrees(pitch_rad),
+                                        -math.degrees(yaw_rate_rads),
+                                        self.thrust_command(thrust_n))
+        self.stats.setpoints_sent += 1
+
+    def unlock_thrust(self) -> None:
+        if self.cf is not None:
+            self.cf.commander.send_setpoint(0.0, 0.0, 0.0, 0)
+
+    def send_stop(self) -> None:
+        if self.cf is not None:
+            self.cf.commander.send_stop_setpoint()
+            self.stats.setpoints_sent += 1
+
+    def emergency_stop(self) -> None:
+        if self.cf is not None:
+            self.cf.supervisor.send_emergency_stop()
+
+    def shutdown(self, timeout_s: float = 5.0) -> bool:
+        """Stream stop setpoints at 20 Hz until the supervisor reports not flying (then the
+        firmware watchdog is ignored), or ``timeout_s``; then close. True if it saw landed."""
+        landed = False
+        if self.cf is not None and not self.lost:
+            deadline = time.monotonic() + timeout_s
+            t_sent = time.monotonic()
+            while time.monotonic() < deadline:
+                self.send_stop()
+                _, health = self.latest()
+                if health is not None and health.rx_s > t_sent and not health.bit("flying"):
+                    landed = True
+                    break
+                time.sleep(1.0 / STOP_STREAM_HZ)
+        self._teardown()
+        return landed
+
+    def _teardown(self) -> None:
+        cf, self.cf = self.cf, None
+        if cf is None:
+            return
+        for config in self._configs:
+            # The link may already be gone; closing below still runs.
+            with contextlib.suppress(Exception):
+                config.delete()
+        self._configs = []
+        with contextlib.suppress(Exception):
+            cf.close_link()
+
+    def __enter__(self) -> CrazyflieLink:
+        self.connect()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.shutdown()

@@ -1,0 +1,65 @@
+"""The flight loop's vehicle interface over a :class:`CrazyflieLink`.
+
+Telemetry is time-stamped on the loop clock: sample time = reception time - RTT / 2 (cflib's
+ping round trip), and the loop predicts a further RTT / 2 ahead for the uplink, so the state it
+plans from is the state when the setpoint lands.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+
+from flightctl.link.crazyflie import CrazyflieLink
+from flightctl.link.telemetry import PM_LOW_POWER
+from flightctl.types import Command, CommandKind, VehicleObservation
+
+DEFAULT_RTT_S = 0.004
+
+
+class LinkVehicleIO:
+    def __init__(self, link: CrazyflieLink, to_loop_time: Callable[[float], float]) -> None:
+        self.link = link
+        self.to_loop_time = to_loop_time
+        self.sent: dict[str, int] = {}
+        self._motor_refusals = 0
+
+    def _rtt(self) -> float:
+        rtt = self.link.round_trip_s
+        return rtt if math.isfinite(rtt) and rtt > 0 else DEFAULT_RTT_S
+
+    def observe(self) -> VehicleObservation | None:
+        state, health = self.link.latest()
+        if state is None:
+            return None
+        roll, pitch, yaw = state.euler
+        x = np.array([*state.pos, *state.vel, roll, pitch, yaw, *state.rates], float)
+        half = 0.5 * self._rtt()
+        obs = VehicleObservation(
+            seq=self.link.stats.state_samples, sample_t_s=self.to_loop_time(state.rx_s) - half,
+            state=x, finite=state.finite() and bool(np.all(np.isfinite(x))),
+            uplink_delay_s=half)
+        if health is None:
+            return obs
+        return VehicleObservation(
+            obs.seq, obs.sample_t_s, obs.state, obs.finite, vbat_v=health.vbat_v,
+            low_power=health.pm_state == PM_LOW_POWER, flying=health.bit("flying"),
+            tumbled=health.bit("tumbled"), crashed=health.bit("crashed"),
+            locked=health.bit("locked"), position_std_m=health.position_std_m,
+            uplink_delay_s=half)
+
+    def send(self, cmd: Command) -> None:
+        self.sent[cmd.kind.value] = self.sent.get(cmd.kind.value, 0) + 1
+        if cmd.kind == CommandKind.ATTITUDE:
+            self.link.send_attitude(cmd.roll_rad, cmd.pitch_rad, cmd.yaw_rate_rads, cmd.thrust_n)
+        elif cmd.kind == CommandKind.EMERGENCY_STOP:
+            self.link.emergency_stop()
+        else:
+            # STOP, and MOTORS (never over the radio: the firmware has no motor port).
+            self.link.send_stop()
+
+    @property
+    def link_ok(self) -> bool:
+        return not self.link.lost

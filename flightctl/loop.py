@@ -1,0 +1,480 @@
+"""The flight loop: the one place that knows the order of the stages.
+
+    telemetry -> vehicle estimate (latency-compensated) -> platform estimate and preview
+    -> safety monitor -> mission (landing phases) -> MPC -> setpoint -> safety override -> link
+
+Time is injected: ``tick(now)`` does one step at loop time ``now`` and never sleeps, so the same
+code runs in real time (``run`` with a wall clock, over the radio) and in lock-step (a driver
+that calls ``tick`` and then advances the plant).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from typing import Any, Protocol
+
+import numpy as np
+
+from flightctl.control.mpc import Applied, MpcController, MpcResult
+from flightctl.control.reference import TargetPreview
+from flightctl.estimation.platform import JerkPredictor
+from flightctl.estimation.turn import TurnFilterConfig, TurnPredictor
+from flightctl.estimation.vehicle_kf import VehicleKalmanFilter
+from flightctl.flightconfig import Actuation, FlightConfig, PlatformModel
+from flightctl.mission import (
+    AIRBORNE_PHASES,
+    Guidance,
+    GuidanceMode,
+    MissionInputs,
+    MissionState,
+    Phase,
+    deck_frame_offset,
+    initial_state,
+)
+from flightctl.mission import step as mission_step
+from flightctl.model.dynamics import rotation_zyx
+from flightctl.model.linear import hover_model
+from flightctl.safety import (
+    SafetyAction,
+    SafetyEvent,
+    SafetyInputs,
+    SafetyMonitor,
+    override_attitude_setpoint,
+    preflight_checks,
+    to_demand,
+)
+from flightctl.types import STOP_COMMAND, Command, CommandKind, PlatformFix, VehicleObservation
+from flightctl.vehicle import Vehicle
+
+
+class VehicleIO(Protocol):
+    def observe(self) -> VehicleObservation | None: ...
+    def send(self, cmd: Command) -> None: ...
+    @property
+    def link_ok(self) -> bool: ...
+
+
+class PlatformFeed(Protocol):
+    def latest(self) -> PlatformFix | None: ...
+
+
+class Clock(Protocol):
+    def now(self) -> float: ...
+    def wait_until(self, t: float) -> None: ...
+
+
+class WallClock:
+    """Monotonic seconds since construction; ``wait_until`` sleeps."""
+
+    def __init__(self) -> None:
+        self.t0 = time.monotonic()
+
+    def now(self) -> float:
+        return time.monotonic() - self.t0
+
+    def wait_until(self, t: float) -> None:
+        delay = t - self.now()
+        if delay > 0:
+            time.sleep(delay)
+
+
+@dataclass
+class TickRecord:
+    """What one tick saw and did (SI; world ENU). Written to the flight log."""
+
+    t: float
+    phase: str
+    x_est: np.ndarray
+    meas: np.ndarray
+    telemetry_age_s: float
+    platform_pos: np.ndarray
+    platform_vel: np.ndarray
+    platform_age_s: float
+    target_pos: np.ndarray
+    target_vel: np.ndarray
+    applied: str
+    solver_status: str
+    iterations: int
+    solve_ms: float
+    u: np.ndarray
+    du: np.ndarray
+    command: Command
+    safety_action: str
+    compute_ms: float
+    lateness_ms: float
+
+
+@dataclass
+class LandingEstimate:
+    """The loop's own view of the touchdown (the SITL's ground truth may replace it)."""
+
+    t_s: float
+    offset_m: tuple[float, float]
+    rel_speed_mps: tuple[float, float]
+    tilt_deg: float
+
+
+@dataclass
+class LoopStats:
+    ticks: int = 0
+    overruns: int = 0
+    compute_ms: list[float] = field(default_factory=list)
+    lateness_ms: list[float] = field(default_factory=list)
+
+
+class FlightLoop:
+    def __init__(self, vehicle: Vehicle, io: VehicleIO, feed: PlatformFeed, cfg: FlightConfig,
+                 record: Callable[[TickRecord], None] | None = None,
+                 event: Callable[[float, str, dict[str, Any]], None] | None = None) -> None:
+        self.vehicle, self.io, self.feed, self.cfg = vehicle, io, feed, cfg
+        self.ts = cfg.mpc.ts_s
+        self.model = hover_model(vehicle, self.ts)
+        self.mpc = MpcController(vehicle, self.model, cfg.mpc)
+        self.N = self.mpc.N
+        self.kf = (VehicleKalmanFilter(vehicle, self.ts, cfg.telemetry_sigma_m,
+                                       cfg.telemetry_sigma_mps)
+                   if cfg.telemetry_sigma_m > 0 else None)
+        self.platform: TurnPredictor | JerkPredictor
+        if cfg.platform_model == PlatformModel.TURN:
+            self.platform = TurnPredictor(TurnFilterConfig(
+                pos_sigma_m=max(cfg.platform_sigma_m, 1e-3),
+                vel_sigma_mps=max(cfg.platform_sigma_mps, 1e-3)))
+        else:
+            self.platform = JerkPredictor(self.ts, cfg.platform_sigma_m, cfg.platform_sigma_mps)
+        self.monitor = SafetyMonitor(cfg.safety)
+        self.mission: MissionState = initial_state(0.0)
+        self.record = record or (lambda r: None)
+        self.event = event or (lambda t, kind, data: None)
+        self.stats = LoopStats()
+        self.phases: list[tuple[str, float]] = [(self.mission.phase.name, 0.0)]
+        self.safety_events: list[SafetyEvent] = []
+        self.aborts = 0
+        self.landing: LandingEstimate | None = None
+        self._obs: VehicleObservation | None = None
+        self._obs_seq = -1
+        self._frozen_since: float | None = None
+        self._last_values: tuple[float, ...] | None = None
+        self._x_est: np.ndarray | None = None
+        self._fix: PlatformFix | None = None
+        self._fix_seq = -1
+        self._u_applied = self.model.trim_u.copy()
+        self._last_cmd = STOP_COMMAND
+        self._phase_t = 0.0
+        self.done = False
+        self._started = False
+        self._hover_n = vehicle.mass_kg * vehicle.gravity_mps2
+
+    # ---- estimation -------------------------------------------------------------------
+    def _vehicle_estimate(self, now: float) -> tuple[np.ndarray | None, float, float]:
+        """(latency-compensated estimate, telemetry age [s], frozen duration [s])."""
+        obs = self.io.observe()
+        if obs is not None and obs.seq != self._obs_seq:
+            self._obs, self._obs_seq = obs, obs.seq
+            values = tuple(float(v) for v in obs.state)
+            if values != self._last_values:
+                self._last_values, self._frozen_since = values, None
+            elif self._frozen_since is None:
+                self._frozen_since = now
+            if obs.finite:
+                meas = obs.state
+                x = self.kf.update(meas, self._u_applied) if self.kf is not None else meas.copy()
+                self._x_est = self._propagate(x, max(0.0, now - obs.sample_t_s)
+                                              + obs.uplink_delay_s + self.cfg.command_delay_s)
+                self._x_base_t = now
+        elif self._x_est is not None:
+            self._x_est = self._propagate(self._x_est, self.ts)
+        age = now - self._obs.sample_t_s if self._obs is not None else math.inf
+        frozen = now - self._frozen_since if self._frozen_since is not None else 0.0
+        return self._x_est, age, frozen
+
+    def _propagate(self, x: np.ndarray, dt: float) -> np.ndarray:
+        """Predict the 12-state forward by ``dt`` with the last command's thrust:
+        p += v dt + a dt^2 / 2, v += a dt with a = R e3 T / m - g e3, angles += rates dt."""
+        if dt <= 0:
+            return x
+        v = self.vehicle
+        thrust = float(np.sum(v.thrust_n(self._u_applied)))
+        acc = rotation_zyx(*x[6:9])[:, 2] * thrust / v.mass_kg
+        acc[2] -= v.gravity_mps2
+        out = x.copy()
+        out[0:3] += x[3:6] * dt + 0.5 * acc * dt * dt
+        out[3:6] += acc * dt
+        out[6:9] += x[9:12] * dt
+        return out
+
+    def _platform_estimate(self, now: float) -> float:
+        """Fuse a new fix (stamped with its measurement time on the loop clock); return the
+        age [s] of the newest accepted one."""
+        fix = self.feed.latest()
+        if fix is not None and fix.seq != self._fix_seq:
+            self._fix_seq = fix.seq
+            if self.platform.update(fix.t_s, np.asarray(fix.pos), np.asarray(fix.vel)):
+                self._fix = fix
+            else:
+                self.event(now, "platform_fix_rejected", {"t_s": fix.t_s, "pos": fix.pos})
+        return now - self._fix.t_s if self._fix is not None else math.inf
+
+    def _deck_acc(self, now: float) -> float | None:
+        """Peak predicted horizontal deck acceleration over the touchdown window, only while
+        descending (it costs a longer prediction)."""
+        if self.mission.phase not in (Phase.DESCEND, Phase.TOUCHDOWN):
+            return None
+        steps = max(1, round(self.cfg.touchdown_window_s / 0.05))
+        _, _, acc = self.platform.predict(now, steps, 0.05)
+        return float(np.max(np.hypot(acc[:, 0], acc[:, 1])))
+
+    def _platform_preview(self, now: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The deck over the horizon from now, predicted by the turn model."""
+        pp, pv, pa = self.platform.predict(now, self.N, self.ts)
+        # A fix glitch or a jolt must not become a violent feedforward: cap |a|.
+        norm = np.linalg.norm(pa, axis=1, keepdims=True)
+        pa = pa * np.minimum(1.0, self.cfg.max_target_acc_mps2 / np.maximum(norm, 1e-9))
+        return pp, pv, pa
+
+    # ---- one tick ---------------------------------------------------------------------
+    def tick(self, now: float, lateness_s: float = 0.0) -> TickRecord:
+        t_cpu = time.perf_counter()
+        x, tel_age, frozen = self._vehicle_estimate(now)
+        plat_age = self._platform_estimate(now)
+        obs = self._obs
+        have_platform = self._fix is not None
+        pp, pv, pa = self._platform_preview(now) if have_platform else (None, None, None)
+        pos = tuple(float(v) for v in x[0:3]) if x is not None else (math.nan,) * 3
+        vel = tuple(float(v) for v in x[3:6]) if x is not None else (math.nan,) * 3
+        airborne = self.mission.phase in AIRBORNE_PHASES or bool(obs and obs.flying)
+        sin = SafetyInputs(
+            t_s=now, telemetry_age_s=tel_age, telemetry_finite=bool(obs and obs.finite),
+            telemetry_frozen_s=frozen, platform_age_s=plat_age if have_platform else math.inf,
+            battery_v=obs.vbat_v if obs else math.nan, low_power_flag=bool(obs and obs.low_power),
+            tumbled=bool(obs and obs.tumbled), crashed=bool(obs and obs.crashed),
+            locked=bool(obs and obs.locked), vehicle_pos_m=pos,  # type: ignore[arg-type]
+            solver_failures_in_row=self.mpc.failures_in_row, operator_stop=self._operator_stop,
+            airborne=airborne, link_ok=self.io.link_ok, params_verified=True,
+            position_std_m=obs.position_std_m if obs else math.inf)
+        action, events = self.monitor.update(sin)
+        for ev in events:
+            self.safety_events.append(ev)
+            self.event(now, "safety", {"action": ev.action.name, "reason": ev.reason})
+        std = self._position_std(obs)
+        sin = replace(sin, position_std_m=std)
+        preflight_ok = not preflight_checks(sin, self.cfg.safety)
+        platform_ok = have_platform and plat_age < self.cfg.safety.platform_land_s
+        mi = MissionInputs(
+            t_s=now, vehicle_pos_m=pos, vehicle_vel_mps=vel,  # type: ignore[arg-type]
+            position_std_m=std,
+            platform_pos_m=tuple(float(v) for v in pp[0]) if platform_ok else None,  # type: ignore
+            platform_vel_mps=tuple(float(v) for v in pv[0]) if platform_ok else None,  # type: ignore
+            floor_z_m=self.cfg.floor_z_m, preflight_ok=preflight_ok,
+            demand=to_demand(action), airborne=airborne,
+            deck_acc_mps2=self._deck_acc(now) if platform_ok else None)
+        prev_phase = self.mission.phase
+        self.mission, guidance, transition = mission_step(self.mission, mi, self.cfg.mission)
+        if transition is not None:
+            self._on_transition(now, transition.source, transition.target, transition.condition,
+                                x, pp, pv)
+        result, cmd = self._control(guidance, x, pp, pv, pa, now)
+        cmd = self._override(cmd, action)
+        self.io.send(cmd)
+        self._last_cmd = cmd
+        if self.mission.phase in (Phase.LANDED, Phase.STOPPED):
+            self.done = True
+        compute = time.perf_counter() - t_cpu
+        self.stats.ticks += 1
+        self.stats.compute_ms.append(compute * 1e3)
+        self.stats.lateness_ms.append(lateness_s * 1e3)
+        self.stats.overruns += compute > self.ts
+        target_pos = guidance.target_m if guidance.target_m is not None else (math.nan,) * 3
+        target_vel = guidance.target_vel_mps if guidance.target_vel_mps is not None \
+            else (math.nan,) * 3
+        rec = TickRecord(
+            t=now, phase=prev_phase.name if transition is None else self.mission.phase.name,
+            x_est=x.copy() if x is not None else np.full(12, np.nan),
+            meas=obs.state.copy() if obs is not None else np.full(12, np.nan),
+            telemetry_age_s=tel_age,
+            platform_pos=pp[0].copy() if pp is not None else np.full(3, np.nan),
+            platform_vel=pv[0].copy() if pv is not None else np.full(3, np.nan),
+            platform_age_s=plat_age, target_pos=np.asarray(target_pos, float),
+            target_vel=np.asarray(target_vel, float),
+            applied=result.applied.value if result else "none",
+            solver_status=result.solver_status if result else "none",
+            iterations=result.iterations if result else 0,
+            solve_ms=result.solve_time_s * 1e3 if result else 0.0,
+            u=result.u.copy() if result else np.zeros(4),
+            du=result.du.copy() if result else np.zeros(4), command=cmd,
+            safety_action=action.name, compute_ms=compute * 1e3, lateness_ms=lateness_s * 1e3)
+        self.record(rec)
+        return rec
+
+    _operator_stop = False
+
+    def _position_std(self, obs: VehicleObservation | None) -> float:
+        """1-sigma position uncertainty: the vehicle filter's when it runs, else telemetry's."""
+        if obs is None:
+            return math.inf
+        if self.kf is not None:
+            return float(math.sqrt(max(self.kf.position_variance)))
+        return obs.position_std_m
+
+    def request_operator_stop(self) -> None:
+        """Ctrl-C or the e-stop key: the safety monitor turns it into an emergency stop."""
+        self._operator_stop = True
+
+    def _on_transition(self, now: float, source: Phase, target: Phase, condition: str,
+                       x: np.ndarray | None, pp: np.ndarray | None,
+                       pv: np.ndarray | None) -> None:
+        self.phases.append((target.name, now))
+        self._phase_t = now
+        if target == Phase.ABORT:
+            self.aborts += 1
+        self.event(now, "phase", {"from": source.name, "to": target.name,
+                                  "condition": condition})
+        if target == Phase.TOUCHDOWN and x is not None and pp is not None and pv is not None:
+            heading = math.atan2(pv[0][1], pv[0][0]) if math.hypot(pv[0][0], pv[0][1]) > 1e-3 \
+                else 0.0
+            off = deck_frame_offset((x[0], x[1]), (pp[0][0], pp[0][1]), heading)
+            rel = x[3:6] - pv[0]
+            tilt = math.degrees(math.acos(max(-1.0, min(1.0, math.cos(x[6]) * math.cos(x[7])))))
+            self.landing = LandingEstimate(now, (float(off[0]), float(off[1])),
+                                           (float(math.hypot(rel[0], rel[1])), float(-rel[2])),
+                                           tilt)
+
+    # ---- control ----------------------------------------------------------------------
+    def _preview(self, g: Guidance, pp: np.ndarray | None, pv: np.ndarray | None,
+                 pa: np.ndarray | None) -> TargetPreview:
+        n = self.N + 1
+        tk = np.arange(n) * self.ts
+        if g.mode in (GuidanceMode.TRACK_DECK, GuidanceMode.MOTORS_IDLE) and pp is not None \
+                and pv is not None and pa is not None:
+            height = g.height_above_deck_m if g.height_above_deck_m is not None else 0.0
+            sink = 0.0
+            if g.target_vel_mps is not None:
+                sink = max(0.0, float(pv[0][2]) - g.target_vel_mps[2])
+            h = np.maximum(height - sink * tk, 0.0)
+            pos = pp.copy()
+            pos[:, 2] += h
+            vel = pv.copy()
+            vel[:, 2] -= np.where(h > 0, sink, 0.0)
+            return TargetPreview(pos=pos, vel=vel, acc=pa.copy(), floor_z=pp[:, 2] - 0.01)
+        assert g.target_m is not None
+        p0 = np.asarray(g.target_m, float)
+        v0 = np.asarray(g.target_vel_mps if g.target_vel_mps is not None else (0, 0, 0), float)
+        pos = p0 + tk[:, None] * v0
+        pos[:, 2] = np.maximum(pos[:, 2], self.cfg.floor_z_m)
+        return TargetPreview(pos=pos, vel=np.tile(v0, (n, 1)), acc=np.zeros((n, 3)),
+                             floor_z=np.full(n, self.cfg.floor_z_m - 0.01))
+
+    def _control(self, g: Guidance, x: np.ndarray | None, pp: np.ndarray | None,
+                 pv: np.ndarray | None, pa: np.ndarray | None, now: float
+                 ) -> tuple[MpcResult | None, Command]:
+        if g.mode in (GuidanceMode.IDLE, GuidanceMode.STOP) or x is None:
+            self.mpc.u_prev = self.model.trim_u.copy()
+            self._u_applied = np.zeros(4)
+            return None, STOP_COMMAND
+        if g.mode == GuidanceMode.MOTORS_IDLE:
+            g = Guidance(GuidanceMode.TRACK_DECK, g.target_m, g.target_vel_mps, 0.0)
+            if pp is None:
+                return None, self._idle_command(now)
+        result = self.mpc.step(x, self._preview(g, pp, pv, pa))
+        self._u_applied = result.u.copy()
+        cap = self._thrust_cap(now)
+        if self.cfg.actuation == Actuation.MOTORS:
+            u = result.u
+            if cap is not None:
+                # Take the excess collective thrust off all four motors alike, so the torque
+                # differential (the attitude control) survives the cap.
+                f = np.asarray(self.vehicle.thrust_n(u), float)
+                f = np.maximum(f - max(0.0, float(f.sum()) - cap) / 4.0, 0.0)
+                u = np.asarray(self.vehicle.command_for_thrust(f), float)
+            return result, Command(CommandKind.MOTORS, motors=tuple(float(v) for v in u))  # type: ignore[arg-type]
+        return result, self._attitude_command(result, cap)
+
+    def _thrust_cap(self, now: float) -> float | None:
+        """In TOUCHDOWN the collective thrust is capped by a ramp from a fraction of hover
+        thrust to 0 over ``touchdown_idle_s``: the motors go to idle over the deck."""
+        if self.mission.phase != Phase.TOUCHDOWN:
+            return None
+        frac = 1.0 - (now - self._phase_t) / self.cfg.mission.touchdown_idle_s
+        return max(0.0, frac) * self.cfg.touchdown_thrust_fraction * self._hover_n
+
+    def _idle_command(self, now: float) -> Command:
+        cap = self._thrust_cap(now) or 0.0
+        if self.cfg.actuation == Actuation.MOTORS:
+            u = float(self.vehicle.command_for_thrust(cap / 4.0)) if cap > 0 else 0.0
+            return Command(CommandKind.MOTORS, motors=(u, u, u, u))
+        return Command(CommandKind.ATTITUDE, thrust_n=cap)
+
+    def _attitude_command(self, result: MpcResult, cap: float | None) -> Command:
+        """The planned attitude ``lookahead`` steps ahead, the predicted yaw rate, and the
+        collective thrust T = sum f(u_i) of the command just computed."""
+        j = min(self.cfg.attitude_lookahead, self.N)
+        pred = result.predicted_x
+        thrust = float(np.sum(self.vehicle.thrust_n(result.u)))
+        if cap is not None:
+            thrust = min(thrust, cap)
+        if result.applied == Applied.HOLD and self._last_cmd.kind == CommandKind.ATTITUDE:
+            last = self._last_cmd
+            return Command(CommandKind.ATTITUDE, roll_rad=last.roll_rad, pitch_rad=last.pitch_rad,
+                           yaw_rate_rads=last.yaw_rate_rads, thrust_n=min(thrust, last.thrust_n
+                                                                          if cap else thrust))
+        return Command(CommandKind.ATTITUDE, roll_rad=float(pred[j, 6]),
+                       pitch_rad=float(pred[j, 7]), yaw_rate_rads=float(pred[1, 11]),
+                       thrust_n=thrust)
+
+    def _override(self, cmd: Command, action: SafetyAction) -> Command:
+        """Last stage: may only reduce authority."""
+        if action == SafetyAction.EMERGENCY_STOP:
+            return Command(CommandKind.EMERGENCY_STOP)
+        if action == SafetyAction.STOP:
+            return STOP_COMMAND
+        if cmd.kind != CommandKind.ATTITUDE:
+            return cmd
+        out = override_attitude_setpoint(cmd.roll_rad, cmd.pitch_rad, cmd.yaw_rate_rads,
+                                         cmd.thrust_n, action, self.cfg.safety,
+                                         fallback_thrust_n=self._hover_n)
+        return Command(CommandKind.ATTITUDE, roll_rad=out.roll_rad, pitch_rad=out.pitch_rad,
+                       yaw_rate_rads=out.yaw_rate_rads, thrust_n=out.thrust_n)
+
+    # ---- real time --------------------------------------------------------------------
+    def run(self, clock: Clock, should_stop: Callable[[], bool] = lambda: False) -> None:
+        """Tick at 1 / Ts on ``clock`` until LANDED/STOPPED or ``max_duration_s``.
+
+        A stage that raises never ends the loop: the tick is logged, a level hover setpoint
+        holds the vehicle, and after ``MAX_FAILED_TICKS`` failures in a row the motors stop.
+        """
+        t_next = clock.now()
+        t_end = t_next + self.cfg.max_duration_s
+        failed = 0
+        while not self.done:
+            now = clock.now()
+            if should_stop():
+                self.request_operator_stop()
+            if now >= t_end:
+                self.event(now, "timeout", {"after_s": self.cfg.max_duration_s})
+                break
+            try:
+                self.tick(now, lateness_s=max(0.0, now - t_next))
+                failed = 0
+            except Exception as exc:  # any stage: degrade, log, keep the loop alive
+                failed += 1
+                self.stage_failures += 1
+                self.event(now, "stage_exception", {"error": f"{type(exc).__name__}: {exc}",
+                                                    "in_a_row": failed})
+                self.io.send(self._level_hold() if failed < MAX_FAILED_TICKS else STOP_COMMAND)
+            t_next += self.ts
+            if clock.now() > t_next + 5 * self.ts:  # a long stall: do not try to catch up
+                t_next = clock.now()
+            clock.wait_until(t_next)
+
+    stage_failures = 0
+
+    def _level_hold(self) -> Command:
+        if self.cfg.actuation == Actuation.MOTORS:
+            u = float(self.model.trim_u[0])
+            return Command(CommandKind.MOTORS, motors=(u, u, u, u))
+        return Command(CommandKind.ATTITUDE, thrust_n=self._hover_n)
+
+
+MAX_FAILED_TICKS = 50

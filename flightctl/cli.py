@@ -102,10 +102,64 @@ def _build_run(args: argparse.Namespace) -> Any:
     return LockstepRun(vehicle, path, cfg, run_cfg), path
 
 
+def _print_landing(s: dict[str, Any]) -> None:
+    verdict = "LANDED on the deck" if s["landed"] else f"NOT landed (ended in {s['final_phase']})"
+    print(verdict)
+    if s["touchdown_offset_m"] is not None:
+        dx, dy = s["touchdown_offset_m"]
+        h, v = s["rel_speed_mps"]
+        print(f"  touchdown ({s['touchdown_source']}): offset dx {dx * 100:+.1f} cm, "
+              f"dy {dy * 100:+.1f} cm in the deck frame; relative speed {h:.2f} m/s "
+              f"horizontal, {v:.2f} m/s vertical; tilt {s['tilt_deg']:.1f} deg")
+    if s.get("landing_checks"):
+        failed = [k for k, ok in s["landing_checks"].items() if not ok]
+        print(f"  landing checks: {'all pass' if not failed else 'failed ' + ', '.join(failed)}")
+    if s["time_to_land_s"] is not None:
+        print(f"  time to land (from APPROACH): {s['time_to_land_s']:.2f} s")
+    print("  phases: " + " -> ".join(f"{p['name']}@{p['t_s']:.2f}" for p in s["phases"]))
+    print(f"  aborts {s['aborts']}; safety events {len(s['safety_events'])}")
+    for e in s["safety_events"][:10]:
+        print(f"    {e['t_s']:.2f} s {e['action']}: {e['reason']}")
+    t = s["tick_ms"]
+    print(f"  loop tick p50 {t['p50']:.2f} ms, p99 {t['p99']:.2f} ms, max {t['max']:.1f} ms; "
+          f"overruns {s['overruns']}")
+    for key in ("log", "truth_log"):
+        if s.get(key):
+            print(f"  {key.replace('_', ' ')}: {s[key]}")
+    if s.get("plots"):
+        print(f"  plots: {Path(s['plots'][0]).parent}")
+
+
+def cmd_sim_land(args: argparse.Namespace) -> int:
+    from flightctl.flightconfig import FlightConfig
+    from flightctl.vehicle import load_vehicle
+    from sim.lockstep_landing import LandingRunConfig, run_landing, run_landing_firmware
+    from sim.paths import make_path
+
+    vehicle = load_vehicle(args.vehicle)
+    run_cfg = LandingRunConfig(noise=args.noise, seed=args.seed, start_xy_m=args.start[:2],
+                               duration_s=max(args.duration, 30.0),
+                               fix_hz=args.beacon_rate)
+    if args.through_firmware:
+        summary = run_landing_firmware(vehicle, args.scenario, FlightConfig(), run_cfg,
+                                       args.speed, args.path)
+    else:
+        path = make_path(None if args.path else args.scenario, args.path, args.speed,
+                         args.path_scale)
+        summary = run_landing(vehicle, path, FlightConfig(), run_cfg)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        _print_landing(summary)
+    return EXIT_OK if summary["landed"] else EXIT_FAILED
+
+
 def cmd_sim(args: argparse.Namespace) -> int:
     from flightctl.plots import tracking_figures
     from sim.lockstep import write_trace_csv
 
+    if args.land:
+        return cmd_sim_land(args)
     run, path = _build_run(args)
     metrics, trace = run.run()
     metrics = {"scenario": path.name, "preset": args.preset, "horizon": run.mpc.N, **metrics}
@@ -156,19 +210,47 @@ def cmd_tune(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    args.path = None
-    args.path_scale = 1.0
-    args.preset = "default"
-    args.terminal = None
-    args.horizon = None
-    args.noise = "none"
-    args.seed = 0
-    args.start = (-1.1, 0.0, 0.0)
-    args.height = 0.0
-    args.vehicle = None
-    args.log = str(Path(args.out) / "flight.csv")
-    args.plot = args.out
-    return cmd_sim(args)
+    from flightctl.fly import demo
+
+    print(f"flightctl demo: SITL dry run, {args.scenario} at {args.speed} m/s, through cflib "
+          "over udp://127.0.0.1", file=sys.stderr)
+    summary = demo(args.scenario, args.speed, args.out, args.seed,
+                   plots=not args.no_plots)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        _print_landing(summary)
+    return EXIT_OK if summary["landed"] else EXIT_FAILED
+
+
+def cmd_fly(args: argparse.Namespace) -> int:
+    from flightctl.feed import JsonFeed
+    from flightctl.flightconfig import FlightConfig
+    from flightctl.fly import fly_uri
+    from flightctl.link.crazyflie import LinkError
+    from flightctl.loop import WallClock
+    from flightctl.vehicle import load_vehicle
+
+    if args.beacon:
+        print("flightctl fly: --beacon (signed MAVLink) is not built yet; use --feed",
+              file=sys.stderr)
+        return EXIT_USAGE
+    clock = WallClock()
+    host, _, port = args.feed.rpartition(":")
+    feed = JsonFeed(lambda m: m - clock.t0, host or "127.0.0.1", int(port))
+    try:
+        _, summary = fly_uri(args.uri, feed, clock, FlightConfig(), load_vehicle(args.vehicle),
+                             args.log)
+    except LinkError as exc:
+        print(f"flightctl fly: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    finally:
+        feed.close()
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        _print_landing(summary)
+    return EXIT_OK if summary["landed"] else EXIT_FAILED
 
 
 def cmd_sitl(args: argparse.Namespace) -> int:
@@ -219,6 +301,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.add_argument("--plot", metavar="DIR", help="write the paper's figures as PNG")
     p.add_argument("--log", metavar="FILE", help="write one CSV row per tick")
+    p.add_argument("--land", action="store_true",
+                   help="fly the landing mission (takeoff, track, descend, touch down)")
+    p.add_argument("--through-firmware", action="store_true",
+                   help="with --land: attitude setpoints through the simulated firmware")
+    p.add_argument("--beacon-rate", type=float, default=100.0,
+                   help="with --land: platform fixes per second")
     p.set_defaults(func=cmd_sim)
 
     p = sub.add_parser("tune", help="Q1 x Q2 sweep of the paper preset (Figs. 2-3)")
@@ -231,13 +319,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_tune)
 
-    p = sub.add_parser("demo", help="the main job (lock-step ellipse with plots until SITL)")
+    p = sub.add_parser("demo", help="the main job: a full SITL dry run over cflib")
     p.add_argument("--scenario", default="ellipse")
     p.add_argument("--speed", type=float, default=1.0)
-    p.add_argument("--duration", type=float, default=10.0)
+    p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="out/demo", help="where the log and plots go")
+    p.add_argument("--no-plots", action="store_true")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("fly", help="fly a Crazyflie (radio://) or the SITL (udp://)")
+    p.add_argument("--uri", required=True, help="radio://0/80/2M/E7E7E7E7E7 or udp://HOST:PORT")
+    p.add_argument("--feed", default="127.0.0.1:19900",
+                   help="interim platform feed: JSON datagrams on HOST:PORT")
+    p.add_argument("--beacon", help="signed MAVLink beacon connection (not built yet)")
+    p.add_argument("--log", default="out/fly/flight.csv")
+    p.add_argument("--vehicle", help="vehicle TOML file")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_fly)
 
     p = sub.add_parser("sitl", help="run the SITL world (same options as python -m sim)")
     p.add_argument("sim_args", nargs=argparse.REMAINDER)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass, field, replace
 
+from flightctl.control.attitude_mpc import AttitudeLoopModel, AttitudeMpcConfig
 from flightctl.control.config import MpcConfig
 from flightctl.mission import MissionConfig
 from flightctl.safety import SafetyConfig
@@ -19,12 +20,15 @@ class Actuation(enum.Enum):
     """Normalised motor commands: lock-step simulation only."""
 
 
-class AttitudeSource(enum.Enum):
-    """How the attitude setpoint is derived from the MPC."""
+class ControlModel(enum.Enum):
+    """The plant model the MPC plans with when it sends attitude setpoints."""
 
-    PLANNED = "planned"
-    """The motor-model MPC's predicted attitude ``lookahead`` steps ahead, its collective
-    thrust sum f(u_i) and its predicted yaw rate."""
+    ATTITUDE = "attitude"
+    """The closed onboard attitude loop (identified on the SITL): the MPC's inputs are the
+    roll/pitch setpoints and vertical acceleration it sends."""
+    MOTOR_PLANNED = "motor-planned"
+    """The motor-level model; its predicted attitude ``attitude_lookahead`` steps ahead, its
+    collective thrust sum f(u_i) and predicted yaw rate are sent."""
 
 
 class PlatformModel(enum.Enum):
@@ -40,12 +44,15 @@ class PlatformModel(enum.Enum):
 class FlightConfig:
     mpc: MpcConfig = field(default_factory=MpcConfig)
     mission: MissionConfig = field(default_factory=lambda: MissionConfig(
-        descend_speed_mps=0.3, touchdown_height_m=0.015, gate_hold_s=0.2, wait_height_m=0.15))
-    touchdown_window_s: float = 1.0       # deck acceleration look-ahead below the wait height
+        descend_speed_mps=0.5, final_descend_speed_mps=0.3, touchdown_height_m=0.015,
+        gate_hold_s=0.2, wait_height_m=0.10, max_aborts=4))
+    touchdown_window_s: float = 0.45      # deck acceleration look-ahead below the wait height
     safety: SafetyConfig = field(default_factory=lambda: SafetyConfig(
         geofence_min_m=(-30.0, -30.0, -0.1), geofence_max_m=(30.0, 30.0, 2.5)))
     actuation: Actuation = Actuation.ATTITUDE
-    attitude_source: AttitudeSource = AttitudeSource.PLANNED
+    control_model: ControlModel = ControlModel.ATTITUDE
+    attitude_loop: AttitudeLoopModel = field(default_factory=AttitudeLoopModel)
+    attitude_mpc: AttitudeMpcConfig = field(default_factory=AttitudeMpcConfig)
     attitude_lookahead: int = 2
     telemetry_sigma_m: float = 0.0        # vehicle KF measurement noise (0: use telemetry raw)
     telemetry_sigma_mps: float = 0.0

@@ -11,7 +11,9 @@ from __future__ import annotations
 import json
 import signal
 import subprocess
+import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
 from typing import Any
@@ -24,11 +26,14 @@ from flightctl.link.crazyflie import CrazyflieLink, LinkError
 from flightctl.link.io import LinkVehicleIO
 from flightctl.loop import FlightLoop, PlatformFeed, WallClock
 from flightctl.plots import tracking_figures
+from flightctl.realtime import single_threaded_blas
 from flightctl.sitl import Sitl
 from flightctl.summary import summarise
 from flightctl.vehicle import Vehicle, load_vehicle
 
 FIRST_TELEMETRY_TIMEOUT_S = 2.0
+# cflib caches a TOC by its CRC: the second connect to the same firmware skips the fetch.
+TOC_CACHE = Path.home() / ".cache" / "flightctl" / "cflib-toc"
 
 
 def _git_describe() -> str:
@@ -60,9 +65,16 @@ class _Interrupt:
 
 def fly_uri(uri: str, feed: PlatformFeed, clock: WallClock, cfg: FlightConfig,
             vehicle: Vehicle, log_path: str | Path | None = None,
-            meta: dict[str, Any] | None = None) -> tuple[FlightLoop, dict[str, Any]]:
-    """Fly one mission; return (loop, summary without ground truth)."""
-    link = CrazyflieLink(uri, vehicle)
+            meta: dict[str, Any] | None = None,
+            operator_stop: Callable[[], bool] = lambda: False
+            ) -> tuple[FlightLoop, dict[str, Any]]:
+    """Fly one mission; return (loop, summary without ground truth). ``operator_stop`` (or
+    Ctrl-C) asks for the supervisor emergency stop."""
+    # cflib's threads and the feed share the GIL with the loop: a short switch interval keeps a
+    # tick from waiting up to the default 5 ms for one of them.
+    sys.setswitchinterval(0.0005)
+    TOC_CACHE.mkdir(parents=True, exist_ok=True)
+    link = CrazyflieLink(uri, vehicle, cache_dir=str(TOC_CACHE))
     link.connect()
     recorder = None
     if log_path is not None:
@@ -82,8 +94,8 @@ def fly_uri(uri: str, feed: PlatformFeed, clock: WallClock, cfg: FlightConfig,
                                 "connecting")
             link.send_stop()
             time.sleep(0.01)
-        with _Interrupt() as intr:
-            loop.run(clock, should_stop=lambda: intr.requested)
+        with _Interrupt() as intr, single_threaded_blas():
+            loop.run(clock, should_stop=lambda: intr.requested or operator_stop())
     finally:
         landed = link.shutdown()
         if recorder is not None:
@@ -110,8 +122,8 @@ def _config_dict(cfg: FlightConfig) -> dict[str, Any]:
 
 def demo(scenario: str = "ellipse", speed_mps: float = 1.0, out_dir: str | Path = "out/demo",
          seed: int = 0, sitl_args: tuple[str, ...] = (), cfg: FlightConfig | None = None,
-         plots: bool = True, feed_hz: float = 100.0, feed_noise_m: float = 0.005
-         ) -> dict[str, Any]:
+         plots: bool = True, feed_hz: float = 100.0, feed_noise_m: float = 0.005,
+         operator_stop: Callable[[], bool] = lambda: False) -> dict[str, Any]:
     """A full SITL dry run: world up, fly, land, world down; summary with ground truth."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -131,14 +143,15 @@ def demo(scenario: str = "ellipse", speed_mps: float = 1.0, out_dir: str | Path 
         with Sitl(args) as sitl:
             loop, _ = fly_uri(sitl.uri, feed, clock, cfg, vehicle, log_path,
                               {"mode": "sitl", "scenario": scenario, "speed_mps": speed_mps,
-                               "seed": seed})
+                               "seed": seed}, operator_stop)
             time.sleep(1.2)  # let the world judge whether the drone stayed on the deck
     finally:
         feed.close()
     report = sitl.report or {}
     summary = summarise(loop, report.get("touchdowns", []))
     summary["sitl"] = {k: report.get(k) for k in ("lateness_ms", "cpu_percent", "malformed",
-                                                  "supervisor_state", "uplink", "downlink")}
+                                                  "supervisor_state", "uplink", "downlink",
+                                                  "estop")}
     summary["log"] = str(log_path)
     summary["truth_log"] = str(truth_path)
     if plots:

@@ -18,12 +18,13 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from flightctl.control.attitude_mpc import AttitudeMpc
 from flightctl.control.mpc import Applied, MpcController, MpcResult
 from flightctl.control.reference import TargetPreview
 from flightctl.estimation.platform import JerkPredictor
 from flightctl.estimation.turn import TurnFilterConfig, TurnPredictor
 from flightctl.estimation.vehicle_kf import VehicleKalmanFilter
-from flightctl.flightconfig import Actuation, FlightConfig, PlatformModel
+from flightctl.flightconfig import Actuation, ControlModel, FlightConfig, PlatformModel
 from flightctl.mission import (
     AIRBORNE_PHASES,
     Guidance,
@@ -122,6 +123,7 @@ class LoopStats:
     ticks: int = 0
     overruns: int = 0
     compute_ms: list[float] = field(default_factory=list)
+    compute_cpu_ms: list[float] = field(default_factory=list)
     lateness_ms: list[float] = field(default_factory=list)
 
 
@@ -132,7 +134,13 @@ class FlightLoop:
         self.vehicle, self.io, self.feed, self.cfg = vehicle, io, feed, cfg
         self.ts = cfg.mpc.ts_s
         self.model = hover_model(vehicle, self.ts)
-        self.mpc = MpcController(vehicle, self.model, cfg.mpc)
+        self.attitude_model = (cfg.actuation == Actuation.ATTITUDE
+                               and cfg.control_model == ControlModel.ATTITUDE)
+        self.mpc: MpcController | AttitudeMpc
+        if self.attitude_model:
+            self.mpc = AttitudeMpc(vehicle, cfg.attitude_loop, cfg.attitude_mpc)
+        else:
+            self.mpc = MpcController(vehicle, self.model, cfg.mpc)
         self.N = self.mpc.N
         self.kf = (VehicleKalmanFilter(vehicle, self.ts, cfg.telemetry_sigma_m,
                                        cfg.telemetry_sigma_mps)
@@ -158,6 +166,7 @@ class FlightLoop:
         self._frozen_since: float | None = None
         self._last_values: tuple[float, ...] | None = None
         self._x_est: np.ndarray | None = None
+        self._ahead = 0.0
         self._fix: PlatformFix | None = None
         self._fix_seq = -1
         self._u_applied = self.model.trim_u.copy()
@@ -181,8 +190,11 @@ class FlightLoop:
             if obs.finite:
                 meas = obs.state
                 x = self.kf.update(meas, self._u_applied) if self.kf is not None else meas.copy()
-                self._x_est = self._propagate(x, max(0.0, now - obs.sample_t_s)
-                                              + obs.uplink_delay_s + self.cfg.command_delay_s)
+                ahead = obs.uplink_delay_s + self.cfg.command_delay_s
+                if self.attitude_model:
+                    ahead += self.cfg.attitude_loop.dead_time_s
+                self._ahead = ahead
+                self._x_est = self._propagate(x, max(0.0, now - obs.sample_t_s) + ahead)
                 self._x_base_t = now
         elif self._x_est is not None:
             self._x_est = self._propagate(self._x_est, self.ts)
@@ -237,11 +249,14 @@ class FlightLoop:
     # ---- one tick ---------------------------------------------------------------------
     def tick(self, now: float, lateness_s: float = 0.0) -> TickRecord:
         t_cpu = time.perf_counter()
+        t_thread = time.thread_time()
         x, tel_age, frozen = self._vehicle_estimate(now)
         plat_age = self._platform_estimate(now)
         obs = self._obs
         have_platform = self._fix is not None
-        pp, pv, pa = self._platform_preview(now) if have_platform else (None, None, None)
+        # The state is predicted to now + ahead (when the setpoint acts): so is the deck.
+        t_state = now + self._ahead
+        pp, pv, pa = self._platform_preview(t_state) if have_platform else (None, None, None)
         pos = tuple(float(v) for v in x[0:3]) if x is not None else (math.nan,) * 3
         vel = tuple(float(v) for v in x[3:6]) if x is not None else (math.nan,) * 3
         airborne = self.mission.phase in AIRBORNE_PHASES or bool(obs and obs.flying)
@@ -269,7 +284,7 @@ class FlightLoop:
             platform_vel_mps=tuple(float(v) for v in pv[0]) if platform_ok else None,  # type: ignore
             floor_z_m=self.cfg.floor_z_m, preflight_ok=preflight_ok,
             demand=to_demand(action), airborne=airborne,
-            deck_acc_mps2=self._deck_acc(now) if platform_ok else None)
+            deck_acc_mps2=self._deck_acc(t_state) if platform_ok else None)
         prev_phase = self.mission.phase
         self.mission, guidance, transition = mission_step(self.mission, mi, self.cfg.mission)
         if transition is not None:
@@ -284,6 +299,7 @@ class FlightLoop:
         compute = time.perf_counter() - t_cpu
         self.stats.ticks += 1
         self.stats.compute_ms.append(compute * 1e3)
+        self.stats.compute_cpu_ms.append((time.thread_time() - t_thread) * 1e3)
         self.stats.lateness_ms.append(lateness_s * 1e3)
         self.stats.overruns += compute > self.ts
         target_pos = guidance.target_m if guidance.target_m is not None else (math.nan,) * 3
@@ -302,8 +318,8 @@ class FlightLoop:
             solver_status=result.solver_status if result else "none",
             iterations=result.iterations if result else 0,
             solve_ms=result.solve_time_s * 1e3 if result else 0.0,
-            u=result.u.copy() if result else np.zeros(4),
-            du=result.du.copy() if result else np.zeros(4), command=cmd,
+            u=_pad4(result.u) if result else np.zeros(4),
+            du=_pad4(result.du) if result else np.zeros(4), command=cmd,
             safety_action=action.name, compute_ms=compute * 1e3, lateness_ms=lateness_s * 1e3)
         self.record(rec)
         return rec
@@ -370,16 +386,24 @@ class FlightLoop:
                  pv: np.ndarray | None, pa: np.ndarray | None, now: float
                  ) -> tuple[MpcResult | None, Command]:
         if g.mode in (GuidanceMode.IDLE, GuidanceMode.STOP) or x is None:
-            self.mpc.u_prev = self.model.trim_u.copy()
+            if isinstance(self.mpc, AttitudeMpc):
+                self.mpc.reset()
+            else:
+                self.mpc.u_prev = self.model.trim_u.copy()
             self._u_applied = np.zeros(4)
             return None, STOP_COMMAND
         if g.mode == GuidanceMode.MOTORS_IDLE:
             g = Guidance(GuidanceMode.TRACK_DECK, g.target_m, g.target_vel_mps, 0.0)
-            if pp is None:
-                return None, self._idle_command(now)
+            if pp is None or x[2] - pp[0][2] < TOUCHED_M:
+                return None, self._idle_command(now)  # on the deck: level, motors winding down
         result = self.mpc.step(x, self._preview(g, pp, pv, pa))
-        self._u_applied = result.u.copy()
         cap = self._thrust_cap(now)
+        if isinstance(self.mpc, AttitudeMpc):
+            cmd = self._attitude_model_command(result, x, cap)
+            u_each = float(self.vehicle.command_for_thrust(cmd.thrust_n / 4.0))
+            self._u_applied = np.full(4, u_each)
+            return result, cmd
+        self._u_applied = result.u.copy()
         if self.cfg.actuation == Actuation.MOTORS:
             u = result.u
             if cap is not None:
@@ -405,6 +429,24 @@ class FlightLoop:
             u = float(self.vehicle.command_for_thrust(cap / 4.0)) if cap > 0 else 0.0
             return Command(CommandKind.MOTORS, motors=(u, u, u, u))
         return Command(CommandKind.ATTITUDE, thrust_n=cap)
+
+    def _attitude_model_command(self, result: MpcResult, x: np.ndarray, cap: float | None
+                                ) -> Command:
+        """The attitude MPC's own inputs: roll and pitch setpoints, the collective thrust for
+        its vertical acceleration, and a yaw rate that holds yaw at 0."""
+        assert isinstance(self.mpc, AttitudeMpc)
+        u = result.u
+        if result.applied == Applied.HOLD and self._last_cmd.kind == CommandKind.ATTITUDE:
+            last = self._last_cmd
+            thrust = last.thrust_n if cap is None else min(cap, last.thrust_n)
+            return Command(CommandKind.ATTITUDE, roll_rad=last.roll_rad,
+                           pitch_rad=last.pitch_rad, yaw_rate_rads=last.yaw_rate_rads,
+                           thrust_n=thrust)
+        thrust = self.mpc.thrust_n(u)
+        if cap is not None:
+            thrust = min(thrust, cap)
+        return Command(CommandKind.ATTITUDE, roll_rad=float(u[0]), pitch_rad=float(u[1]),
+                       yaw_rate_rads=self.mpc.yaw_rate(float(x[8])), thrust_n=thrust)
 
     def _attitude_command(self, result: MpcResult, cap: float | None) -> Command:
         """The planned attitude ``lookahead`` steps ahead, the predicted yaw rate, and the
@@ -478,3 +520,11 @@ class FlightLoop:
 
 
 MAX_FAILED_TICKS = 50
+TOUCHED_M = 0.005   # height above the deck below which TOUCHDOWN stops planning
+
+
+def _pad4(v: np.ndarray) -> np.ndarray:
+    """Commands for the log's four u/du columns (the attitude MPC has three inputs)."""
+    out = np.full(4, np.nan)
+    out[: v.size] = v
+    return out

@@ -16,6 +16,13 @@ from flightctl.landing import judge_touchdown
 from flightctl.loop import FlightLoop
 
 
+def _pct(a: np.ndarray) -> dict[str, float]:
+    if not a.size:
+        return {"p50": 0.0, "p99": 0.0, "max": 0.0}
+    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
+            "max": float(a.max())}
+
+
 def summarise(loop: FlightLoop, touchdowns: list[dict[str, Any]]) -> dict[str, Any]:
     """The summary dict (see the module docstring); ``touchdowns`` are ground-truth records
     (possibly empty)."""
@@ -54,6 +61,7 @@ def summarise(loop: FlightLoop, touchdowns: list[dict[str, Any]]) -> dict[str, A
         "tick_ms": {"p50": float(np.percentile(comp, 50)) if comp.size else 0.0,
                     "p99": float(np.percentile(comp, 99)) if comp.size else 0.0,
                     "max": float(comp.max()) if comp.size else 0.0},
+        "tick_cpu_ms": _pct(np.asarray(loop.stats.compute_cpu_ms)),
         "lateness_ms": {"p50": float(np.percentile(late, 50)) if late.size else 0.0,
                         "p99": float(np.percentile(late, 99)) if late.size else 0.0,
                         "max": float(late.max()) if late.size else 0.0},

@@ -13,16 +13,19 @@ from typing import Any
 import numpy as np
 
 from flightctl.flightconfig import Actuation, FlightConfig, PlatformModel
+from flightctl.link.units import thrust_command
 from flightctl.loop import FlightLoop
 from flightctl.realtime import single_threaded_blas
 from flightctl.summary import summarise
 from flightctl.types import Command, CommandKind, PlatformFix, VehicleObservation
 from flightctl.vehicle import Vehicle
+from sim.crazyflie.commander import STOP, Mode, Setpoint
 from sim.lockstep import NOISE_PROFILES
 from sim.paths import PlatformPath
 from sim.plant import QuadrotorPlant, quat_to_euler_zyx
 from sim.platform import DeckGeometry, MovingPlatform
 from sim.touchdown import TouchdownTracker
+from sim.world import World, WorldConfig
 
 
 @dataclass(frozen=True)
@@ -136,3 +139,81 @@ def run_landing(vehicle: Vehicle, path: PlatformPath, flight: FlightConfig,
             if landed_at is not None and t - landed_at > 1.2:
                 break
     return summarise(loop, [asdict(td) for td in tracker.touchdowns])
+
+
+class _FirmwareIO:
+    """The simulated firmware in-process: attitude setpoints in, its state estimate out."""
+
+    def __init__(self, world: World, vehicle: Vehicle) -> None:
+        self.world, self.vehicle = world, vehicle
+        self.seq = 0
+        self.t = 0.0
+
+    def observe(self) -> VehicleObservation:
+        fw = self.world.fw
+        e = fw.est
+        state = np.array([*e.pos, *e.vel, *e.euler, *e.rates], float)
+        self.seq += 1
+        bits = fw.info_bits
+        return VehicleObservation(self.seq, self.t, state, bool(np.all(np.isfinite(state))),
+                                  vbat_v=fw.battery.voltage, flying=bool(bits >> 4 & 1),
+                                  tumbled=bool(bits >> 5 & 1), crashed=bool(bits >> 7 & 1),
+                                  locked=bool(bits >> 6 & 1),
+                                  position_std_m=max(fw.noise_m, 1e-3))
+
+    def send(self, cmd: Command) -> None:
+        fw = self.world.fw
+        k = round(self.t * 1000)
+        if cmd.kind == CommandKind.ATTITUDE:
+            fw._accept(Setpoint(Mode.ATTITUDE, roll=cmd.roll_rad, pitch=cmd.pitch_rad,
+                                yaw_rate=cmd.yaw_rate_rads,
+                                thrust=float(thrust_command(self.vehicle, cmd.thrust_n))), k)
+        elif cmd.kind == CommandKind.EMERGENCY_STOP:
+            fw.emergency_stop("operator")
+        else:
+            fw._accept(STOP, k)
+
+    @property
+    def link_ok(self) -> bool:
+        return True
+
+
+def run_landing_firmware(vehicle: Vehicle, scenario: str, flight: FlightConfig,
+                         cfg: LandingRunConfig, speed_mps: float = 1.0,
+                         path_file: str | None = None) -> dict[str, Any]:
+    """Lock-step landing through the simulated firmware (attitude setpoints, onboard PID at
+    500 Hz, plant at 1 kHz), no sockets: the SITL flight without the radio."""
+    world = World(WorldConfig(port=0, scenario=scenario, path_file=path_file,
+                              speed_mps=speed_mps, seed=cfg.seed,
+                              start_xy_m=cfg.start_xy_m, platform_start_s=cfg.platform_start_s,
+                              deck=cfg.deck), vehicle)
+    world.fw.thrust_locked = False
+    sp, sv = NOISE_PROFILES[cfg.noise]
+    io = _FirmwareIO(world, vehicle)
+    rng = np.random.default_rng(cfg.seed)
+    feed = _Feed(world.platform, rng, sp, cfg.fix_hz)
+    model = PlatformModel.JERK if cfg.fix_hz >= 1.0 / flight.mpc.ts_s - 1e-9 \
+        else PlatformModel.TURN
+    loop = FlightLoop(vehicle, io, feed, flight.with_(
+        actuation=Actuation.ATTITUDE, platform_model=model,
+        platform_sigma_m=sp, platform_sigma_mps=sv))
+    steps = round(cfg.duration_s / loop.ts)
+    landed_at: float | None = None
+    k_ms = 0
+    for _ in range(20):  # boot: the firmware's estimate exists before the first telemetry
+        world.step(k_ms)
+        k_ms += 1
+    with single_threaded_blas():
+        for _ in range(steps):
+            t = k_ms * 0.001           # loop time is the world's time
+            io.t = t
+            feed.advance(t)
+            loop.tick(t)
+            for _ in range(round(loop.ts * 1000)):
+                world.step(k_ms)
+                k_ms += 1
+            if loop.done and landed_at is None:
+                landed_at = t
+            if landed_at is not None and t - landed_at > 1.2:
+                break
+    return summarise(loop, [asdict(td) for td in world.tracker.touchdowns])

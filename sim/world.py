@@ -24,7 +24,7 @@ import numpy as np
 
 from flightctl.vehicle import Vehicle, load_vehicle
 from sim.crazyflie.firmware import Sensors, SimulatedCrazyflie
-from sim.impair import ImpairedDirection, Impairments
+from sim.impair import ImpairedDirection, Impairments, is_streaming
 from sim.paramfile import read_stored_params
 from sim.paths import make_path
 from sim.plant import QuadrotorPlant
@@ -191,7 +191,7 @@ class World:
                     continue
                 self.client = addr
                 self.stats.uplink_datagrams += 1
-                when = self.uplink.schedule(now)
+                when = self.uplink.schedule(now, is_streaming(data))
                 if when is not None:
                     heapq.heappush(inbound, (when, seq, data))
                     seq += 1
@@ -243,7 +243,7 @@ class World:
 
     def _queue_down(self, outbound: list[tuple[float, int, bytes]], now: float, data: bytes,
                     seq: int) -> int:
-        when = self.downlink.schedule(now)
+        when = self.downlink.schedule(now, is_streaming(data))
         if when is not None:
             heapq.heappush(outbound, (when, seq, data))
         return seq + 1
@@ -256,7 +256,7 @@ class World:
         noise = self.rng.normal(0.0, self.cfg.platform_noise_m, 3) \
             if self.cfg.platform_noise_m > 0 else np.zeros(3)
         msg = {"t": d.t_s, "pos": [d.pos[i] + float(noise[i]) for i in range(3)],
-               "vel": list(d.vel), "heading": d.heading_rad}
+               "vel": list(d.vel), "heading": d.heading_rad, "sent_monotonic": time.monotonic()}
         with contextlib.suppress(OSError):
             feed_sock.sendto(json.dumps(msg).encode(), self.cfg.platform_feed)
 
@@ -270,14 +270,18 @@ class World:
         return {
             "steps": self.stats.steps,
             "sim_time_s": self.stats.steps * DT_S,
+            "epoch_monotonic_s": getattr(self, "epoch", None),
             "lateness_ms": lat_ms,
             "slips": self.stats.slips,
             "cpu_percent": 100.0 * self.stats.cpu_s / max(self.stats.wall_s, 1e-9),
             "malformed": dict(fw.counters.malformed),
             "handled": dict(fw.counters.handled),
             "uplink": {"received": self.stats.uplink_datagrams, "lost": self.uplink.dropped,
+                       "retransmitted": self.uplink.retransmitted,
                        "outage": self.uplink.blacked_out},
-            "downlink": {"lost": self.downlink.dropped, "outage": self.downlink.blacked_out},
+            "downlink": {"lost": self.downlink.dropped,
+                         "retransmitted": self.downlink.retransmitted,
+                         "outage": self.downlink.blacked_out},
             "supervisor_state": fw.status.state.name,
             "estop": fw.estop_reason or None,
             "log_resets_by_silence": fw.log.dropped_resets,

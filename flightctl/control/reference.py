@@ -41,6 +41,24 @@ class TargetPreview:
         return self.pos.shape[0] - 1
 
 
+def flat_attitude(acc: np.ndarray, g: float, max_tilt_rad: float, yaw_rad: float = 0.0
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(phi, theta, |t|) of the thrust direction t = a + g e3 (tilt clipped to max_tilt):
+    b = t / |t|, b' = Rz(-psi) b, phi = -asin(b'_y), theta = atan2(b'_x, b'_z)."""
+    t = acc + np.array([0.0, 0.0, g])
+    t[:, 2] = np.maximum(t[:, 2], g * 0.2)
+    horiz = np.linalg.norm(t[:, :2], axis=1)
+    lim = np.tan(max_tilt_rad) * t[:, 2]
+    scale = np.where(horiz > lim, lim / np.maximum(horiz, 1e-12), 1.0)
+    t[:, :2] *= scale[:, None]
+    norm = np.linalg.norm(t, axis=1)
+    b = t / norm[:, None]
+    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+    bx = c * b[:, 0] + s * b[:, 1]
+    by = -s * b[:, 0] + c * b[:, 1]
+    return -np.arcsin(np.clip(by, -1.0, 1.0)), np.arctan2(bx, b[:, 2]), norm
+
+
 def allocation_matrix(vehicle: Vehicle) -> np.ndarray:
     """Alloc (4x4): [T, tau_x, tau_y, tau_z - sum s_i q2] = Alloc f."""
     xy = vehicle.motor_xy
@@ -63,21 +81,8 @@ class FeedforwardBuilder:
     def build(self, target: TargetPreview) -> tuple[np.ndarray, np.ndarray]:
         v = self.vehicle
         n = target.pos.shape[0]
-        g = v.gravity_mps2
-        t = target.acc + np.array([0.0, 0.0, g])
-        # Keep the thrust vector upright enough to be flyable: clip its tilt.
-        t[:, 2] = np.maximum(t[:, 2], g * 0.2)
-        horiz = np.linalg.norm(t[:, :2], axis=1)
-        lim = np.tan(self.max_tilt) * t[:, 2]
-        scale = np.where(horiz > lim, lim / np.maximum(horiz, 1e-12), 1.0)
-        t[:, :2] *= scale[:, None]
-        norm = np.linalg.norm(t, axis=1)
-        b = t / norm[:, None]
-        c, s = np.cos(self.yaw), np.sin(self.yaw)
-        bx = c * b[:, 0] + s * b[:, 1]
-        by = -s * b[:, 0] + c * b[:, 1]
-        phi = -np.arcsin(np.clip(by, -1.0, 1.0))
-        theta = np.arctan2(bx, b[:, 2])
+        # Keep the thrust vector upright enough to be flyable: its tilt is clipped.
+        phi, theta, norm = flat_attitude(target.acc, v.gravity_mps2, self.max_tilt, self.yaw)
         eta = np.column_stack([phi, theta, np.full(n, self.yaw)])
         eta_dot = np.gradient(eta, self.ts, axis=0) if n >= 3 else np.zeros_like(eta)
         # omega = W^-1 eta_dot with W^-1 = [[1, 0, -s_theta], [0, c_phi, s_phi c_theta],

@@ -102,22 +102,22 @@ class PlatformPredictor:
         a_t = (v0[0] * a0[0] + v0[1] * a0[1]) / speed
         w_dot = (v0[0] * j0[1] - v0[1] * j0[0]) / v2 - 2.0 * w * a_t / speed
         w_dot = max(-self.max_turn_accel, min(self.max_turn_accel, w_dot))
-        x, y, V, h = p0[0], p0[1], speed, heading
-        for k in range(n):
-            ch, sh = math.cos(h), math.sin(h)
-            pos[k, 0], pos[k, 1] = x, y
-            vel[k, 0], vel[k, 1] = V * ch, V * sh
-            wk = max(-MAX_TURN_RATE_RADPS, min(MAX_TURN_RATE_RADPS, w + w_dot * k * dt))
-            acc[k, 0] = a_t * ch - V * wk * sh
-            acc[k, 1] = a_t * sh + V * wk * ch
-            # Midpoint step of the turn.
-            wm = w + w_dot * (k + 0.5) * dt
-            hm = h + 0.5 * wm * dt
-            Vm = max(V + 0.5 * a_t * dt, 0.0)
-            x += Vm * math.cos(hm) * dt
-            y += Vm * math.sin(hm) * dt
-            h += wm * dt
-            V = max(V + a_t * dt, 0.0)
+        # The turn integrated with midpoint steps, in closed form over k (vectorised):
+        # w_m,k = w + w_dot (k + 1/2) dt, h_{k+1} = h_k + w_m,k dt, V_k = max(V + a_t k dt, 0).
+        k = np.arange(n)
+        wm = w + w_dot * (k + 0.5) * dt
+        h = heading + np.concatenate([[0.0], np.cumsum(wm * dt)[:-1]])
+        hm = h + 0.5 * wm * dt
+        V = np.maximum(speed + a_t * k * dt, 0.0)
+        Vm = np.maximum(V + 0.5 * a_t * dt, 0.0)
+        step_x, step_y = Vm * np.cos(hm) * dt, Vm * np.sin(hm) * dt
+        pos[:, 0] = p0[0] + np.concatenate([[0.0], np.cumsum(step_x)[:-1]])
+        pos[:, 1] = p0[1] + np.concatenate([[0.0], np.cumsum(step_y)[:-1]])
+        ch, sh = np.cos(h), np.sin(h)
+        vel[:, 0], vel[:, 1] = V * ch, V * sh
+        wk = np.clip(w + w_dot * k * dt, -MAX_TURN_RATE_RADPS, MAX_TURN_RATE_RADPS)
+        acc[:, 0] = a_t * ch - V * wk * sh
+        acc[:, 1] = a_t * sh + V * wk * ch
         return pos, vel, acc
 
 
@@ -141,6 +141,12 @@ class JerkPredictor:
                 (self.t_fix is not None and t_s <= self.t_fix):
             self.rejected += 1
             return False
+        if self.t_fix is not None:
+            # The filter steps one tick per fix; a fix that comes 2+ ticks after the last
+            # (a skipped or late one) first needs the missing predictions, or the estimate lags
+            # by the missing time times the speed.
+            for _ in range(max(1, round((t_s - self.t_fix) / self.ts)) - 1):
+                self.p.kf.predict()
         self.p.update(pos, vel)
         self.t_fix = t_s
         self.accepted += 1

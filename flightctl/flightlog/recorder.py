@@ -1,8 +1,9 @@
-"""Per-tick flight log as CSV, flushed every tick so a crash loses at most the current row.
+"""Per-tick flight log as CSV, crash-safe: a crash loses at most the last 50 ms of rows.
 
 Line 1 is ``# {json}``: schema version, units and the configuration that flew; line 2 the
-column names; then one row per tick. Events (phase changes, safety actions, rejected fixes)
-go to ``<log>.events.jsonl``, one JSON object per line, also flushed as they happen.
+column names; then one row per tick, flushed every ``FLUSH_EVERY`` ticks (crash-safe to 50 ms).
+Events (phase changes, safety actions, rejected fixes) go to ``<log>.events.jsonl``, one JSON
+object per line, flushed as they happen.
 Units: SI, world ENU, body FLU; angles in radians.
 """
 
@@ -19,6 +20,7 @@ import numpy as np
 from flightctl.loop import TickRecord
 
 SCHEMA_VERSION = 1
+FLUSH_EVERY = 5   # ticks: a crash loses at most 50 ms of rows (the bound is 0.1 s)
 STATE = ("x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw", "p", "q", "r")
 COLUMNS = (
     "t", "phase",
@@ -68,14 +70,16 @@ class FlightRecorder:
                _f(c.roll_rad), _f(c.pitch_rad), _f(c.yaw_rate_rads), _f(c.thrust_n),
                *map(_f, motors), r.safety_action, _f(r.compute_ms), _f(r.lateness_ms)]
         self._csv.writerow(row)
-        self._f.flush()
         self.rows += 1
+        if self.rows % FLUSH_EVERY == 0:
+            self._f.flush()
 
     def event(self, t: float, kind: str, data: dict[str, Any]) -> None:
         self._events.write(json.dumps({"t": round(t, 4), "kind": kind, **data}) + "\n")
         self._events.flush()
 
     def close(self) -> None:
+        self._f.flush()
         self._f.close()
         self._events.close()
 

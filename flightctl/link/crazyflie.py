@@ -28,9 +28,9 @@ from flightctl.link.telemetry import (
     decode_health,
     decode_state,
 )
+from flightctl.link.units import thrust_command
 from flightctl.vehicle import Vehicle
 
-THRUST_MAX = 60000
 STOP_STREAM_HZ = 20.0
 _drivers_ready = False
 
@@ -120,7 +120,11 @@ class CrazyflieLink:
             raise LinkError(f"{self.uri}: not fully connected within "
                             f"{self.connect_timeout_s:.1f} s (no answer to the TOC/param fetch)")
         if failure:
-            raise LinkError(f"{self.uri}: connection failed: {failure[0]}")
+            first = failure[0].strip().splitlines()[0] if failure[0].strip() else "unknown"
+            if "Crazyradio" in failure[0]:
+                raise LinkError(f"no Crazyradio found for {self.uri}: plug in the dongle and "
+                                "check its USB permissions (udev rules)")
+            raise LinkError(f"{self.uri}: connection failed: {first}")
         self._start_logging(cf)
 
     def _on_lost(self, uri: str, msg: str) -> None:
@@ -171,11 +175,7 @@ class CrazyflieLink:
 
     # ---- setpoints --------------------------------------------------------------------
     def thrust_command(self, thrust_n: float) -> int:
-        """Collective thrust [N] -> legacy thrust 0..60000 (u = f^-1(T / 4), scaled to PWM)."""
-        if not thrust_n > 0:
-            return 0
-        u = float(self.vehicle.command_for_thrust(thrust_n / 4.0))
-        return int(max(0, min(THRUST_MAX, round(u * self.vehicle.pwm_max))))
+        return thrust_command(self.vehicle, thrust_n)
 
     def send_attitude(self, roll_rad: float, pitch_rad: float, yaw_rate_rads: float,
                       thrust_n: float) -> None:

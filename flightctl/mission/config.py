@@ -34,17 +34,26 @@ class MissionConfig:
     gate_hold_s: float = 0.2
     """The three gates must hold continuously this long before DESCEND [s]."""
     abort_horizontal_m: float = 0.06
-    """In DESCEND, a horizontal distance to the deck centre above this aborts [m]."""
+    """In DESCEND below the wait height, a horizontal distance to the deck centre above this
+    aborts [m]."""
+    abort_horizontal_high_m: float = 0.12
+    """The same abort gate above the wait height [m]."""
     abort_rel_speed_mps: float = 0.4
-    """In DESCEND, a horizontal relative speed above this aborts [m/s]."""
+    """In DESCEND below the wait height, a horizontal relative speed above this aborts [m/s]."""
+    abort_rel_speed_high_mps: float = 0.8
+    """The same relative-speed abort gate above the wait height [m/s]."""
     descend_speed_mps: float = 0.5
     """Rate at which the reference height above the deck decreases in DESCEND [m/s]."""
+    final_descend_speed_mps: float = 0.3
+    """Descent rate below the wait height [m/s] (the touchdown's vertical speed)."""
     touchdown_height_m: float = 0.03
     """Vehicle height above the deck surface below which TOUCHDOWN starts [m]."""
     touchdown_max_deck_acc_mps2: float = 2.5
     """TOUCHDOWN only starts while the deck's predicted horizontal acceleration over the
     touchdown window stays below this (a drone tilted to follow a hard turn cannot land
     level); otherwise the descent waits at ``wait_height_m`` [m/s^2]."""
+    final_gate_horizontal_m: float = 0.045
+    """Below the wait height only within this horizontal distance of the deck centre [m]."""
     wait_height_m: float = 0.06
     """Height above the deck where DESCEND waits for a calm deck [m]."""
     touchdown_idle_s: float = 0.3

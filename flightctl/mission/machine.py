@@ -13,7 +13,14 @@ from dataclasses import replace
 from flightctl.mission.config import MissionConfig
 from flightctl.mission.phases import Demand, GuidanceMode, Phase
 from flightctl.mission.state import Guidance, MissionInputs, MissionState, Transition, Vec3
-from flightctl.mission.table import HOLD_SOURCES, deck_calm, deck_surface_z, first_match, gates_ok
+from flightctl.mission.table import (
+    HOLD_SOURCES,
+    deck_surface_z,
+    descent_speed,
+    final_descent_clear,
+    first_match,
+    gates_ok,
+)
 
 _ZERO: Vec3 = (0.0, 0.0, 0.0)
 _IDLE = Guidance(GuidanceMode.IDLE, None, None, None)
@@ -50,8 +57,13 @@ def _advance(state: MissionState, inputs: MissionInputs, config: MissionConfig) 
     descent = state.descent_z_m
     if descent is not None and not holding(state, inputs):
         if state.phase is Phase.DESCEND:
-            floor = 0.0 if deck_calm(inputs, config) else min(descent, config.wait_height_m)
-            descent = max(floor, descent - config.descend_speed_mps * dt)
+            if final_descent_clear(inputs, config) or descent > config.wait_height_m:
+                descent = max(0.0, descent - descent_speed(descent, config) * dt)
+            else:
+                # No touchdown window: do not loiter low over a deck about to turn; climb
+                # back to the wait height, where the looser abort gates apply.
+                descent = min(config.wait_height_m,
+                              descent + config.final_descend_speed_mps * dt)
         elif state.phase is Phase.LAND_IN_PLACE:
             descent = max(0.0, descent - config.land_in_place_speed_mps * dt)
     gates_since = None
@@ -89,7 +101,10 @@ def _fix_hold_point(state: MissionState, inputs: MissionInputs,
     ABORT holds the position where it was lost, raised to at least the hover height above the
     last known deck surface (ABORT must climb even blind).
     """
-    demanded = holding(state, inputs)
+    # Over a moving deck a world-fixed hold would fly off it: while the feed is valid, a HOLD
+    # in APPROACH or DESCEND keeps tracking at the current height (the descent is frozen).
+    demanded = holding(state, inputs) and not (
+        state.phase in (Phase.APPROACH, Phase.DESCEND) and inputs.feed_valid)
     blind = state.phase in (Phase.APPROACH, Phase.ABORT) and not inputs.feed_valid
     if not (demanded or blind):
         return replace(state, hold_point_m=None) if state.hold_point_m is not None else state
@@ -128,8 +143,15 @@ def guidance_for(state: MissionState, inputs: MissionInputs, config: MissionConf
     if inputs.platform_pos_m is None or inputs.platform_vel_mps is None:
         return _hold((x, y, z))  # unreachable: a blind APPROACH/ABORT has a hold point
     if phase is Phase.DESCEND and state.descent_z_m is not None:
-        waiting = not deck_calm(inputs, config) and state.descent_z_m <= config.wait_height_m
-        sink = config.descend_speed_mps if state.descent_z_m > 0.0 and not waiting else 0.0
+        waiting = not final_descent_clear(inputs, config) \
+            and state.descent_z_m <= config.wait_height_m
+        if holding(state, inputs):
+            sink = 0.0
+        elif waiting:  # climbing back to the wait height, or holding it
+            sink = -config.final_descend_speed_mps \
+                if state.descent_z_m < config.wait_height_m - 1e-9 else 0.0
+        else:
+            sink = descent_speed(state.descent_z_m, config) if state.descent_z_m > 0.0 else 0.0
         return _track(inputs.platform_pos_m, inputs.platform_vel_mps, state.descent_z_m, sink)
     return _track(inputs.platform_pos_m, inputs.platform_vel_mps, config.hover_height_m, 0.0)
 

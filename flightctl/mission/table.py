@@ -107,20 +107,39 @@ def feed_lost(state: MissionState, inputs: MissionInputs, config: MissionConfig)
 
 def horizontal_exceeded(state: MissionState, inputs: MissionInputs,
                         config: MissionConfig) -> bool:
-    """Horizontal distance to the deck centre above abort_horizontal_m (or NaN)."""
+    """Horizontal distance to the deck centre above abort_horizontal_m (or NaN); above the
+    wait height, where a miss cannot touch down yet, the looser abort_horizontal_high_m."""
     if inputs.platform_pos_m is None:
         return False
     err = horizontal_error(inputs.vehicle_pos_m, inputs.platform_pos_m)
-    return not err <= config.abort_horizontal_m
+    limit = config.abort_horizontal_high_m if _above_wait(inputs, config) \
+        else config.abort_horizontal_m
+    return not err <= limit
 
 
 def rel_speed_exceeded(state: MissionState, inputs: MissionInputs,
                        config: MissionConfig) -> bool:
-    """Horizontal speed relative to the deck above abort_rel_speed_mps (or NaN)."""
-    if inputs.platform_vel_mps is None:
+    """Horizontal speed relative to the deck above abort_rel_speed_mps (or NaN); above the
+    wait height the looser abort_rel_speed_high_mps."""
+    if inputs.platform_vel_mps is None or inputs.platform_pos_m is None:
         return False
     speed = relative_speed(inputs.vehicle_vel_mps, inputs.platform_vel_mps)
-    return not speed <= config.abort_rel_speed_mps
+    limit = config.abort_rel_speed_high_mps if _above_wait(inputs, config) \
+        else config.abort_rel_speed_mps
+    return not speed <= limit
+
+
+def descent_speed(descent_z_m: float, config: MissionConfig) -> float:
+    """The reference sink rate at a reference height above the deck: descend_speed_mps down to
+    the wait height, final_descend_speed_mps below it (a soft touchdown)."""
+    return config.descend_speed_mps if descent_z_m > config.wait_height_m \
+        else config.final_descend_speed_mps
+
+
+def _above_wait(inputs: MissionInputs, config: MissionConfig) -> bool:
+    """Higher above the deck than the wait height (2 cm tolerance): no touchdown soon."""
+    assert inputs.platform_pos_m is not None
+    return inputs.vehicle_pos_m[2] - inputs.platform_pos_m[2] > config.wait_height_m - 0.02
 
 
 def below_touchdown_height(state: MissionState, inputs: MissionInputs,
@@ -129,6 +148,14 @@ def below_touchdown_height(state: MissionState, inputs: MissionInputs,
     if inputs.platform_pos_m is None or not deck_calm(inputs, config):
         return False
     return inputs.vehicle_pos_m[2] - inputs.platform_pos_m[2] < config.touchdown_height_m
+
+
+def final_descent_clear(inputs: MissionInputs, config: MissionConfig) -> bool:
+    """Below the wait height only over a calm deck and within the final-descent gate."""
+    if inputs.platform_pos_m is None or not deck_calm(inputs, config):
+        return False
+    return horizontal_error(inputs.vehicle_pos_m, inputs.platform_pos_m) \
+        <= config.final_gate_horizontal_m
 
 
 def deck_calm(inputs: MissionInputs, config: MissionConfig) -> bool:

@@ -188,4 +188,4 @@ def legacy_mixer(c: ControlOutput) -> tuple[int, int, int, int]:
     excess = max(m) - PWM_MAX
     if excess > 0:
         m = [v - excess for v in m]
-    return tuple(int(max(0.0, min(PWM_MAX, v))) for v in m)  # type: ignore[return-value]
+    return tuple(int(max(0.0, min(PWM_MAX, v))) for v in m)  # type: ignore[return-value,unused-ignore]

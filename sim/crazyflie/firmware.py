@@ -279,7 +279,7 @@ class SimulatedCrazyflie:
         if mode == 0:
             return
         m = [int(self.params.value(f"motorPowerSet.m{i}")) for i in range(1, 5)]
-        self.motors = (m[0], m[1], m[2], m[3]) if mode == 1 else (m[0],) * 4  # type: ignore
+        self.motors = (m[0], m[1], m[2], m[3]) if mode == 1 else (m[0],) * 4
 
     def thrust_ratio(self, s: Sensors) -> float:
         """Total motor thrust / hover thrust, for the battery's current draw."""

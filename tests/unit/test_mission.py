@@ -61,7 +61,7 @@ STOP_ALL = {p: (P.STOPPED, "demand_stop") for p in P if p not in (P.LANDED, P.ST
 LAND_ALL = {p: (P.LAND_IN_PLACE, "demand_land_in_place")
             for p in (P.TAKEOFF, P.APPROACH, P.DESCEND, P.ABORT)}
 OFF_CENTRE = (DECK[0] + 0.045, DECK[1], HOVER_Z)  # between the gate (3 cm) and abort (6 cm)
-FAR_OFF = (DECK[0], DECK[1] + 0.1, HOVER_Z)
+FAR_OFF = (DECK[0], DECK[1] + 0.15, HOVER_Z)  # beyond the abort gate at any height
 LOW = (DECK[0], DECK[1], DECK[2] + 0.02)
 ON_FLOOR = (DECK[0] + 1.0, DECK[1], 0.01)
 
@@ -96,7 +96,7 @@ CASES = {
     "far_off_centre": ({}, {"pos": FAR_OFF}, {
         **NOMINAL, P.DESCEND: (P.ABORT, "abort_horizontal"),
     }),
-    "fast_relative": ({}, {"vel": (DECK_V[0] + 0.5, 0.0, 0.0)}, {
+    "fast_relative": ({}, {"vel": (DECK_V[0] + 1.0, 0.0, 0.0)}, {
         **NOMINAL, P.TAKEOFF: None, P.DESCEND: (P.ABORT, "abort_rel_speed"),
     }),
     "nan_position": ({}, {"pos": (math.nan, math.nan, math.nan)}, {
@@ -235,16 +235,30 @@ def test_approach_tracks_the_deck_and_holds_when_the_feed_is_lost():
 
 
 def test_hold_demand_holds_where_it_started_until_it_clears():
-    state = _state(P.APPROACH)
-    a, b = (1.02, 2.01, 0.93), (1.2, 2.2, 0.95)
+    """Off the deck (TAKEOFF here) HOLD is a world-fixed point, kept while the demand lasts."""
+    state = _state(P.TAKEOFF)
+    a, b = (1.02, 2.01, 0.93), (1.2, 2.2, 0.7)
     state, g, tr = step(state, _inputs(pos=a, demand=Demand.HOLD), CFG)
     assert tr is None and g.mode is GuidanceMode.HOLD_POINT and g.target_m == a
     state, g, _ = step(state, _inputs(t=T0 + 0.2, pos=b, demand=Demand.HOLD), CFG)
     assert g.target_m == a
     state, g, _ = step(state, _inputs(t=T0 + 0.3, pos=b), CFG)
-    assert g.mode is GuidanceMode.TRACK_DECK and state.hold_point_m is None
+    assert state.hold_point_m is None and g.target_m != a
     _, g, _ = step(state, _inputs(t=T0 + 0.4, pos=b, demand=Demand.HOLD), CFG)
     assert g.target_m == b
+
+
+def test_hold_over_a_moving_deck_keeps_tracking_it():
+    """A world-fixed hold would leave a moving deck behind: with a valid feed, HOLD in
+    APPROACH keeps tracking the deck (and, without one, holds the point)."""
+    state = _state(P.APPROACH)
+    off = (DECK[0] + 0.05, DECK[1], HOVER_Z)
+    state, g, tr = step(state, _inputs(pos=off, demand=Demand.HOLD), CFG)
+    assert tr is None and g.mode is GuidanceMode.TRACK_DECK and state.hold_point_m is None
+    assert g.target_vel_mps == pytest.approx(DECK_V)
+    _, g, _ = step(state, _inputs(t=T0 + 0.2, pos=off, demand=Demand.HOLD, deck=None,
+                                  deck_vel=None), CFG)
+    assert g.mode is GuidanceMode.HOLD_POINT
 
 
 def test_descend_ramps_the_height_offset_down_from_the_entry_height():
@@ -260,7 +274,9 @@ def test_descend_ramps_the_height_offset_down_from_the_entry_height():
     assert g.target_vel_mps == pytest.approx((DECK_V[0], 0.0, -CFG.descend_speed_mps))
     # A HOLD demand freezes the ramp; it resumes afterwards and stops at the deck surface.
     state, g, _ = step(state, _inputs(t=0.6, pos=entry, demand=Demand.HOLD), CFG)
-    assert state.descent_z_m == pytest.approx(0.33) and g.mode is GuidanceMode.HOLD_POINT
+    assert state.descent_z_m == pytest.approx(0.33) and g.mode is GuidanceMode.TRACK_DECK
+    assert g.height_above_deck_m == pytest.approx(0.33)
+    assert g.target_vel_mps[2] == pytest.approx(DECK_V[2])  # frozen: no sink fed forward
     state, g, _ = step(state, _inputs(t=0.7, pos=entry), CFG)
     assert g.height_above_deck_m == pytest.approx(0.28)
     state, g, _ = step(state, _inputs(t=5.0, pos=entry), CFG)
@@ -281,7 +297,7 @@ def test_touchdown_idles_then_stops_once_then_idle():
 
 def test_abort_climbs_over_the_deck_or_blind_above_the_last_deck_height():
     state = _state(P.DESCEND, last_deck_z_m=DECK[2])
-    low_off = (DECK[0] + 0.1, DECK[1], DECK[2] + 0.1)
+    low_off = (DECK[0] + 0.15, DECK[1], DECK[2] + 0.03)
     state, g, tr = step(state, _inputs(pos=low_off), CFG)
     assert tr is not None and tr.condition == "abort_horizontal" and state.aborts == 1
     assert g.mode is GuidanceMode.TRACK_DECK and g.height_above_deck_m == CFG.hover_height_m
@@ -362,7 +378,7 @@ def test_scripted_mission_takes_off_approaches_descends_and_lands():
 
 
 def test_aborts_are_counted_until_the_mission_lands_in_place():
-    far_low = (DECK[0] + 0.1, DECK[1], DECK[2] + 0.2)
+    far_low = (DECK[0] + 0.15, DECK[1], DECK[2] + 0.2)  # beyond the high abort gate too
     state = _state(P.DESCEND, since=0.0, last_t_s=0.0)
     conditions = []
     t = 0.0
@@ -447,3 +463,45 @@ def test_zero_durations_are_allowed_where_they_mean_at_once():
                       max_aborts=0)
     _, _, tr = step(_state(P.APPROACH), _inputs(), c)
     assert tr is not None and tr.condition == "gates_held"
+
+
+def test_abort_gate_is_looser_above_the_wait_height():
+    """A miss that cannot touch down yet (above the wait height) aborts only past the high
+    gate; near the deck the strict gate applies."""
+    off = 0.5 * (CFG.abort_horizontal_m + CFG.abort_horizontal_high_m)
+    high = (DECK[0] + off, DECK[1], DECK[2] + CFG.wait_height_m + 0.1)
+    low = (DECK[0] + off, DECK[1], DECK[2] + 0.5 * CFG.wait_height_m)
+    _, _, tr = step(_state(P.DESCEND), _inputs(pos=high), CFG)
+    assert tr is None
+    _, _, tr = step(_state(P.DESCEND), _inputs(pos=low), CFG)
+    assert tr is not None and tr.condition == "abort_horizontal"
+
+
+def test_descent_waits_above_a_turning_deck_and_goes_on_when_calm():
+    config = CFG
+    waiting = _state(P.DESCEND, descent_z_m=config.wait_height_m, last_t_s=T0)
+    pos = (DECK[0], DECK[1], DECK[2] + config.wait_height_m)
+    turning = replace(_inputs(pos=pos), deck_acc_mps2=config.touchdown_max_deck_acc_mps2 + 1)
+    state, g, tr = step(waiting, turning, config)
+    assert tr is None and state.descent_z_m == pytest.approx(config.wait_height_m)
+    assert g.target_vel_mps[2] == pytest.approx(DECK_V[2])  # no sink while waiting
+    calm = replace(turning, deck_acc_mps2=0.5)
+    state, g, _ = step(waiting, calm, config)
+    expected = config.wait_height_m - config.final_descend_speed_mps * 0.1
+    assert state.descent_z_m == pytest.approx(expected)
+    # Never touch down over a turning deck, however low.
+    low = replace(turning, vehicle_pos_m=(DECK[0], DECK[1], DECK[2] + 0.005))
+    _, _, tr = step(_state(P.DESCEND, descent_z_m=0.0), low, config)
+    assert tr is None
+    _, _, tr = step(_state(P.DESCEND, descent_z_m=0.0), replace(low, deck_acc_mps2=0.5), config)
+    assert tr is not None and tr.target is P.TOUCHDOWN
+
+
+def test_relative_speed_gate_is_looser_above_the_wait_height():
+    fast = (DECK_V[0] + 0.5 * (CFG.abort_rel_speed_mps + CFG.abort_rel_speed_high_mps), 0, 0)
+    high = (DECK[0], DECK[1], DECK[2] + CFG.wait_height_m + 0.1)
+    low = (DECK[0], DECK[1], DECK[2] + 0.5 * CFG.wait_height_m)
+    _, _, tr = step(_state(P.DESCEND), _inputs(pos=high, vel=fast), CFG)
+    assert tr is None
+    _, _, tr = step(_state(P.DESCEND), _inputs(pos=low, vel=fast), CFG)
+    assert tr is not None and tr.condition == "abort_rel_speed"

@@ -1,0 +1,182 @@
+"""Delta-u MPC on the closed onboard attitude loop (the ``attitude`` plant model).
+
+The real firmware has no motor port, so over the radio the MPC commands roll, pitch, yaw rate
+and collective thrust, and the onboard PID tracks them. Its plant is then the closed attitude
+loop, identified on the SITL as first order with time constant tau (plus a dead time the
+flight loop predicts across):
+
+    p' = v,   vx' = g theta,   vy' = -g phi,   vz' = a_z,
+    phi' = (phi_c - phi) / tau,   theta' = (theta_c - theta) / tau
+
+(hover-linear, yaw held at 0, ZYX angles of body FLU in world ENU). State x_a = [p, v, phi,
+theta] (8), input w = [phi_c, theta_c, a_z] (3). The reference comes from flatness of the
+predicted target: phi_r, theta_r from the thrust direction of a + g e3, a_z,r = a_z, and the
+feedforward command inverts the loop, w_ff = [phi_r + tau phi_r', theta_r + tau theta_r',
+a_z,r]. As in the motor-level error-state MPC, the QP is in du over the augmented state
+Z = [x_a - x_r ; w_prev - w_ff,prev] with a DARE terminal cost, hard |du| and command ranges,
+and a soft floor row. Collective thrust sent: T = m (g + a_z) / (cos phi_c cos theta_c).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.linalg import expm
+
+from flightctl.control.condensed import CondensedQP, SolverSettings, StateRows
+from flightctl.control.config import default_move_blocks
+from flightctl.control.mpc import Applied, MpcResult, _lqr
+from flightctl.control.reference import TargetPreview, flat_attitude
+from flightctl.vehicle import Vehicle
+
+NXA, NW = 8, 3
+POS, VEL = slice(0, 3), slice(3, 6)
+IZ = 2
+
+
+@dataclass(frozen=True)
+class AttitudeLoopModel:
+    """The identified closed attitude loop (``flightctl identify`` on the SITL)."""
+
+    tau_s: float = 0.135
+    # The first-order fit's own dead time is 12 ms; predicting 45 ms ahead tracked the
+    # ellipse best in the firmware lock-step sweep (the loop has more phase lag than a first
+    # order), see the README.
+    dead_time_s: float = 0.045
+    source: str = "SITL roll step response at hover, first-order-plus-dead-time fit"
+
+
+@dataclass(frozen=True)
+class AttitudeMpcConfig:
+    horizon: int = 30
+    ts_s: float = 0.01
+    q_pos: float = 100.0
+    q_vel: float = 6.0
+    q_att: float = 1.0
+    r_du: tuple[float, float, float] = (50.0, 50.0, 0.5)
+    du_max: tuple[float, float, float] = (0.08, 0.08, 2.0)
+    max_tilt_rad: float = 0.75
+    a_z_range_mps2: tuple[float, float] = (-7.0, 9.0)
+    max_position_error_m: float = 0.4
+    yaw_gain: float = 2.0                 # yaw rate command = -k psi [1/s]
+    floor_soft_weights: tuple[float, float] = (1e4, 1e2)
+    fallback_after: int = 3
+    solver: SolverSettings = field(default_factory=SolverSettings)
+
+
+def attitude_model(tau_s: float, g: float, ts: float) -> tuple[np.ndarray, np.ndarray]:
+    """ZOH discretisation (Ad, Bd) of the module docstring's model."""
+    A = np.zeros((NXA, NXA))
+    A[0:3, 3:6] = np.eye(3)
+    A[3, 7] = g
+    A[4, 6] = -g
+    A[6, 6] = A[7, 7] = -1.0 / tau_s
+    B = np.zeros((NXA, NW))
+    B[5, 2] = 1.0
+    B[6, 0] = B[7, 1] = 1.0 / tau_s
+    M = np.zeros((NXA + NW, NXA + NW))
+    M[:NXA, :NXA], M[:NXA, NXA:] = A, B
+    E = expm(M * ts)
+    return E[:NXA, :NXA], E[:NXA, NXA:]
+
+
+class AttitudeMpc:
+    """Same contract as :class:`flightctl.control.mpc.MpcController`: ``step(x, preview)`` with
+    the 12-state estimate; ``u`` of the result is [phi_c, theta_c, a_z]."""
+
+    def __init__(self, vehicle: Vehicle, loop: AttitudeLoopModel, cfg: AttitudeMpcConfig
+                 ) -> None:
+        self.vehicle, self.loop, self.cfg = vehicle, loop, cfg
+        self.N = cfg.horizon
+        self.g = vehicle.gravity_mps2
+        Ad, Bd = attitude_model(loop.tau_s, self.g, cfg.ts_s)
+        self.Ad, self.Bd = Ad, Bd
+        nz = NXA + NW
+        self.Aa = np.block([[Ad, Bd], [np.zeros((NW, NXA)), np.eye(NW)]])
+        self.Ba = np.vstack([Bd, np.eye(NW)])
+        q = np.r_[[cfg.q_pos] * 3, [cfg.q_vel] * 3, [cfg.q_att] * 2, [1e-6] * NW]
+        self.Qa = np.diag(q)
+        self.R = np.diag(cfg.r_du)
+        P, self.K = _lqr(self.Aa, self.Ba, self.Qa, self.R)
+        self.u_min = np.array([-cfg.max_tilt_rad, -cfg.max_tilt_rad, cfg.a_z_range_mps2[0]])
+        self.u_max = np.array([cfg.max_tilt_rad, cfg.max_tilt_rad, cfg.a_z_range_mps2[1]])
+        self.du_max = np.asarray(cfg.du_max, float)
+        rows = StateRows(S=np.eye(nz)[[IZ]], soft=(True,))
+        self.qp = CondensedQP(self.Aa, self.Ba, self.Qa, P, self.R, self.N, self.du_max,
+                              self.u_min, self.u_max, rows, cfg.floor_soft_weights, cfg.solver,
+                              default_move_blocks(self.N))
+        self.u_prev = np.zeros(NW)
+        self.failures_in_row = 0
+        self.failed_solves = 0
+
+    def reset(self) -> None:
+        self.u_prev = np.zeros(NW)
+
+    def reference(self, target: TargetPreview) -> tuple[np.ndarray, np.ndarray]:
+        """x_r (N+1, 8) and w_ff (N+1, 3) from the preview (module docstring)."""
+        phi, theta, _ = flat_attitude(target.acc, self.g, self.cfg.max_tilt_rad)
+        n = target.pos.shape[0]
+        ts = self.cfg.ts_s
+        dphi = np.gradient(phi, ts) if n >= 3 else np.zeros(n)
+        dtheta = np.gradient(theta, ts) if n >= 3 else np.zeros(n)
+        xr = np.column_stack([target.pos, target.vel, phi, theta])
+        tau = self.loop.tau_s
+        w_ff = np.column_stack([phi + tau * dphi, theta + tau * dtheta, target.acc[:, 2]])
+        w_ff[:, :2] = np.clip(w_ff[:, :2], -self.cfg.max_tilt_rad, self.cfg.max_tilt_rad)
+        return xr, w_ff
+
+    def step(self, x: np.ndarray, target: TargetPreview, force_failure: bool = False
+             ) -> MpcResult:
+        if target.steps != self.N:
+            raise ValueError(f"preview has {target.steps} steps, the MPC horizon is {self.N}")
+        xr, w_ff = self.reference(target)
+        xa = np.r_[x[0:6], x[6], x[7]]
+        err = xa[POS] - xr[0, POS]
+        dist = float(np.linalg.norm(err))
+        if dist > self.cfg.max_position_error_m:  # reference governor, as in the motor MPC
+            xr = xr.copy()
+            xr[:, POS] += err * (1.0 - self.cfg.max_position_error_m / dist)
+        Z0 = np.r_[xa - xr[0], self.u_prev - w_ff[0]]
+        dw_ff = np.diff(w_ff[:-1], axis=0, prepend=w_ff[:1])
+        C = np.hstack([-dw_ff @ self.Bd.T, -dw_ff]).ravel()
+        lo = (target.floor_z[1:] - xr[1:, IZ]).reshape(self.N, 1)
+        sol = self.qp.solve(Z0, C, self.u_prev, lo, np.full((self.N, 1), np.inf))
+        ok = sol.ok and not force_failure
+        if ok:
+            du = sol.U[:NW].copy()
+            Z = self.qp.predict(Z0, C, sol.U)
+            pred8 = np.vstack([xa, Z[:, :NXA] + xr[1:]])
+            applied = Applied.MPC
+            self.failures_in_row = 0
+            planned = sol.U.reshape(self.N, NW)
+        else:
+            self.failed_solves += 1
+            self.failures_in_row += 1
+            if self.failures_in_row >= self.cfg.fallback_after:
+                du = -self.K @ Z0
+                applied = Applied.FALLBACK
+            else:
+                du = np.zeros(NW)
+                applied = Applied.HOLD
+            pred8 = np.vstack([xa] * (self.N + 1))
+            planned = np.zeros((self.N, NW))
+        du = np.clip(du, -self.du_max, self.du_max)
+        u = np.clip(self.u_prev + du, self.u_min, self.u_max)
+        du = u - self.u_prev
+        self.u_prev = u
+        pred = np.zeros((self.N + 1, 12))
+        pred[:, 0:8] = pred8
+        return MpcResult(applied=applied, solver_status=sol.status if not force_failure
+                         else "forced_failure", u=u.copy(), du=du, planned_du=planned,
+                         predicted_x=pred, iterations=sol.iterations,
+                         solve_time_s=sol.solve_time_s, slack=sol.slack,
+                         failures_in_row=self.failures_in_row)
+
+    def thrust_n(self, u: np.ndarray) -> float:
+        """Collective thrust for command ``u``: m (g + a_z) / (cos phi_c cos theta_c)."""
+        c = max(0.3, float(np.cos(u[0]) * np.cos(u[1])))
+        return self.vehicle.mass_kg * max(0.0, self.g + float(u[2])) / c
+
+    def yaw_rate(self, yaw_rad: float) -> float:
+        return -self.cfg.yaw_gain * float(np.arctan2(np.sin(yaw_rad), np.cos(yaw_rad)))

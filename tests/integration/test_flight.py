@@ -1,0 +1,103 @@
+"""The flight loop end to end: lock-step landings, and full flights on the SITL through the
+real cflib over udp:// (the world is a separate process; nothing is mocked)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+
+import pytest
+
+from flightctl.flightconfig import FlightConfig
+from flightctl.flightlog.recorder import read_log
+from flightctl.fly import demo
+from flightctl.vehicle import load_vehicle
+from sim.lockstep_landing import LandingRunConfig, run_landing, run_landing_firmware
+from sim.paths import make_path
+
+VEHICLE = load_vehicle()
+
+
+def _deck_inside(offset):
+    dx, dy = offset
+    return abs(dx) <= 0.09 and abs(dy) <= 0.04
+
+
+@pytest.mark.parametrize("scenario", ["line", "ellipse"])
+def test_lockstep_landings_with_seed_noise(scenario):
+    """Motor-level lock-step, the paper's noise (5 cm / 1 cm/s on vehicle and platform)."""
+    for seed in range(6):
+        s = run_landing(VEHICLE, make_path(scenario, speed_mps=1.0), FlightConfig(),
+                        LandingRunConfig(noise="seed", seed=seed))
+        assert s["landed"], (seed, s["final_phase"], s["landing_checks"])
+        assert _deck_inside(s["touchdown_offset_m"])
+        assert s["touchdown_source"] == "ground_truth"
+        names = [p["name"] for p in s["phases"]]
+        assert names[:3] == ["PREFLIGHT", "TAKEOFF", "APPROACH"] and names[-1] == "LANDED"
+
+
+def test_line_lands_within_5_s_of_approach():
+    s = run_landing(VEHICLE, make_path("line", speed_mps=1.0), FlightConfig(),
+                    LandingRunConfig(noise="seed", seed=1))
+    assert s["landed"] and s["time_to_land_s"] <= 5.0
+
+
+@pytest.mark.parametrize("scenario", ["line", "ellipse"])
+def test_attitude_setpoints_through_the_simulated_firmware_land(scenario):
+    """The radio path without the radio: attitude MPC -> firmware PID -> plant at 1 kHz."""
+    for seed in range(3):
+        s = run_landing_firmware(VEHICLE, scenario, FlightConfig(),
+                                 LandingRunConfig(noise="seed", seed=seed))
+        assert s["landed"], (seed, s["final_phase"], s["landing_checks"], s["phases"])
+        assert s["tilt_deg"] <= 20.0 and s["rel_speed_mps"][1] <= 0.5
+
+
+def test_full_landing_over_udp_through_cflib(tmp_path):
+    s = demo("line", 1.0, tmp_path, seed=0, plots=True)
+    assert s["landed"], (s["final_phase"], s["landing_checks"], s["phases"])
+    assert _deck_inside(s["touchdown_offset_m"])
+    assert s["sitl"]["supervisor_state"] in ("LANDED", "RESET", "PRE_FLIGHT_CHECKS_NOT_PASSED",
+                                             "PRE_FLIGHT_CHECKS_PASSED", "READY_TO_FLY"), \
+        "shutdown must leave the drone out of the watchdog trap"
+    assert s["sitl"]["estop"] is None
+    meta, cols = read_log(s["log"])
+    assert meta["schema_version"] == 1 and meta["mode"] == "sitl"
+    assert {"TAKEOFF", "APPROACH", "DESCEND", "TOUCHDOWN", "LANDED"} <= set(cols["phase"])
+    assert all((tmp_path / "plots" / f).exists() for f in ("path.png", "compute_time.png"))
+
+
+def test_radio_outage_during_approach_holds_then_lands_in_place(tmp_path):
+    # World time runs ~0.5 s ahead of the loop; the approach starts ~1.3 s into the loop.
+    s = demo("line", 1.0, tmp_path, 0, ("--outage", "2.4:0.6"), plots=False)
+    reasons = [e["reason"] for e in s["safety_events"]]
+    assert "telemetry_stale_100ms" in reasons and "telemetry_stale_300ms" in reasons
+    assert "LAND_IN_PLACE" in [p["name"] for p in s["phases"]]
+    assert s["final_phase"] == "LANDED"
+    assert s["sitl"]["supervisor_state"] != "LOCKED", "our outage must not lock the drone"
+
+
+def test_low_battery_in_flight_lands_in_place(tmp_path):
+    s = demo("line", 1.0, tmp_path, 0, ("--battery-soc", "0.42"), plots=False)
+    reasons = {e["reason"] for e in s["safety_events"]}
+    assert reasons & {"battery_low", "low_power"}, reasons
+    assert "LAND_IN_PLACE" in [p["name"] for p in s["phases"]]
+
+
+def test_operator_stop_sends_the_supervisor_emergency_stop(tmp_path):
+    t0 = time.monotonic()
+    s = demo("line", 1.0, tmp_path, 0, plots=False,
+             operator_stop=lambda: time.monotonic() - t0 > 3.0)
+    assert [e for e in s["safety_events"] if e["action"] == "EMERGENCY_STOP"]
+    assert s["sitl"]["estop"] == "supervisor e-stop"
+    assert s["final_phase"] == "STOPPED"
+
+
+def test_radio_uri_without_a_crazyradio_fails_fast_with_a_clear_message():
+    t0 = time.monotonic()
+    out = subprocess.run([sys.executable, "-m", "flightctl", "fly", "--uri",
+                          "radio://0/80/2M/E7E7E7E7E7", "--feed", "127.0.0.1:0"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode != 0
+    assert "no Crazyradio found" in out.stderr and "Traceback" not in out.stderr
+    assert time.monotonic() - t0 < 20

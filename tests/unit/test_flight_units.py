@@ -1,0 +1,165 @@
+"""Flight-stack pieces on their own: platform estimators, the attitude MPC, identification,
+the landing definition, link-edge units, and the loop's failure handling."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from flightctl.control.attitude_mpc import AttitudeLoopModel, AttitudeMpc, AttitudeMpcConfig
+from flightctl.control.mpc import Applied
+from flightctl.control.reference import TargetPreview
+from flightctl.estimation.platform import JerkPredictor
+from flightctl.estimation.turn import TurnFilterConfig, TurnPredictor
+from flightctl.flightconfig import FlightConfig
+from flightctl.identify import fit_attitude_loop, simulate_first_order
+from flightctl.landing import judge_touchdown
+from flightctl.link.telemetry import decode_state
+from flightctl.link.units import thrust_command
+from flightctl.loop import FlightLoop
+from flightctl.types import Command, CommandKind, PlatformFix, VehicleObservation
+from flightctl.vehicle import load_vehicle
+from sim.paths import make_path
+
+VEHICLE = load_vehicle()
+
+
+def test_turn_predictor_on_a_10hz_noisy_ellipse_and_a_glitch():
+    rng = np.random.default_rng(0)
+    path = make_path("ellipse", speed_mps=1.0)
+    tp = TurnPredictor(TurnFilterConfig(pos_sigma_m=0.02, vel_sigma_mps=0.02))
+    errs = []
+    for i in range(200):
+        t = i * 0.1
+        s = path.sample(t)
+        pos = s.pos + rng.normal(0, 0.02, 3)
+        if i == 120:
+            assert not tp.update(t, pos + np.array([5.0, 0, 0]), s.vel)  # a 5 m glitch
+            continue
+        assert tp.update(t, pos, s.vel + rng.normal(0, 0.02, 3)) or i > 0
+        if t > 3:
+            pp, _, _ = tp.predict(t + 0.05, 0, 0.01)
+            errs.append(np.linalg.norm(pp[0, :2] - path.sample(t + 0.05).pos[:2]))
+    assert tp.rejected >= 1
+    assert math.sqrt(np.mean(np.square(errs))) < 0.03
+
+
+def test_jerk_predictor_does_not_lag_when_fixes_skip_ticks():
+    jp = JerkPredictor(0.01, 0.005, 0.005)
+    for i in range(100):                                     # a fix every 20 ms at 1 m/s
+        t = i * 0.02
+        jp.update(t, np.array([t, 0.0, 0.0]), np.array([1.0, 0.0, 0.0]))
+    pos, _, _ = jp.predict(t + 0.05, 0, 0.01)
+    assert pos[0, 0] == pytest.approx(t + 0.05, abs=0.01)
+
+
+def _preview(n: int, z: float = 0.5) -> TargetPreview:
+    pos = np.zeros((n + 1, 3))
+    pos[:, 2] = z
+    return TargetPreview(pos=pos, vel=np.zeros((n + 1, 3)), acc=np.zeros((n + 1, 3)),
+                         floor_z=np.zeros(n + 1))
+
+
+def test_attitude_mpc_is_stable_steers_toward_the_target_and_holds_on_failure():
+    mpc = AttitudeMpc(VEHICLE, AttitudeLoopModel(), AttitudeMpcConfig())
+    rho = np.max(np.abs(np.linalg.eigvals(mpc.Aa - mpc.Ba @ mpc.K)))
+    assert rho < 1.0
+    x = np.zeros(12)
+    x[0], x[2] = -0.3, 0.5                                   # 30 cm behind the target in x
+    res = mpc.step(x, _preview(mpc.N))
+    assert res.applied == Applied.MPC and res.u[1] > 0       # pitch nose-down: +x
+    before = mpc.u_prev.copy()
+    held = mpc.step(x, _preview(mpc.N), force_failure=True)
+    assert held.applied == Applied.HOLD and np.allclose(held.u, before)
+    assert mpc.thrust_n(np.zeros(3)) == pytest.approx(VEHICLE.mass_kg * VEHICLE.gravity_mps2)
+
+
+def test_identification_recovers_a_known_first_order_loop():
+    t = np.arange(0, 1.0, 0.01)
+    u = np.where(t >= 0.1, 0.17, 0.0)
+    y = simulate_first_order(t, u, 0.12, 0.02) + np.random.default_rng(0).normal(0, 5e-4, t.size)
+    fit = fit_attitude_loop(t, u, y)
+    assert fit.tau_s == pytest.approx(0.12, rel=0.1)
+    assert fit.dead_time_s == pytest.approx(0.02, abs=0.008)
+    with pytest.raises(ValueError):
+        fit_attitude_loop(t, np.zeros_like(t), y)
+
+
+@pytest.mark.parametrize("change,failed", [
+    ({}, None), ({"inside_deck": False}, "on_deck"), ({"surface": "floor"}, "on_deck"),
+    ({"rel_speed_mps": (0.31, 0.1)}, "horizontal_speed"),
+    ({"rel_speed_mps": (0.1, 0.51)}, "vertical_speed"), ({"tilt_deg": 21.0}, "tilt"),
+    ({"stayed": False}, "stayed"), ({"stayed": None}, "stayed"),
+])
+def test_landing_definition(change, failed):
+    td = {"surface": "deck", "inside_deck": True, "rel_speed_mps": (0.1, 0.3), "tilt_deg": 5.0,
+          "stayed": True, **change}
+    v = judge_touchdown(td)
+    assert v["success"] == (failed is None)
+    if failed:
+        assert not v["checks"][failed]
+
+
+def test_link_edge_units():
+    hover = VEHICLE.mass_kg * VEHICLE.gravity_mps2
+    assert thrust_command(VEHICLE, hover) == pytest.approx(0.5689 * 65535, rel=0.01)
+    assert thrust_command(VEHICLE, 0.0) == 0 and thrust_command(VEHICLE, float("nan")) == 0
+    assert thrust_command(VEHICLE, 10.0) == 60000
+    d = {"stateEstimateZ.x": 1000, "stateEstimateZ.y": -500, "stateEstimateZ.z": 250,
+         "stateEstimateZ.vx": 100, "stateEstimateZ.vy": 0, "stateEstimateZ.vz": 0,
+         "stateEstimateZ.quat": 0 << 30 | 0, "stateEstimateZ.rateRoll": 0,
+         "stateEstimateZ.ratePitch": 1000, "stateEstimateZ.rateYaw": 0}
+    from flightctl.link.quatcompress import compress
+    d["stateEstimateZ.quat"] = compress((0.0, 0.0, 0.0, 1.0))
+    s = decode_state(5, 0.0, d)
+    assert s.pos == (1.0, -0.5, 0.25) and s.vel[0] == pytest.approx(0.1)
+    assert s.rates[1] == pytest.approx(-1.0), "ratePitch is logged with the legacy sign"
+    assert s.quat[0] == pytest.approx(1.0, abs=3e-3)
+
+
+class _RaisingFeed:
+    def latest(self) -> PlatformFix | None:
+        raise RuntimeError("feed parser broke")
+
+
+class _StillVehicle:
+    """An in-test vehicle interface (flightctl's own protocol, not cflib)."""
+
+    def __init__(self) -> None:
+        self.sent: list[Command] = []
+        self.seq = 0
+
+    def observe(self) -> VehicleObservation:
+        self.seq += 1
+        return VehicleObservation(self.seq, 0.0, np.zeros(12), True, vbat_v=4.0)
+
+    def send(self, cmd: Command) -> None:
+        self.sent.append(cmd)
+
+    @property
+    def link_ok(self) -> bool:
+        return True
+
+
+class _StepClock:
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def now(self) -> float:
+        return self.t
+
+    def wait_until(self, t: float) -> None:
+        self.t = max(self.t, t)
+
+
+def test_a_raising_stage_never_ends_the_loop_and_degrades_to_hold_then_stop():
+    events = []
+    io = _StillVehicle()
+    loop = FlightLoop(VEHICLE, io, _RaisingFeed(), FlightConfig(max_duration_s=1.0),
+                      event=lambda t, kind, data: events.append(kind))
+    loop.run(_StepClock())
+    assert loop.stage_failures >= 99 and events.count("stage_exception") == loop.stage_failures
+    assert io.sent[0].kind == CommandKind.ATTITUDE and io.sent[0].thrust_n > 0   # level hold
+    assert io.sent[-1].kind == CommandKind.STOP                               # then stop

@@ -1,0 +1,59 @@
+"""Land N times on the SITL through cflib (seeds 0..N-1) and report the success rate.
+
+    .venv/bin/python tools/sitl_landings.py --scenario ellipse --seeds 10 \
+        [--latency-ms 10 --loss 0.02] [--json]
+
+Each run is a full `flightctl demo`-style SITL flight (world process, real cflib over UDP),
+with the SITL's link impairments applied both ways.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+from flightctl.fly import demo
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--scenario", default="ellipse")
+    p.add_argument("--speed", type=float, default=1.0)
+    p.add_argument("--seeds", type=int, default=10)
+    p.add_argument("--first-seed", type=int, default=0)
+    p.add_argument("--latency-ms", type=float, default=0.0)
+    p.add_argument("--loss", type=float, default=0.0)
+    p.add_argument("--out", default="out/sitl_landings")
+    p.add_argument("--json", action="store_true")
+    a = p.parse_args()
+    extra = ("--latency-ms", str(a.latency_ms), "--loss", str(a.loss))
+    rows = []
+    for seed in range(a.first_seed, a.first_seed + a.seeds):
+        t0 = time.monotonic()
+        s = demo(a.scenario, a.speed, f"{a.out}/{a.scenario}-{seed}", seed, extra, plots=False)
+        row = {"seed": seed, "landed": s["landed"], "final_phase": s["final_phase"],
+               "offset_m": s["touchdown_offset_m"], "rel_speed_mps": s["rel_speed_mps"],
+               "tilt_deg": s["tilt_deg"], "time_to_land_s": s["time_to_land_s"],
+               "aborts": s["aborts"], "tick_ms": s["tick_ms"], "overruns": s["overruns"],
+               "late_ticks": s["late_ticks"], "wall_s": round(time.monotonic() - t0, 1)}
+        rows.append(row)
+        print(json.dumps(row), file=sys.stderr, flush=True)
+    landed = sum(r["landed"] for r in rows)
+    p99 = max(r["tick_ms"]["p99"] for r in rows)
+    out = {"scenario": a.scenario, "speed_mps": a.speed, "latency_ms": a.latency_ms,
+           "loss": a.loss, "runs": len(rows), "landed": landed,
+           "worst_tick_p99_ms": p99, "overruns": sum(r["overruns"] for r in rows),
+           "runs_detail": rows}
+    if a.json:
+        print(json.dumps(out))
+    else:
+        print(f"{a.scenario} at {a.speed} m/s, latency {a.latency_ms} ms, loss {a.loss}: "
+              f"{landed}/{len(rows)} landed; worst tick p99 {p99:.2f} ms; "
+              f"overruns {out['overruns']}")
+    return 0 if landed == len(rows) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

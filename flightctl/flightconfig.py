@@ -48,7 +48,7 @@ class FlightConfig:
         gate_hold_s=0.2, wait_height_m=0.10, max_aborts=4))
     touchdown_window_s: float = 0.45      # deck acceleration look-ahead below the wait height
     safety: SafetyConfig = field(default_factory=lambda: SafetyConfig(
-        geofence_min_m=(-30.0, -30.0, -0.1), geofence_max_m=(30.0, 30.0, 2.5)))
+        geofence_min_m=(-30.0, -30.0, -0.3), geofence_max_m=(30.0, 30.0, 2.5)))
     actuation: Actuation = Actuation.ATTITUDE
     control_model: ControlModel = ControlModel.ATTITUDE
     attitude_loop: AttitudeLoopModel = field(default_factory=AttitudeLoopModel)

@@ -80,7 +80,8 @@ def fly_uri(uri: str, feed: PlatformFeed, clock: WallClock, cfg: FlightConfig,
     if log_path is not None:
         recorder = FlightRecorder(log_path, {
             "flightctl": __version__, "git": _git_describe(), "uri": uri,
-            "vehicle": vehicle.source, "config": _config_dict(cfg), **(meta or {})})
+            "vehicle": vehicle.source, "config": _config_dict(cfg),
+            "clock_t0_monotonic_s": clock.t0, **(meta or {})})
     io = LinkVehicleIO(link, lambda m: m - clock.t0)
     loop = FlightLoop(vehicle, io, feed, cfg,
                       record=recorder.record if recorder else None,

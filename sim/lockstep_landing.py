@@ -102,10 +102,16 @@ def run_landing(vehicle: Vehicle, path: PlatformPath, flight: FlightConfig,
                       floor + cfg.start_height_m])
     plant.state = plant.hover_state(start) if cfg.start_height_m > 0 else plant.state
     plant.state.pos = start
+    plant.contact = cfg.start_height_m <= 0  # resting on the floor, not flying
     current = {"pose": pose}
-    plant.support = lambda x, y: ((current["pose"].pos[2], current["pose"].vel[0],
-                                   current["pose"].vel[1], "deck")
-                                  if platform.inside(current["pose"], x, y) else None)
+    def support(x: float, y: float) -> tuple[float, float, float, str] | None:
+        pose = current["pose"]
+        if not platform.inside(pose, x, y):
+            return None
+        vx, vy = pose.surface_velocity(x, y)
+        return pose.pos[2], vx, vy, "deck"
+
+    plant.support = support
     tracker = TouchdownTracker(platform)
     io = _PlantIO(plant, rng, (sp, sv))
     feed = _Feed(platform, rng, sp, cfg.fix_hz)

@@ -208,10 +208,14 @@ class QuadrotorPlant:
         y[2] = top
         if y[5] < 0:
             y[5] = 0.0
-        y[3] = svx + 0.9 * (y[3] - svx)
-        y[4] = svy + 0.9 * (y[4] - svy)
         if sum(y[13:17]) < self.mass * self.g:
+            # Resting on its feet: static friction holds it to the surface (rubber feet on a
+            # deck: mu >= 0.8 covers the ellipse's 8 m/s^2), so it moves with the surface point.
+            y[3], y[4] = svx, svy
             y[10] *= 0.9
             y[11] *= 0.9
             y[12] *= 0.9
+        else:
+            y[3] = svx + 0.9 * (y[3] - svx)
+            y[4] = svy + 0.9 * (y[4] - svy)
         return y

@@ -29,6 +29,12 @@ class DeckPose:
     pos: tuple[float, float, float]     # deck surface centre, world ENU [m]
     vel: tuple[float, float, float]     # [m/s]
     heading_rad: float
+    turn_rate_rads: float = 0.0         # heading rate, counter-clockwise positive
+
+    def surface_velocity(self, x: float, y: float) -> tuple[float, float]:
+        """Velocity of the deck point under (x, y): v_c + w e3 x (p - c) (a rigid deck)."""
+        w = self.turn_rate_rads
+        return (self.vel[0] - w * (y - self.pos[1]), self.vel[1] + w * (x - self.pos[0]))
 
     def to_deck(self, x: float, y: float) -> tuple[float, float]:
         """World (x, y) -> deck-frame (dx, dy): dx = R(-heading) (p - centre)."""
@@ -67,11 +73,16 @@ class MovingPlatform:
         tau, rate = self._warp(t_s - self.start_s)
         sample = self.path.sample(tau)
         vel = sample.vel * rate
-        if math.hypot(vel[0], vel[1]) > 1e-3:
+        speed2 = vel[0] ** 2 + vel[1] ** 2
+        turn = 0.0
+        if speed2 > 1e-6:
             self._heading = math.atan2(vel[1], vel[0])
+            # w = (v x a) / |v|^2 along the path (the ease-in only scales the speed).
+            a = sample.acc * rate * rate
+            turn = float((vel[0] * a[1] - vel[1] * a[0]) / speed2)
         p = sample.pos
         return DeckPose(t_s, (float(p[0]), float(p[1]), float(p[2]) + self.geometry.height_m),
-                        (float(vel[0]), float(vel[1]), float(vel[2])), self._heading)
+                        (float(vel[0]), float(vel[1]), float(vel[2])), self._heading, turn)
 
     def inside(self, pose: DeckPose, x: float, y: float, margin_m: float = 0.0) -> bool:
         dx, dy = pose.to_deck(x, y)

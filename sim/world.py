@@ -113,7 +113,8 @@ class World:
     def _deck_support(self, x: float, y: float) -> tuple[float, float, float, str] | None:
         pose = self.deck_pose
         if self.platform.inside(pose, x, y):
-            return pose.pos[2], pose.vel[0], pose.vel[1], "deck"
+            vx, vy = pose.surface_velocity(x, y)
+            return pose.pos[2], vx, vy, "deck"
         return None
 
     def step(self, k: int) -> list[bytes]:

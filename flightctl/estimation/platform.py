@@ -156,6 +156,6 @@ class JerkPredictor:
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if self.t_fix is None:
             raise RuntimeError("no platform fix fused yet")
-        lag = max(0, round((t0_s - self.t_fix) / self.ts))
+        lag = max(0, round((t0_s - self.t_fix) / ts))
         pos, vel, acc = self.p.predict(steps + lag, ts)
         return pos[lag:], vel[lag:], acc[lag:]

@@ -59,8 +59,8 @@ class LinkStats:
 class CrazyflieLink:
     """Connect, stream telemetry, send setpoints, and shut down without tripping the watchdog."""
 
-    def __init__(self, uri: str, vehicle: Vehicle, connect_timeout_s: float = 5.0,
-                 retries: int = 2, cache_dir: str | None = None,
+    def __init__(self, uri: str, vehicle: Vehicle, connect_timeout_s: float = 15.0,
+                 retries: int = 1, cache_dir: str | None = None,
                  fast_period_ms: int = 10, slow_period_ms: int = 100) -> None:
         if not (uri.startswith("radio://") or uri.startswith("udp://")):
             raise LinkError(f"unsupported URI {uri!r}: use radio://... or udp://...")

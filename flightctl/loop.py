@@ -173,7 +173,6 @@ class FlightLoop:
         self._last_cmd = STOP_COMMAND
         self._phase_t = 0.0
         self.done = False
-        self._started = False
         self._hover_n = vehicle.mass_kg * vehicle.gravity_mps2
 
     # ---- estimation -------------------------------------------------------------------
@@ -195,7 +194,6 @@ class FlightLoop:
                     ahead += self.cfg.attitude_loop.dead_time_s
                 self._ahead = ahead
                 self._x_est = self._propagate(x, max(0.0, now - obs.sample_t_s) + ahead)
-                self._x_base_t = now
         elif self._x_est is not None:
             self._x_est = self._propagate(self._x_est, self.ts)
         age = now - self._obs.sample_t_s if self._obs is not None else math.inf

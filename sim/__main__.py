@@ -62,6 +62,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--platform-start", type=float, default=2.0,
                    help="the deck waits this long [s] before moving")
     p.add_argument("--battery-soc", type=float, default=1.0, help="initial state of charge")
+    p.add_argument("--battery-capacity-mah", type=float, default=250.0,
+                   help="battery capacity (small values drain in seconds, for fault tests)")
     p.add_argument("--platform-feed", type=_hostport,
                    help="send the deck pose as JSON datagrams to HOST:PORT (interim feed)")
     p.add_argument("--platform-feed-hz", type=float, default=10.0, help="feed rate [Hz]")
@@ -84,7 +86,8 @@ def main(argv: list[str] | None = None) -> int:
             seed=args.seed, truth_log=args.truth_log, report_file=args.report,
             exit_after_s=args.exit_after, deck=DeckGeometry(height_m=args.deck_height),
             start_xy_m=args.start, platform_start_s=args.platform_start,
-            battery_soc=args.battery_soc, platform_feed=args.platform_feed,
+            battery_soc=args.battery_soc, battery_capacity_mah=args.battery_capacity_mah,
+            platform_feed=args.platform_feed,
             platform_feed_hz=args.platform_feed_hz,
             platform_noise_m=args.platform_noise, vehicle_file=args.vehicle)
         world = World(cfg)

@@ -57,6 +57,7 @@ class WorldConfig:
     start_xy_m: tuple[float, float] = (-1.1, 0.0)    # vehicle start, relative to deck start
     platform_start_s: float = 2.0
     battery_soc: float = 1.0
+    battery_capacity_mah: float = 250.0
     platform_feed: tuple[str, int] | None = None     # interim truth feed (JSON over UDP)
     platform_feed_hz: float = 10.0
     platform_noise_m: float = 0.0
@@ -89,7 +90,8 @@ class World:
         self.plant.support = self._deck_support
         hover = self.vehicle.mass_kg * self.vehicle.gravity_mps2
         self.fw = SimulatedCrazyflie(np.random.default_rng(cfg.seed + 1), cfg.state_noise_m,
-                                     cfg.state_noise_mps, cfg.battery_soc, hover)
+                                     cfg.state_noise_mps, cfg.battery_soc, hover,
+                                     cfg.battery_capacity_mah)
         if cfg.params_file:
             for name, value in read_stored_params(cfg.params_file).items():
                 if name not in self.fw.params.by_name:

@@ -62,8 +62,7 @@ def _advance(state: MissionState, inputs: MissionInputs, config: MissionConfig) 
             else:
                 # No touchdown window: do not loiter low over a deck about to turn; climb
                 # back to the wait height, where the looser abort gates apply.
-                descent = min(config.wait_height_m,
-                              descent + config.final_descend_speed_mps * dt)
+                descent = min(config.wait_height_m, descent + config.descend_speed_mps * dt)
         elif state.phase is Phase.LAND_IN_PLACE:
             descent = max(0.0, descent - config.land_in_place_speed_mps * dt)
     gates_since = None
@@ -148,7 +147,7 @@ def guidance_for(state: MissionState, inputs: MissionInputs, config: MissionConf
         if holding(state, inputs):
             sink = 0.0
         elif waiting:  # climbing back to the wait height, or holding it
-            sink = -config.final_descend_speed_mps \
+            sink = -config.descend_speed_mps \
                 if state.descent_z_m < config.wait_height_m - 1e-9 else 0.0
         else:
             sink = descent_speed(state.descent_z_m, config) if state.descent_z_m > 0.0 else 0.0

@@ -79,14 +79,14 @@ def _euler_zyx(q: np.ndarray) -> tuple[float, float, float]:
 class SimulatedCrazyflie:
     def __init__(self, rng: np.random.Generator, state_noise_m: float = 0.0,
                  state_noise_mps: float = 0.0, battery_soc: float = 1.0,
-                 hover_thrust_n: float = 0.275) -> None:
+                 hover_thrust_n: float = 0.275, battery_capacity_mah: float = 250.0) -> None:
         self.rng = rng
         self.noise_m, self.noise_mps = state_noise_m, state_noise_mps
         self.params = ParamService(default_params())
         self._param_version = self.params.version
         self.controller = PidController(self.params.value)
         self.log = LogService(self._log_variables())
-        self.battery = Battery(battery_soc)
+        self.battery = Battery(battery_soc, battery_capacity_mah)
         self.hover_thrust_n = hover_thrust_n
         self.status = sup.Status(sup.State.NOT_INITIALIZED, 0)
         self.tumble = sup.TumbleDetector()

@@ -78,7 +78,9 @@ def test_radio_outage_during_approach_holds_then_lands_in_place(tmp_path):
 
 
 def test_low_battery_in_flight_lands_in_place(tmp_path):
-    s = demo("line", 1.0, tmp_path, 0, ("--battery-soc", "0.45"), plots=False)
+    # A small battery that passes preflight and drains below 3.2 V under load within seconds.
+    s = demo("line", 1.0, tmp_path, 0, ("--battery-soc", "0.5", "--battery-capacity-mah", "6"),
+             plots=False)
     reasons = {e["reason"] for e in s["safety_events"]}
     assert reasons & {"battery_low", "low_power"}, reasons
     assert "LAND_IN_PLACE" in [p["name"] for p in s["phases"]]

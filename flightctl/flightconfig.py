@@ -44,7 +44,7 @@ class PlatformModel(enum.Enum):
 class FlightConfig:
     mpc: MpcConfig = field(default_factory=MpcConfig)
     mission: MissionConfig = field(default_factory=lambda: MissionConfig(
-        descend_speed_mps=0.5, final_descend_speed_mps=0.3, touchdown_height_m=0.015,
+        descend_speed_mps=0.5, final_descend_speed_mps=0.25, touchdown_height_m=0.015,
         gate_hold_s=0.2, wait_height_m=0.08, max_aborts=4))
     touchdown_window_s: float = 0.45      # deck acceleration look-ahead below the wait height
     safety: SafetyConfig = field(default_factory=lambda: SafetyConfig(

@@ -38,30 +38,41 @@ class PlatformPredictor:
             # Clean fixes let the filter follow fast manoeuvres; noisy ones need smoothing.
             snap_noise = 400.0 if vel_sigma_mps < 1e-3 else 0.5
         kf = KalmanFilter(dim_x=12, dim_z=6)
-        t2, t3 = ts * ts / 2.0, ts ** 3 / 6.0
-        per_axis_F = np.array([[1.0, ts, t2, t3], [0.0, 1.0, ts, t2], [0.0, 0.0, 1.0, ts],
-                               [0.0, 0.0, 0.0, 1.0]])
-        q = Q_discrete_white_noise(dim=4, dt=ts, var=snap_noise ** 2)
-        # State order [p_xyz, v_xyz, a_xyz, j_xyz]; build per axis and permute.
-        order = [0, 4, 8, 1, 5, 9, 2, 6, 10, 3, 7, 11]
-        F = block_diag(per_axis_F, per_axis_F, per_axis_F)
-        Q = block_diag(q, q, q)
-        kf.F = F[np.ix_(order, order)]
-        kf.Q = Q[np.ix_(order, order)]
+        self._snap = snap_noise
+        self._models: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        kf.F, kf.Q = self._model(ts)
         kf.H = np.hstack([np.eye(6), np.zeros((6, 6))])
         kf.R = np.diag([max(pos_sigma_m, 1e-4) ** 2] * 3 + [max(vel_sigma_mps, 1e-4) ** 2] * 3)
         kf.P = np.diag([1.0] * 6 + [25.0] * 3 + [100.0] * 3)
         self.kf = kf
         self._initialised = False
 
-    def update(self, pos: np.ndarray, vel: np.ndarray) -> None:
-        """Predict one tick and fuse a fix (position [m], velocity [m/s], world ENU)."""
+    def _model(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """(F, Q) of the constant-jerk model over dt (cached per 0.1 ms)."""
+        key = round(dt * 1e4)
+        if key not in self._models:
+            t2, t3 = dt * dt / 2.0, dt ** 3 / 6.0
+            per_axis_F = np.array([[1.0, dt, t2, t3], [0.0, 1.0, dt, t2], [0.0, 0.0, 1.0, dt],
+                                   [0.0, 0.0, 0.0, 1.0]])
+            q = Q_discrete_white_noise(dim=4, dt=dt, var=self._snap ** 2)
+            # State order [p_xyz, v_xyz, a_xyz, j_xyz]; build per axis and permute.
+            order = [0, 4, 8, 1, 5, 9, 2, 6, 10, 3, 7, 11]
+            F = block_diag(per_axis_F, per_axis_F, per_axis_F)
+            Q = block_diag(q, q, q)
+            self._models[key] = (F[np.ix_(order, order)], Q[np.ix_(order, order)])
+        return self._models[key]
+
+    def update(self, pos: np.ndarray, vel: np.ndarray, dt: float | None = None) -> None:
+        """Predict over ``dt`` (default one tick) and fuse a fix (position [m], velocity
+        [m/s], world ENU). Fixes that do not come exactly one tick apart need their real dt,
+        or the filter's clock drifts from the fixes' and the estimate lags the deck."""
         z = np.r_[pos, vel].reshape(6, 1)
         if not self._initialised:
             self.kf.x = np.r_[pos, vel, np.zeros(6)].reshape(12, 1)
             self._initialised = True
             return
-        self.kf.predict()
+        F, Q = self._model(self.ts if dt is None else dt)
+        self.kf.predict(F=F, Q=Q)
         self.kf.update(z)
 
     @property
@@ -121,6 +132,9 @@ class PlatformPredictor:
         return pos, vel, acc
 
 
+MAX_FIX_GAP_S = 1.0
+
+
 class JerkPredictor:
     """:class:`PlatformPredictor` behind the fix-time interface of the turn predictor: one fix
     per control tick (the paper's setup, where it is the better model); a fix older than
@@ -141,13 +155,10 @@ class JerkPredictor:
                 (self.t_fix is not None and t_s <= self.t_fix):
             self.rejected += 1
             return False
-        if self.t_fix is not None:
-            # The filter steps one tick per fix; a fix that comes 2+ ticks after the last
-            # (a skipped or late one) first needs the missing predictions, or the estimate lags
-            # by the missing time times the speed.
-            for _ in range(max(1, round((t_s - self.t_fix) / self.ts)) - 1):
-                self.p.kf.predict()
-        self.p.update(pos, vel)
+        # Predict over the real time since the last fix (a skipped fix, a 10.5 ms period):
+        # stepping one nominal tick per fix lets the filter's clock drift and the estimate lag.
+        dt = None if self.t_fix is None else min(t_s - self.t_fix, MAX_FIX_GAP_S)
+        self.p.update(pos, vel, dt)
         self.t_fix = t_s
         self.accepted += 1
         return True

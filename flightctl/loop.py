@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
@@ -258,6 +258,7 @@ class FlightLoop:
         pos = tuple(float(v) for v in x[0:3]) if x is not None else (math.nan,) * 3
         vel = tuple(float(v) for v in x[3:6]) if x is not None else (math.nan,) * 3
         airborne = self.mission.phase in AIRBORNE_PHASES or bool(obs and obs.flying)
+        std = self._position_std(obs)
         sin = SafetyInputs(
             t_s=now, telemetry_age_s=tel_age, telemetry_finite=bool(obs and obs.finite),
             telemetry_frozen_s=frozen, platform_age_s=plat_age if have_platform else math.inf,
@@ -266,13 +267,11 @@ class FlightLoop:
             locked=bool(obs and obs.locked), vehicle_pos_m=pos,  # type: ignore[arg-type]
             solver_failures_in_row=self.mpc.failures_in_row, operator_stop=self._operator_stop,
             airborne=airborne, link_ok=self.io.link_ok, params_verified=True,
-            position_std_m=obs.position_std_m if obs else math.inf)
+            position_std_m=std)
         action, events = self.monitor.update(sin)
         for ev in events:
             self.safety_events.append(ev)
             self.event(now, "safety", {"action": ev.action.name, "reason": ev.reason})
-        std = self._position_std(obs)
-        sin = replace(sin, position_std_m=std)
         preflight_ok = not preflight_checks(sin, self.cfg.safety)
         platform_ok = have_platform and plat_age < self.cfg.safety.platform_land_s
         mi = MissionInputs(

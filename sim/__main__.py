@@ -14,20 +14,19 @@ from sim.platform import DeckGeometry
 from sim.world import World, WorldConfig, install_signal_handlers
 
 
-def _outage(text: str) -> tuple[float, float]:
-    try:
-        start, duration = (float(v) for v in text.split(":"))
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"--outage wants AT_S:DURATION_S, got {text!r}") from exc
-    return start, duration
+def _two_floats(sep: str, form: str):  # type: ignore[no-untyped-def]
+    """An argparse type for 'A<sep>B' (two numbers)."""
+    def parse(text: str) -> tuple[float, float]:
+        try:
+            a, b = (float(v) for v in text.split(sep))
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(f"expected {form}, got {text!r}") from exc
+        return a, b
+    return parse
 
 
-def _pair(text: str) -> tuple[float, float]:
-    try:
-        a, b = (float(v) for v in text.split(","))
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"expected X,Y, got {text!r}") from exc
-    return a, b
+_outage = _two_floats(":", "AT_S:DURATION_S")
+_pair = _two_floats(",", "X,Y")
 
 
 def _hostport(text: str) -> tuple[str, int]:

@@ -15,6 +15,7 @@ Ground contact: a flat floor (and any extra support surfaces) stop the fall, wit
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -23,13 +24,13 @@ import numpy as np
 from flightctl.vehicle import Vehicle
 
 
-def quat_to_euler_zyx(q: np.ndarray) -> np.ndarray:
-    """[roll, pitch, yaw] [rad] of a unit quaternion, ZYX convention."""
-    w, x, y, z = q
-    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
-    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return np.array([roll, pitch, yaw])
+def quat_to_euler_zyx(q: np.ndarray) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) [rad] of a unit quaternion [w, x, y, z], ZYX convention."""
+    w, x, y, z = (float(v) for v in q)
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return roll, pitch, yaw
 
 
 @dataclass(frozen=True)
@@ -59,7 +60,7 @@ class PlantState:
 
     @property
     def euler(self) -> np.ndarray:
-        return quat_to_euler_zyx(self.quat)
+        return np.array(quat_to_euler_zyx(self.quat))
 
 
 class QuadrotorPlant:

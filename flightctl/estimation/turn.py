@@ -91,10 +91,6 @@ class TurnPredictor:
         q[8, 8] = c.tangential_jerk_sigma ** 2 * dt
         return q
 
-    @property
-    def initialised(self) -> bool:
-        return self.t_fix is not None
-
     def update(self, t_s: float, pos: np.ndarray, vel: np.ndarray) -> bool:
         """Fuse a fix measured at ``t_s``; return False when it is rejected (non-finite, out of
         order, or gated out as a glitch)."""

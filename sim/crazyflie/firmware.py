@@ -32,6 +32,7 @@ from sim.crazyflie.logsvc import LogService
 from sim.crazyflie.params import ParamService
 from sim.crazyflie.tables import default_params
 from sim.crazyflie.toc import LogVariable
+from sim.plant import quat_to_euler_zyx
 
 PROTOCOL_VERSION = 12
 LINK_SOURCE = b"Bitcraze Crazyflie"
@@ -66,14 +67,6 @@ class Estimate:
 class FirmwareCounters:
     malformed: Counter[str] = field(default_factory=Counter)
     handled: Counter[str] = field(default_factory=Counter)
-
-
-def _euler_zyx(q: np.ndarray) -> tuple[float, float, float]:
-    w, x, y, z = (float(v) for v in q)
-    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
-    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return roll, pitch, yaw
 
 
 class SimulatedCrazyflie:
@@ -269,7 +262,7 @@ class SimulatedCrazyflie:
         if any(self.motors):
             self.motors_on_ms = now_ms
         if now_ms % 10 == 0:
-            self.battery.update(0.01, self.thrust_ratio(s))
+            self.battery.update(0.01, self.thrust_ratio())
         return [encode(Port.LOG, 2, p) for p in self.log.tick(now_ms, self.last_rx_ms)]
 
     def _motor_power_override(self) -> None:
@@ -281,7 +274,7 @@ class SimulatedCrazyflie:
         m = [int(self.params.value(f"motorPowerSet.m{i}")) for i in range(1, 5)]
         self.motors = (m[0], m[1], m[2], m[3]) if mode == 1 else (m[0],) * 4
 
-    def thrust_ratio(self, s: Sensors) -> float:
+    def thrust_ratio(self) -> float:
         """Total motor thrust / hover thrust, for the battery's current draw."""
         return sum(self.motors) / 65535.0 / 4.0 / 0.57
 
@@ -298,7 +291,7 @@ class SimulatedCrazyflie:
         e.pos = (float(p[0]), float(p[1]), float(p[2]))
         e.vel = (float(v[0]), float(v[1]), float(v[2]))
         e.quat_wxyz = tuple(float(q) for q in s.quat)  # type: ignore[assignment]
-        e.euler = _euler_zyx(s.quat)
+        e.euler = quat_to_euler_zyx(s.quat)
         e.rates = (float(s.rates[0]), float(s.rates[1]), float(s.rates[2]))
         e.acc_world = (float(s.acc_world[0]), float(s.acc_world[1]), float(s.acc_world[2]))
         e.acc_body_g = s.acc_body_g

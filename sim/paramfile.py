@@ -1,40 +1,33 @@
 """Read a firmware_params file (cflib's persistent_param_state YAML, version '1') for the SITL
-to apply at boot, with errors naming the file and the key."""
+to apply at boot. The parsing and validation are flightctl's (``flightctl.params.file``, the
+one parser of these files), checked against the SITL's own parameter table, so a bad file
+gives the same one-line error naming the file and the entry as ``flightctl params``."""
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from pathlib import Path
 
-import yaml
+from flightctl.params.file import ParamSpec, check_against_toc, load_param_file
+from sim.crazyflie.tables import default_params
+from sim.crazyflie.toc import Param
 
-from flightctl.errors import ConfigError
+# The SITL's type names -> cflib's C type names (ParamTocElement.types).
+CTYPE = {"u8": "uint8_t", "u16": "uint16_t", "u32": "uint32_t", "u64": "uint64_t",
+         "i8": "int8_t", "i16": "int16_t", "i32": "int32_t", "i64": "int64_t",
+         "fp16": "FP16", "float": "float", "double": "double"}
 
 
-def read_stored_params(path: str | Path) -> dict[str, float]:
-    """{group.name: stored value} for every entry with ``is_stored: true``."""
-    p = Path(path)
-    try:
-        doc = yaml.safe_load(p.read_text())
-    except (OSError, yaml.YAMLError) as exc:
-        raise ConfigError(f"{p}: cannot read param file: {exc}") from exc
-    if not isinstance(doc, dict):
-        raise ConfigError(f"{p}: expected a mapping at the top level")
-    if doc.get("type") != "persistent_param_state":
-        raise ConfigError(f"{p}: key 'type' must be 'persistent_param_state'")
-    if doc.get("version") != "1":
-        raise ConfigError(f"{p}: key 'version' must be the string '1', got {doc.get('version')!r}")
-    params = doc.get("params")
-    if not isinstance(params, dict):
-        raise ConfigError(f"{p}: key 'params' must be a mapping of group.name entries")
-    out: dict[str, float] = {}
-    for name, entry in params.items():
-        if not isinstance(name, str) or name.count(".") != 1:
-            raise ConfigError(f"{p}: params key {name!r} is not 'group.name'")
-        if not isinstance(entry, dict) or "is_stored" not in entry:
-            raise ConfigError(f"{p}: params.{name} needs is_stored / stored_value")
-        if entry["is_stored"]:
-            value = entry.get("stored_value")
-            if isinstance(value, bool) or not isinstance(value, int | float):
-                raise ConfigError(f"{p}: params.{name}.stored_value must be a number")
-            out[name] = float(value)
-    return out
+def toc_specs(params: Iterable[Param]) -> dict[str, ParamSpec]:
+    """The SITL's parameter table as flightctl's ``ParamSpec`` values."""
+    return {p.full_name: ParamSpec(CTYPE[p.type_name], p.persistent, p.read_only)
+            for p in params}
+
+
+def read_stored_params(path: str | Path,
+                       params: Iterable[Param] | None = None) -> dict[str, float]:
+    """{group.name: stored value} for every entry with ``is_stored: true``; raises
+    ``ConfigError`` for a malformed file or an entry the table (default: the SITL's) lacks."""
+    pf = load_param_file(path)
+    check_against_toc(pf, toc_specs(default_params() if params is None else params))
+    return {name: float(value) for name, value in pf.stored().items()}

@@ -23,6 +23,8 @@ from filterpy.common import Q_discrete_white_noise
 from filterpy.kalman import KalmanFilter
 from scipy.linalg import block_diag
 
+from flightctl.estimation.turn import GATE_CHI2_6DOF, MAX_GATED_IN_ROW
+
 MIN_TURN_SPEED_MPS = 0.05
 MAX_TURN_RATE_RADPS = 12.0
 
@@ -62,18 +64,27 @@ class PlatformPredictor:
             self._models[key] = (F[np.ix_(order, order)], Q[np.ix_(order, order)])
         return self._models[key]
 
-    def update(self, pos: np.ndarray, vel: np.ndarray, dt: float | None = None) -> None:
+    def update(self, pos: np.ndarray, vel: np.ndarray, dt: float | None = None,
+               gate_chi2: float | None = None) -> bool:
         """Predict over ``dt`` (default one tick) and fuse a fix (position [m], velocity
         [m/s], world ENU). Fixes that do not come exactly one tick apart need their real dt,
-        or the filter's clock drifts from the fixes' and the estimate lags the deck."""
+        or the filter's clock drifts from the fixes' and the estimate lags the deck. With
+        ``gate_chi2``, a fix whose squared Mahalanobis distance y' S^-1 y exceeds it is not
+        fused (False returned; the prediction stands)."""
         z = np.r_[pos, vel].reshape(6, 1)
         if not self._initialised:
             self.kf.x = np.r_[pos, vel, np.zeros(6)].reshape(12, 1)
             self._initialised = True
-            return
+            return True
         F, Q = self._model(self.ts if dt is None else dt)
         self.kf.predict(F=F, Q=Q)
+        if gate_chi2 is not None:
+            y = (z - self.kf.H @ self.kf.x)[:, 0]
+            S = self.kf.H @ self.kf.P @ self.kf.H.T + self.kf.R
+            if float(y @ np.linalg.solve(S, y)) > gate_chi2:
+                return False
         self.kf.update(z)
+        return True
 
     @property
     def state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -149,6 +160,7 @@ class JerkPredictor:
         self.t_fix: float | None = None
         self.rejected = 0
         self.accepted = 0
+        self._gated_in_row = 0
 
     def update(self, t_s: float, pos: np.ndarray, vel: np.ndarray) -> bool:
         if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))) or \
@@ -158,8 +170,15 @@ class JerkPredictor:
         # Predict over the real time since the last fix (a skipped fix, a 10.5 ms period):
         # stepping one nominal tick per fix lets the filter's clock drift and the estimate lag.
         dt = None if self.t_fix is None else min(t_s - self.t_fix, MAX_FIX_GAP_S)
-        self.p.update(pos, vel, dt)
+        # A glitch (one fix metres off) is gated out; a run of them means the filter is off.
+        gate = GATE_CHI2_6DOF if self._gated_in_row < MAX_GATED_IN_ROW else None
+        fused = self.p.update(pos, vel, dt, gate)
         self.t_fix = t_s
+        if not fused:
+            self._gated_in_row += 1
+            self.rejected += 1
+            return False
+        self._gated_in_row = 0
         self.accepted += 1
         return True
 

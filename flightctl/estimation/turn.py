@@ -11,7 +11,10 @@ the tangential acceleration [m/s^2]). With speed V = |v_xy| and heading h:
     a_xy = a_t [cos h, sin h] + V w [-sin h, cos h]
 
 integrated with midpoint substeps of at most ``SUBSTEP_S``. A fix [p, v] whose squared
-Mahalanobis distance exceeds ``gate_chi2`` is rejected (a glitch) and counted.
+Mahalanobis distance exceeds ``gate_chi2`` is rejected (a glitch) and counted; after
+``MAX_GATED_IN_ROW`` rejections in a row the next fix is fused anyway (a run of "glitches" means
+the filter lost the platform), and a covariance that stops being positive definite restarts the
+filter on the fix instead of raising.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
 NX = 9
 GATE_CHI2_6DOF = 22.46        # 99.9 % of chi-square with 6 degrees of freedom
+MAX_GATED_IN_ROW = 3          # more consecutive gated fixes: the filter lost the platform
 MAX_TURN_RATE = 8.0           # rad/s
 MAX_TURN_ACCEL = 60.0         # rad/s^2
 SUBSTEP_S = 0.02
@@ -55,10 +59,19 @@ def turn_propagate(x: np.ndarray, dt: float) -> np.ndarray:
 class TurnFilterConfig:
     pos_sigma_m: float = 0.02
     vel_sigma_mps: float = 0.02
+    vertical_sigma_m: float | None = None   # None: as horizontal (GPS: typically 2x)
     accel_sigma_mps2: float = 0.5      # white acceleration on p, v (unmodelled motion)
     turn_jerk_sigma: float = 60.0      # rad/s^3, random walk on w_dot
     tangential_jerk_sigma: float = 3.0  # m/s^3, random walk on a_t
     gate_chi2: float = GATE_CHI2_6DOF
+
+    @classmethod
+    def road(cls, sigma_h_m: float = 0.02, sigma_v_m: float = 0.04,
+             sigma_vel_mps: float = 0.02) -> TurnFilterConfig:
+        """A road vehicle (the recorded car): slow turn-rate changes, brisk speed changes
+        (chosen on the Visnjan track, tools/beacon_prediction.py)."""
+        return cls(sigma_h_m, sigma_vel_mps, sigma_v_m, accel_sigma_mps2=0.5,
+                   turn_jerk_sigma=0.3, tangential_jerk_sigma=3.0)
 
 
 class TurnPredictor:
@@ -69,11 +82,21 @@ class TurnPredictor:
         points = MerweScaledSigmaPoints(NX, alpha=0.3, beta=2.0, kappa=0.0)
         ukf = UnscentedKalmanFilter(dim_x=NX, dim_z=6, dt=0.1, fx=turn_propagate,
                                     hx=lambda x: x[:6], points=points)
-        ukf.R = np.diag([cfg.pos_sigma_m ** 2] * 3 + [cfg.vel_sigma_mps ** 2] * 3)
+        sz = cfg.pos_sigma_m if cfg.vertical_sigma_m is None else cfg.vertical_sigma_m
+        ukf.R = np.diag([cfg.pos_sigma_m ** 2] * 2 + [sz ** 2] + [cfg.vel_sigma_mps ** 2] * 3)
         self.ukf = ukf
         self.t_fix: float | None = None
         self.rejected = 0
         self.accepted = 0
+        self.resets = 0
+        self._gated_in_row = 0
+
+    def _reset(self, t_s: float, z: np.ndarray) -> None:
+        """Restart on a fix: no turn, the fix's position and velocity."""
+        self.ukf.x = np.r_[z, 0.0, 0.0, 0.0]
+        self.ukf.P = np.diag([*np.diag(self.ukf.R), 4.0, 100.0, 1.0])
+        self.t_fix = t_s
+        self._gated_in_row = 0
 
     def _q(self, dt: float) -> np.ndarray:
         """Process noise over dt: white acceleration on [p, v] per axis, integrated random
@@ -99,10 +122,7 @@ class TurnPredictor:
             self.rejected += 1
             return False
         if self.t_fix is None:
-            self.ukf.x = np.r_[z, 0.0, 0.0, 0.0]
-            self.ukf.P = np.diag([self.cfg.pos_sigma_m ** 2] * 3 + [self.cfg.vel_sigma_mps ** 2]
-                                 * 3 + [4.0, 100.0, 1.0])
-            self.t_fix = t_s
+            self._reset(t_s, z)
             self.accepted += 1
             return True
         dt = t_s - self.t_fix
@@ -110,16 +130,28 @@ class TurnPredictor:
             self.rejected += 1
             return False
         ukf = self.ukf
-        ukf.Q = self._q(dt)
-        ukf.predict(dt=dt)
-        self.t_fix = t_s
-        y = z - ukf.x[:6]
-        S = ukf.P[:6, :6] + ukf.R
-        d2 = float(y @ np.linalg.solve(S, y))
-        if d2 > self.cfg.gate_chi2:
-            self.rejected += 1
-            return False
-        ukf.update(z)
+        try:
+            ukf.Q = self._q(dt)
+            ukf.predict(dt=dt)
+            self.t_fix = t_s
+            y = z - ukf.x[:6]
+            S = ukf.P[:6, :6] + ukf.R
+            d2 = float(y @ np.linalg.solve(S, y))
+            if d2 > self.cfg.gate_chi2 and self._gated_in_row < MAX_GATED_IN_ROW:
+                # A glitch is one fix; a run of them means the filter, not the fixes, is off.
+                self._gated_in_row += 1
+                self.rejected += 1
+                return False
+            ukf.update(z)
+        except np.linalg.LinAlgError:
+            # The covariance lost positive definiteness (a violent manoeuvre): start over.
+            self.resets += 1
+            self._reset(t_s, z)
+            self.accepted += 1
+            return True
+        if self._gated_in_row >= MAX_GATED_IN_ROW:
+            self.resets += 1
+        self._gated_in_row = 0
         ukf.x[6] = max(-MAX_TURN_RATE, min(MAX_TURN_RATE, ukf.x[6]))
         ukf.x[7] = max(-MAX_TURN_ACCEL, min(MAX_TURN_ACCEL, ukf.x[7]))
         self.accepted += 1

@@ -1,0 +1,75 @@
+"""``flightctl beacon monitor``: print every accepted beacon fix, then the accept/reject counts.
+
+With ``--json`` each accepted fix is one line ``{"t", "e", "n", "u", "ve", "vn", "vu", "fix",
+"sysid"}`` (t: measurement time [s] since the monitor started; ENU metres and m/s at the
+origin) and the last line is ``{"stats": {"accepted": N, "rejected": {reason: N}}}``.
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import signal
+import sys
+import time
+from typing import Any, TextIO
+
+from flightctl.beacon.bridge import BeaconBridge, BeaconFix, BridgeConfig
+
+
+class _StopRequestedError(Exception):
+    pass
+
+
+def _raise_stop(*_: Any) -> None:
+    raise _StopRequestedError
+
+
+def fix_record(fix: BeaconFix, t0: float) -> dict[str, Any]:
+    e, n, u = fix.pos
+    ve, vn, vu = fix.vel
+    return {"t": round(fix.t_s - t0, 4), "e": round(e, 4), "n": round(n, 4), "u": round(u, 4),
+            "ve": round(ve, 3), "vn": round(vn, 3), "vu": round(vu, 3), "fix": fix.fix_type,
+            "sysid": fix.sysid}
+
+
+def run_monitor(cfg: BridgeConfig, count: int | None = None, duration_s: float | None = None,
+                as_json: bool = False, out: TextIO = sys.stdout, ready: TextIO = sys.stderr
+                ) -> dict[str, Any]:
+    """Listen until ``count`` fixes, ``duration_s`` seconds or SIGINT/SIGTERM; return stats."""
+    t0 = time.monotonic()
+    previous = signal.signal(signal.SIGTERM, _raise_stop)
+    shown = 0
+    bridge = BeaconBridge(cfg)
+    host, port = bridge.address
+    print(f"beacon monitor listening on {host}:{port}"
+          f"{' (INSECURE: unsigned accepted)' if cfg.insecure else ''}", file=ready, flush=True)
+    try:
+        with bridge:
+            while (count is None or shown < count) and \
+                    (duration_s is None or time.monotonic() - t0 < duration_s):
+                try:
+                    fix = bridge.fixes.get(timeout=0.1)
+                except queue.Empty:
+                    continue
+                shown += 1
+                rec = fix_record(fix, t0)
+                if as_json:
+                    print(json.dumps(rec), file=out, flush=True)
+                else:
+                    print(f"{rec['t']:9.3f} s  sys {rec['sysid']:3d} fix {rec['fix']:2d}  "
+                          f"E {rec['e']:+9.3f} N {rec['n']:+9.3f} U {rec['u']:+7.3f} m  "
+                          f"v {rec['ve']:+6.2f} {rec['vn']:+6.2f} {rec['vu']:+6.2f} m/s",
+                          file=out, flush=True)
+    except (KeyboardInterrupt, _StopRequestedError):
+        pass
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    s = bridge.stats()
+    stats = {"accepted": s["accepted"], "rejected": s["rejected"]}
+    if as_json:
+        print(json.dumps({"stats": stats}), file=out, flush=True)
+    else:
+        rej = ", ".join(f"{k} {v}" for k, v in stats["rejected"].items()) or "none"
+        print(f"accepted {stats['accepted']}; rejected: {rej}", file=out, flush=True)
+    return stats

@@ -1,0 +1,347 @@
+"""The simulated platform GPS beacon: signed MAVLink 2 over UDP, part of the SITL world or run
+alone (``python -m sim.beacon``).
+
+It sends HEARTBEAT at 1 Hz (MAV_TYPE_GPS, autopilot invalid), GLOBAL_POSITION_INT at
+``rate_hz`` (default 10 Hz) with a monotonic ``time_boot_ms`` and GPS_RAW_INT at 5 Hz with the
+fix type and accuracy. Each fix measures the deck at time t:
+
+    p_meas = p(t) + [n_e, n_n, n_u],  n_e, n_n ~ N(0, sigma_h^2),  n_u ~ N(0, sigma_v^2)
+    v_meas = v(t) + N(0, sigma_vel^2) per axis
+
+(default RTK-like: sigma_h 2 cm, sigma_v 4 cm, sigma_vel 2 cm/s), converted to WGS84 at the
+configured origin and quantised as MAVLink carries it (1e-7 degrees, mm, cm/s). It leaves the
+beacon ``latency_s`` (+ |N(0, jitter_s^2)|) later. A fix is lost with probability ``dropout``;
+a glitch (AT_S, METRES) moves the fix nearest AT_S that far east.
+
+:class:`BeaconMeasurer` (noise, dropouts, glitches) is shared with the lock-step runs so they
+see the same kind of feed; :class:`SimBeacon` adds the wire.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import heapq
+import math
+import socket
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from flightctl.beacon.geodesy import DEFAULT_ORIGIN, GeoOrigin
+from flightctl.beacon.mavlink import (
+    MAV_AUTOPILOT_INVALID,
+    MAV_COMP_ID_GPS,
+    MAV_STATE_ACTIVE,
+    MAV_TYPE_GPS,
+    UNKNOWN_HEADING,
+    Encoder,
+)
+from flightctl.types import PlatformFix
+
+Truth = Callable[[float], tuple[np.ndarray, np.ndarray]]
+"""t [s] -> (deck position [m], velocity [m/s]), world ENU."""
+
+
+@dataclass(frozen=True)
+class BeaconConfig:
+    rate_hz: float = 10.0
+    raw_rate_hz: float = 5.0
+    heartbeat_hz: float = 1.0
+    sigma_h_m: float = 0.02
+    sigma_v_m: float = 0.04
+    sigma_vel_mps: float = 0.02
+    latency_s: float = 0.05
+    jitter_s: float = 0.0
+    dropout: float = 0.0
+    glitches: tuple[tuple[float, float], ...] = ()
+    origin: GeoOrigin = DEFAULT_ORIGIN
+    sysid: int = 42
+    compid: int = MAV_COMP_ID_GPS
+    link_id: int = 0
+    fix_type: int = 6                    # RTK fixed
+    satellites: int = 18
+    boot_offset_s: float = 37.5          # the beacon was up before the world started
+    follow_target: bool = False          # FOLLOW_TARGET per fix (float velocity), and
+    gpi_rate_hz: float = 10.0            # then GLOBAL_POSITION_INT only at this rate
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class Measurement:
+    t_s: float
+    pos: np.ndarray
+    vel: np.ndarray
+    glitch: bool = False
+
+
+@dataclass
+class BeaconMeasurer:
+    """Noisy fixes of the truth at the beacon's rate (module docstring)."""
+
+    cfg: BeaconConfig
+    truth: Truth
+    rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(0))
+    next_s: float = 0.0
+    dropped: int = 0
+    glitched: int = 0
+
+    def __post_init__(self) -> None:
+        self._glitches = sorted(self.cfg.glitches)
+
+    def due(self, t_s: float) -> list[Measurement]:
+        """Every fix measured up to ``t_s`` (none lost to dropouts)."""
+        out = []
+        period = 1.0 / self.cfg.rate_hz
+        while self.next_s <= t_s + 1e-9:
+            t = self.next_s
+            self.next_s = t + period
+            c = self.cfg
+            pos, vel = self.truth(t)
+            noise = self.rng.normal(0.0, 1.0, 6)
+            pos = np.asarray(pos, float) + noise[:3] * [c.sigma_h_m, c.sigma_h_m, c.sigma_v_m]
+            vel = np.asarray(vel, float) + noise[3:] * c.sigma_vel_mps
+            lost = self.rng.random() < c.dropout
+            glitch = False
+            while self._glitches and self._glitches[0][0] < t + period / 2:
+                pos = pos + np.array([self._glitches.pop(0)[1], 0.0, 0.0])
+                glitch = True
+            if lost:
+                self.dropped += 1
+                continue
+            self.glitched += glitch
+            out.append(Measurement(t, pos, vel, glitch))
+        return out
+
+    def delay(self) -> float:
+        j = abs(self.rng.normal(0.0, self.cfg.jitter_s)) if self.cfg.jitter_s > 0 else 0.0
+        return self.cfg.latency_s + j
+
+
+class DelayedFixFeed:
+    """The beacon for lock-step runs: the same measurements, delivered ``latency`` later and
+    stamped, as the bridge does, with arrival time minus the assumed latency (equal to the
+    measurement time when the latency is what the ground station assumes). No wire, so no
+    1e-7 degree quantisation (about 1 cm, 0.3 cm rms)."""
+
+    def __init__(self, cfg: BeaconConfig, truth: Truth, assumed_latency_s: float | None = None
+                 ) -> None:
+        self.measurer = BeaconMeasurer(cfg, truth, np.random.default_rng(cfg.seed))
+        self.assumed = cfg.latency_s if assumed_latency_s is None else assumed_latency_s
+        self._pending: list[tuple[float, int, Measurement]] = []
+        self._n = 0
+        self.fix: PlatformFix | None = None
+        self.delivered: list[Measurement] = []
+
+    def advance(self, t_s: float) -> None:
+        for m in self.measurer.due(t_s):
+            heapq.heappush(self._pending, (m.t_s + self.measurer.delay(), self._n, m))
+            self._n += 1
+        while self._pending and self._pending[0][0] <= t_s + 1e-9:
+            arrival, seq, m = heapq.heappop(self._pending)
+            self.delivered.append(m)
+            self.fix = PlatformFix(seq + 1, arrival - self.assumed,
+                                   tuple(float(v) for v in m.pos),  # type: ignore[arg-type]
+                                   tuple(float(v) for v in m.vel))  # type: ignore[arg-type]
+
+    def latest(self) -> PlatformFix | None:
+        return self.fix
+
+
+class SimBeacon:
+    """Encodes and schedules the beacon's frames; ``service(t, sock)`` sends what is due and
+    returns when it next needs to run (world time [s])."""
+
+    def __init__(self, cfg: BeaconConfig, truth: Truth, target: tuple[str, int],
+                 key: bytes | None) -> None:
+        self.cfg, self.target = cfg, target
+        self.measurer = BeaconMeasurer(cfg, truth, np.random.default_rng(cfg.seed))
+        self.encoder = Encoder(cfg.sysid, cfg.compid, key, cfg.link_id)
+        self._queue: list[tuple[float, int, Any]] = []
+        self._n = 0
+        self._next_raw = 0.0
+        self._next_gpi = 0.0
+        self.frames_out = 0
+        self._next_heartbeat = 0.0
+        self.sent: dict[str, int] = {"HEARTBEAT": 0, "GLOBAL_POSITION_INT": 0, "GPS_RAW_INT": 0}
+
+    def _push(self, when: float, msg: Any) -> None:
+        """Queue a message; it is signed when it leaves, so signing timestamps increase in
+        the order the frames go out (a receiver rejects a decrease as a replay)."""
+        heapq.heappush(self._queue, (when, self._n, msg))
+        self._n += 1
+
+    def _wgs84(self, m: Measurement) -> tuple[int, int, int, int]:
+        lat, lon, alt = self.cfg.origin.to_geodetic(*(float(v) for v in m.pos))
+        rel = alt - self.cfg.origin.alt_m
+        return round(lat * 1e7), round(lon * 1e7), round(alt * 1000), round(rel * 1000)
+
+    def _encode_fixes(self, t_s: float) -> None:
+        mav = self.encoder.mav
+        c = self.cfg
+        for m in self.measurer.due(t_s):
+            lat, lon, alt, rel = self._wgs84(m)
+            ve, vn, vu = (float(v) for v in m.vel)
+            speed = math.hypot(ve, vn)
+            hdg = round(math.degrees(math.atan2(ve, vn)) % 360 * 100) % 36000 \
+                if speed > 0.2 else UNKNOWN_HEADING
+            boot_ms = round((m.t_s + c.boot_offset_s) * 1000)
+            msg = mav.global_position_int_encode(boot_ms, lat, lon, alt, rel, round(vn * 100),
+                                                 round(ve * 100), round(-vu * 100), hdg)
+            when = m.t_s + self.measurer.delay()
+            if m.t_s + 1e-9 >= self._next_raw:  # quality first, so the position is judged
+                self._next_raw = m.t_s + 1.0 / c.raw_rate_hz
+                unix_us = round((time.time() - (t_s - m.t_s)) * 1e6)
+                cog = hdg if hdg != UNKNOWN_HEADING else 0
+                raw = mav.gps_raw_int_encode(
+                    unix_us, c.fix_type, lat, lon, alt, 80, 120, round(speed * 100), cog,
+                    c.satellites, alt, round(c.sigma_h_m * 1000), round(c.sigma_v_m * 1000),
+                    round(c.sigma_vel_mps * 1000), 0, 0)
+                self._push(when, raw)
+                self.sent["GPS_RAW_INT"] += 1
+            if c.follow_target:
+                # Float velocity: GLOBAL_POSITION_INT's 1 cm/s steps are noise a 100 Hz
+                # filter differentiates into acceleration.
+                ft = mav.follow_target_encode(boot_ms, 0b11, lat, lon, alt / 1000.0,
+                                              [vn, ve, -vu], [0.0] * 3, [1.0, 0, 0, 0],
+                                              [0.0] * 3, [c.sigma_h_m ** 2] * 2
+                                              + [c.sigma_v_m ** 2], 0)
+                self._push(when, ft)
+                self.sent["FOLLOW_TARGET"] = self.sent.get("FOLLOW_TARGET", 0) + 1
+            if not c.follow_target or m.t_s + 1e-9 >= self._next_gpi:
+                self._next_gpi = m.t_s + 1.0 / c.gpi_rate_hz
+                self._push(when, msg)
+                self.sent["GLOBAL_POSITION_INT"] += 1
+
+    def service(self, t_s: float, sock: socket.socket, measure: bool = True) -> float:
+        """Send what is due at ``t_s``; with ``measure`` False only flush the frames already
+        queued (the end of a replay)."""
+        if measure and t_s >= self._next_heartbeat:
+            self._next_heartbeat = t_s + 1.0 / self.cfg.heartbeat_hz
+            hb = self.encoder.mav.heartbeat_encode(MAV_TYPE_GPS, MAV_AUTOPILOT_INVALID, 0, 0,
+                                                   MAV_STATE_ACTIVE)
+            self._push(t_s, hb)
+            self.sent["HEARTBEAT"] += 1
+        if measure:
+            self._encode_fixes(t_s)
+        while self._queue and self._queue[0][0] <= t_s:
+            _, _, msg = heapq.heappop(self._queue)
+            self.frames_out += 1
+            with contextlib.suppress(OSError):  # nobody listening: a radio would not know
+                sock.sendto(self.encoder.encode(msg), self.target)
+        nxt = min(self.measurer.next_s, self._next_heartbeat)
+        return min(nxt, self._queue[0][0]) if self._queue else nxt
+
+    def stats(self) -> dict[str, object]:
+        return {"sent": dict(self.sent), "dropped": self.measurer.dropped,
+                "glitched": self.measurer.glitched}
+
+
+# ---- python -m sim.beacon ------------------------------------------------------------------
+def _glitch(text: str) -> tuple[float, float]:
+    try:
+        at, metres = (float(v) for v in text.split(":"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected AT_S:METRES, got {text!r}") from None
+    return at, metres
+
+
+def _hostport(text: str) -> tuple[str, int]:
+    host, _, port = text.rpartition(":")
+    if not host or not port.isdigit():
+        raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}")
+    return host, int(port)
+
+
+def add_beacon_arguments(p: argparse.ArgumentParser, prefix: str = "") -> None:
+    """The beacon's options (``prefix`` 'beacon-' inside the SITL world's parser)."""
+    p.add_argument(f"--{prefix}key-file", help="32-byte signing key (flightctl keygen)")
+    p.add_argument(f"--{prefix}insecure", action="store_true", help="send unsigned")
+    p.add_argument(f"--{prefix}rate", type=float, default=10.0,
+                   help="GLOBAL_POSITION_INT rate [Hz]")
+    p.add_argument(f"--{prefix}noise", type=float, default=0.02,
+                   help="horizontal sigma [m] (vertical 2x)")
+    p.add_argument(f"--{prefix}vel-noise", type=float, default=None,
+                   help="velocity sigma [m/s] (default: the horizontal sigma, per second)")
+    p.add_argument(f"--{prefix}latency-ms", type=float, default=50.0)
+    p.add_argument(f"--{prefix}jitter-ms", type=float, default=0.0)
+    p.add_argument(f"--{prefix}dropout", type=float, default=0.0, help="fix loss probability")
+    p.add_argument(f"--{prefix}glitch", type=_glitch, action="append", default=[],
+                   help="AT_S:METRES a fix displaced east (repeatable)")
+    p.add_argument(f"--{prefix}origin", default=None, help="LAT,LON,ALT of the local frame")
+    p.add_argument(f"--{prefix}sysid", type=int, default=42)
+    p.add_argument(f"--{prefix}follow-target", action="store_true",
+                   help="send FOLLOW_TARGET (float velocity) per fix, GLOBAL_POSITION_INT "
+                        "at 10 Hz beside it")
+
+
+def beacon_config(args: argparse.Namespace, prefix: str = "", seed: int = 0) -> BeaconConfig:
+    def g(name: str) -> Any:
+        return getattr(args, prefix.replace("-", "_") + name)
+
+    origin = GeoOrigin.parse(g("origin"), f"--{prefix}origin") if g("origin") else \
+        DEFAULT_ORIGIN
+    noise = g("noise")
+    return BeaconConfig(rate_hz=g("rate"), sigma_h_m=noise, sigma_v_m=2 * noise,
+                        sigma_vel_mps=noise if g("vel_noise") is None else g("vel_noise"),
+                        latency_s=g("latency_ms") / 1e3,
+                        jitter_s=g("jitter_ms") / 1e3, dropout=g("dropout"),
+                        glitches=tuple(g("glitch")), origin=origin, sysid=g("sysid"), seed=seed,
+                        follow_target=g("follow_target"))
+
+
+def main(argv: list[str] | None = None) -> int:
+    from flightctl.beacon.signing import load_key_file
+    from flightctl.errors import ConfigError
+    from sim.paths import SCENARIOS, make_path
+
+    p = argparse.ArgumentParser(prog="python -m sim.beacon",
+                                description="a simulated signed MAVLink platform beacon")
+    p.add_argument("--to", type=_hostport, required=True, help="HOST:PORT of the bridge")
+    p.add_argument("--scenario", choices=SCENARIOS, default="ellipse")
+    p.add_argument("--path", help="replay a CSV (t,x,y[,z]) or GPX path")
+    p.add_argument("--path-scale", type=float, default=1.0)
+    p.add_argument("--speed", type=float, default=1.0)
+    p.add_argument("--duration", type=float, help="stop after S seconds (default: path end)")
+    p.add_argument("--seed", type=int, default=0)
+    add_beacon_arguments(p)
+    args = p.parse_args(argv)
+    try:
+        key = None if args.insecure else (load_key_file(args.key_file) if args.key_file else None)
+        if key is None and not args.insecure:
+            raise ConfigError("--key-file is required (or --insecure to send unsigned)")
+        cfg = beacon_config(args, seed=args.seed)
+        path = make_path(None if args.path else args.scenario, args.path, args.speed,
+                         args.path_scale)
+    except (ConfigError, ValueError) as exc:
+        print(f"sim.beacon: error: {exc}", file=sys.stderr)
+        return 2
+    duration = args.duration if args.duration is not None else \
+        float(getattr(path, "duration_s", 60.0))
+
+    def truth(t: float) -> tuple[np.ndarray, np.ndarray]:
+        s = path.sample(t)
+        return s.pos, s.vel
+
+    beacon = SimBeacon(cfg, truth, args.to, key)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    t0 = time.monotonic()
+    print(f"beacon sending to {args.to[0]}:{args.to[1]} for {duration:.1f} s", flush=True)
+    try:
+        while (now := time.monotonic() - t0) < duration + cfg.latency_s + 0.2:
+            wake = beacon.service(now, sock, measure=now <= duration)
+            time.sleep(max(0.0, min(wake - (time.monotonic() - t0), 0.05)))
+    except KeyboardInterrupt:
+        pass
+    finally:
+        sock.close()
+    print(beacon.stats(), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

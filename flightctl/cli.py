@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from flightctl.errors import ConfigError
+from flightctl.params.cli import register as register_params
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -97,8 +98,20 @@ def _build_run(args: argparse.Namespace) -> Any:
     if args.horizon:
         overrides["horizon"] = args.horizon
     cfg = preset(args.preset, **overrides)
+    beacon = None
+    if args.beacon_rate is not None:
+        from sim.beacon import BeaconConfig
+
+        if not args.beacon_rate > 0:
+            raise ConfigError(f"--beacon-rate must be positive, got {args.beacon_rate}")
+        n = args.beacon_noise
+        nv = n if args.beacon_vel_noise is None else args.beacon_vel_noise
+        beacon = BeaconConfig(rate_hz=args.beacon_rate, sigma_h_m=n, sigma_v_m=2 * n,
+                              sigma_vel_mps=nv, latency_s=args.beacon_latency_ms / 1e3,
+                              seed=args.seed + 7)
     run_cfg = LockstepConfig(duration_s=args.duration, start_offset_m=args.start,
-                             target_height_m=args.height, noise=args.noise, seed=args.seed)
+                             target_height_m=args.height, noise=args.noise, seed=args.seed,
+                             beacon=beacon, platform_model=args.platform_model)
     return LockstepRun(vehicle, path, cfg, run_cfg), path
 
 
@@ -139,7 +152,11 @@ def cmd_sim_land(args: argparse.Namespace) -> int:
     vehicle = load_vehicle(args.vehicle)
     run_cfg = LandingRunConfig(noise=args.noise, seed=args.seed, start_xy_m=args.start[:2],
                                duration_s=max(args.duration, 30.0),
-                               fix_hz=args.beacon_rate)
+                               fix_hz=args.beacon_rate or 100.0,
+                               beacon_noise_m=args.beacon_noise if args.beacon_rate else None,
+                               beacon_latency_s=args.beacon_latency_ms / 1e3
+                               if args.beacon_rate else 0.0,
+                               beacon_vel_noise_mps=args.beacon_vel_noise)
     if args.through_firmware:
         summary = run_landing_firmware(vehicle, args.scenario, FlightConfig(), run_cfg,
                                        args.speed, args.path)
@@ -224,33 +241,69 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_fly(args: argparse.Namespace) -> int:
-    from flightctl.feed import JsonFeed
+    from flightctl.beacon.bridge import BeaconBridge
     from flightctl.flightconfig import FlightConfig
     from flightctl.fly import fly_uri
     from flightctl.link.crazyflie import LinkError
     from flightctl.loop import WallClock
     from flightctl.vehicle import load_vehicle
 
-    if args.beacon:
-        print("flightctl fly: --beacon (signed MAVLink) is not built yet; use --feed",
-              file=sys.stderr)
-        return EXIT_USAGE
     clock = WallClock()
-    host, _, port = args.feed.rpartition(":")
-    feed = JsonFeed(lambda m: m - clock.t0, host or "127.0.0.1", int(port))
+    bridge = BeaconBridge(_bridge_config(args, args.beacon), lambda m: m - clock.t0)
     try:
-        _, summary = fly_uri(args.uri, feed, clock, FlightConfig(), load_vehicle(args.vehicle),
-                             args.log)
+        with bridge:
+            _, summary = fly_uri(args.uri, bridge, clock, FlightConfig(),
+                                 load_vehicle(args.vehicle), args.log,
+                                 {"beacon": args.beacon, "beacon_insecure": args.insecure})
     except LinkError as exc:
         print(f"flightctl fly: {exc}", file=sys.stderr)
         return EXIT_FAILED
-    finally:
-        feed.close()
     if args.json:
         print(json.dumps(summary))
     else:
         _print_landing(summary)
     return EXIT_OK if summary["landed"] else EXIT_FAILED
+
+
+def _bridge_config(args: argparse.Namespace, listen: str) -> Any:
+    from flightctl.beacon.bridge import BridgeConfig
+    from flightctl.beacon.geodesy import DEFAULT_ORIGIN, GeoOrigin
+    from flightctl.beacon.signing import load_key_file
+
+    if args.insecure:
+        print("flightctl: WARNING: --insecure: unsigned beacon traffic is accepted; anyone on "
+              "the link can steer the landing", file=sys.stderr)
+    key = load_key_file(args.key_file) if args.key_file else None
+    origin = GeoOrigin.parse(args.origin) if args.origin else DEFAULT_ORIGIN
+    return BridgeConfig(listen, key, args.insecure, origin, args.sysid,
+                        latency_s=args.beacon_latency_ms / 1e3)
+
+
+def cmd_keygen(args: argparse.Namespace) -> int:
+    from flightctl.beacon.signing import generate_key_file
+
+    path = generate_key_file(args.file, overwrite=args.force)
+    print(f"wrote a 32-byte MAVLink signing key to {path} (mode 0600); give the same file to "
+          f"the beacon")
+    return EXIT_OK
+
+
+def cmd_beacon_monitor(args: argparse.Namespace) -> int:
+    from flightctl.beacon.monitor import run_monitor
+
+    run_monitor(_bridge_config(args, args.listen), args.count, args.duration, args.json)
+    return EXIT_OK
+
+
+def _add_beacon_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--key-file", help="32-byte MAVLink signing key (flightctl keygen)")
+    g.add_argument("--insecure", action="store_true",
+                   help="accept unsigned beacon traffic (warns; never for real flights)")
+    p.add_argument("--origin", help="LAT,LON,ALT of the local ENU frame (deg, deg, m)")
+    p.add_argument("--sysid", type=int, help="beacon system id (default: the first heard)")
+    p.add_argument("--beacon-latency-ms", type=float, default=50.0,
+                   help="the beacon's fixed measurement-to-arrival latency")
 
 
 def cmd_sitl(args: argparse.Namespace) -> int:
@@ -305,8 +358,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help="fly the landing mission (takeoff, track, descend, touch down)")
     p.add_argument("--through-firmware", action="store_true",
                    help="with --land: attitude setpoints through the simulated firmware")
-    p.add_argument("--beacon-rate", type=float, default=100.0,
-                   help="with --land: platform fixes per second")
+    p.add_argument("--beacon-rate", type=float,
+                   help="platform fixes per second from a simulated beacon (default: a fix "
+                        "every tick; with --land 100)")
+    p.add_argument("--beacon-noise", type=float, default=0.02,
+                   help="with --beacon-rate: horizontal sigma [m] (vertical 2x, velocity 1x/s)")
+    p.add_argument("--beacon-vel-noise", type=float,
+                   help="with --beacon-rate: velocity sigma [m/s] (default: the noise, per s)")
+    p.add_argument("--beacon-latency-ms", type=float, default=50.0,
+                   help="with --beacon-rate: measurement-to-arrival latency")
+    p.add_argument("--platform-model", choices=("turn", "cv"), default="turn",
+                   help="with --beacon-rate: the platform estimator")
     p.set_defaults(func=cmd_sim)
 
     p = sub.add_parser("tune", help="Q1 x Q2 sweep of the paper preset (Figs. 2-3)")
@@ -330,13 +392,30 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("fly", help="fly a Crazyflie (radio://) or the SITL (udp://)")
     p.add_argument("--uri", required=True, help="radio://0/80/2M/E7E7E7E7E7 or udp://HOST:PORT")
-    p.add_argument("--feed", default="127.0.0.1:19900",
-                   help="interim platform feed: JSON datagrams on HOST:PORT")
-    p.add_argument("--beacon", help="signed MAVLink beacon connection (not built yet)")
+    p.add_argument("--beacon", default="udpin:0.0.0.0:14550",
+                   help="platform beacon link: udpin:HOST:PORT or serial:DEVICE[:BAUD]")
+    _add_beacon_options(p)
     p.add_argument("--log", default="out/fly/flight.csv")
     p.add_argument("--vehicle", help="vehicle TOML file")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_fly)
+
+    p = sub.add_parser("keygen", help="write a random MAVLink signing key (mode 0600)")
+    p.add_argument("file")
+    p.add_argument("--force", action="store_true", help="replace an existing key")
+    p.set_defaults(func=cmd_keygen)
+
+    p = sub.add_parser("beacon", help="the platform beacon link")
+    bsub = p.add_subparsers(dest="beacon_command", required=True)
+    m = bsub.add_parser("monitor", help="print accepted beacon fixes and rejection counts")
+    m.add_argument("--listen", required=True, help="udpin:HOST:PORT or serial:DEVICE[:BAUD]")
+    _add_beacon_options(m)
+    m.add_argument("--count", type=int, help="stop after N accepted fixes")
+    m.add_argument("--duration", type=float, help="stop after S seconds")
+    m.add_argument("--json", action="store_true")
+    m.set_defaults(func=cmd_beacon_monitor)
+
+    register_params(sub)
 
     p = sub.add_parser("sitl", help="run the SITL world (same options as python -m sim)")
     p.add_argument("sim_args", nargs=argparse.REMAINDER)

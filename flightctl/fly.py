@@ -2,8 +2,9 @@
 
 ``fly_uri`` connects (radio:// or udp://; nothing else differs), runs the flight loop at 100 Hz
 on the wall clock, shuts the link down without leaving the drone in the watchdog trap, and
-returns the summary. ``demo`` starts the SITL world, flies it with the interim platform feed,
-stops the world and folds its ground-truth touchdown into the summary.
+returns the summary. ``demo`` makes a signing key, starts the SITL world with its signed
+MAVLink platform beacon aimed at a bridge on a free local port, flies it, stops the world and
+folds its ground-truth touchdown into the summary.
 """
 
 from __future__ import annotations
@@ -19,7 +20,8 @@ from types import FrameType
 from typing import Any
 
 from flightctl import __version__
-from flightctl.feed import JsonFeed
+from flightctl.beacon.bridge import BeaconBridge, BridgeConfig
+from flightctl.beacon.signing import generate_key_file, load_key_file
 from flightctl.flightconfig import FlightConfig, PlatformModel
 from flightctl.flightlog.recorder import FlightRecorder, plot_arrays, read_log
 from flightctl.link.crazyflie import CrazyflieLink, LinkError
@@ -123,36 +125,51 @@ def _config_dict(cfg: FlightConfig) -> dict[str, Any]:
 
 def demo(scenario: str = "ellipse", speed_mps: float = 1.0, out_dir: str | Path = "out/demo",
          seed: int = 0, sitl_args: tuple[str, ...] = (), cfg: FlightConfig | None = None,
-         plots: bool = True, feed_hz: float = 100.0, feed_noise_m: float = 0.005,
+         plots: bool = True, beacon_hz: float = 100.0, beacon_noise_m: float = 0.005,
+         beacon_latency_ms: float = 20.0, beacon_vel_noise_mps: float = 0.0,
          operator_stop: Callable[[], bool] = lambda: False) -> dict[str, Any]:
-    """A full SITL dry run: world up, fly, land, world down; summary with ground truth."""
+    """A full SITL dry run: world up, fly, land, world down; summary with ground truth.
+    The platform is seen only through the world's signed beacon and the bridge: by default
+    100 Hz, 5 mm position noise (vertical 1 cm), exact velocity, 20 ms latency (the landing
+    needs that rate; see the README's known gaps for 10 Hz / 2 cm)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     vehicle = load_vehicle()
     cfg = cfg or FlightConfig()
-    cfg = cfg.with_(platform_model=PlatformModel.JERK if feed_hz >= 99 else PlatformModel.TURN,
-                    platform_sigma_m=feed_noise_m, platform_sigma_mps=feed_noise_m)
+    cfg = cfg.with_(platform_model=PlatformModel.JERK if beacon_hz >= 99 else PlatformModel.TURN,
+                    platform_sigma_m=beacon_noise_m,
+                    platform_sigma_mps=max(beacon_vel_noise_mps, beacon_noise_m))
     clock = WallClock()
-    feed = JsonFeed(lambda m: m - clock.t0)
+    key_path = generate_key_file(out / "beacon.key", overwrite=True)
+    bridge = BeaconBridge(BridgeConfig("udpin:127.0.0.1:0", load_key_file(key_path),
+                                       latency_s=beacon_latency_ms / 1e3),
+                          lambda m: m - clock.t0)
     log_path = out / "flight.csv"
     truth_path = out / "truth.csv"
     args = ["--scenario", scenario, "--speed", str(speed_mps), "--seed", str(seed),
-            "--platform-feed", f"127.0.0.1:{feed.address[1]}", "--platform-feed-hz",
-            str(feed_hz), "--platform-noise", str(feed_noise_m), "--truth-log", str(truth_path),
+            "--beacon", f"127.0.0.1:{bridge.address[1]}", "--beacon-key-file", str(key_path),
+            "--beacon-rate", str(beacon_hz), "--beacon-noise", str(beacon_noise_m),
+            "--beacon-vel-noise", str(beacon_vel_noise_mps), "--beacon-follow-target",
+            "--beacon-latency-ms", str(beacon_latency_ms), "--truth-log", str(truth_path),
             *sitl_args]
     try:
-        with Sitl(args) as sitl:
-            loop, _ = fly_uri(sitl.uri, feed, clock, cfg, vehicle, log_path,
+        with bridge, Sitl(args) as sitl:
+            loop, _ = fly_uri(sitl.uri, bridge, clock, cfg, vehicle, log_path,
                               {"mode": "sitl", "scenario": scenario, "speed_mps": speed_mps,
-                               "seed": seed}, operator_stop)
+                               "seed": seed, "beacon_hz": beacon_hz,
+                               "beacon_noise_m": beacon_noise_m,
+                               "beacon_vel_noise_mps": beacon_vel_noise_mps,
+                               "beacon_latency_ms": beacon_latency_ms}, operator_stop)
             time.sleep(1.2)  # let the world judge whether the drone stayed on the deck
     finally:
-        feed.close()
+        bridge.close()
     report = sitl.report or {}
     summary = summarise(loop, report.get("touchdowns", []))
     summary["sitl"] = {k: report.get(k) for k in ("lateness_ms", "cpu_percent", "malformed",
                                                   "supervisor_state", "uplink", "downlink",
-                                                  "estop")}
+                                                  "estop", "epoch_monotonic_s")}
+    summary["clock_t0_monotonic_s"] = clock.t0
+    summary["beacon"] = {"bridge": bridge.stats(), "sent": report.get("beacon")}
     summary["log"] = str(log_path)
     summary["truth_log"] = str(truth_path)
     if plots:

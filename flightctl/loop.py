@@ -59,6 +59,9 @@ class VehicleIO(Protocol):
 
 
 class PlatformFeed(Protocol):
+    """The newest platform fix. A feed may also offer ``drain_events() -> [(t, kind, data)]``
+    (the beacon bridge's alarms), which the loop writes to the event log."""
+
     def latest(self) -> PlatformFix | None: ...
 
 
@@ -218,6 +221,10 @@ class FlightLoop:
     def _platform_estimate(self, now: float) -> float:
         """Fuse a new fix (stamped with its measurement time on the loop clock); return the
         age [s] of the newest accepted one."""
+        drain = getattr(self.feed, "drain_events", None)
+        if drain is not None:
+            for _, kind, data in drain():
+                self.event(now, kind, data)
         fix = self.feed.latest()
         if fix is not None and fix.seq != self._fix_seq:
             self._fix_seq = fix.seq

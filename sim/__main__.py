@@ -7,7 +7,9 @@ import json
 import os
 import sys
 
+from flightctl.beacon.signing import load_key_file
 from flightctl.errors import ConfigError
+from sim.beacon import add_beacon_arguments, beacon_config
 from sim.impair import Impairments
 from sim.paths import SCENARIOS
 from sim.platform import DeckGeometry
@@ -34,6 +36,15 @@ def _hostport(text: str) -> tuple[str, int]:
     if not host or not port.isdigit():
         raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}")
     return host, int(port)
+
+
+def _beacon_key(args: argparse.Namespace) -> bytes | None:
+    if args.beacon is None or args.beacon_insecure:
+        return None
+    if not args.beacon_key_file:
+        raise ConfigError("--beacon needs --beacon-key-file (or --beacon-insecure to send "
+                          "unsigned)")
+    return load_key_file(args.beacon_key_file)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -63,10 +74,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--battery-soc", type=float, default=1.0, help="initial state of charge")
     p.add_argument("--battery-capacity-mah", type=float, default=250.0,
                    help="battery capacity (small values drain in seconds, for fault tests)")
-    p.add_argument("--platform-feed", type=_hostport,
-                   help="send the deck pose as JSON datagrams to HOST:PORT (interim feed)")
-    p.add_argument("--platform-feed-hz", type=float, default=10.0, help="feed rate [Hz]")
-    p.add_argument("--platform-noise", type=float, default=0.0, help="feed noise sigma [m]")
+    p.add_argument("--beacon", type=_hostport,
+                   help="run the platform's signed MAVLink beacon, sending to HOST:PORT")
+    add_beacon_arguments(p, prefix="beacon-")
     p.add_argument("--vehicle", help="vehicle TOML (default: the Crazyflie 2.0 file)")
     p.add_argument("--realtime", type=int, default=0, metavar="PRIO",
                    help="SCHED_FIFO priority 1-99 for the world (needs root or CAP_SYS_NICE)")
@@ -86,9 +96,8 @@ def main(argv: list[str] | None = None) -> int:
             exit_after_s=args.exit_after, deck=DeckGeometry(height_m=args.deck_height),
             start_xy_m=args.start, platform_start_s=args.platform_start,
             battery_soc=args.battery_soc, battery_capacity_mah=args.battery_capacity_mah,
-            platform_feed=args.platform_feed,
-            platform_feed_hz=args.platform_feed_hz,
-            platform_noise_m=args.platform_noise, vehicle_file=args.vehicle)
+            beacon_target=args.beacon, beacon=beacon_config(args, "beacon-", args.seed + 4),
+            beacon_key=_beacon_key(args), vehicle_file=args.vehicle)
         world = World(cfg)
         port = world.bind()
     except (ConfigError, ValueError, OSError) as exc:

@@ -8,6 +8,7 @@ current measured position and velocity, never the path's future.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -17,11 +18,14 @@ import numpy as np
 from flightctl.control.config import MpcConfig
 from flightctl.control.mpc import Applied, MpcController
 from flightctl.control.reference import TargetPreview
+from flightctl.estimation.cv import ConstantVelocityPredictor
 from flightctl.estimation.platform import PlatformPredictor
+from flightctl.estimation.turn import TurnFilterConfig, TurnPredictor
 from flightctl.estimation.vehicle_kf import VehicleKalmanFilter
 from flightctl.model.linear import hover_model
 from flightctl.realtime import TickTimer, single_threaded_blas
 from flightctl.vehicle import Vehicle
+from sim.beacon import BeaconConfig, DelayedFixFeed
 from sim.paths import PlatformPath
 from sim.plant import QuadrotorPlant
 
@@ -46,6 +50,8 @@ class LockstepConfig:
     noise: str = "none"
     seed: int = 0
     force_failures_at: tuple[int, ...] = ()
+    beacon: BeaconConfig | None = None   # None: a fix every tick, with the noise profile
+    platform_model: str = "turn"         # with a beacon: turn | cv
 
 
 @dataclass
@@ -67,6 +73,7 @@ class Trace:
     compute_wall_ms: list[float] = field(default_factory=list)
     iterations: list[int] = field(default_factory=list)
     applied: list[str] = field(default_factory=list)
+    platform_est: list[np.ndarray] = field(default_factory=list)
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {k: np.asarray(v) for k, v in self.__dict__.items()}
@@ -125,9 +132,38 @@ class LockstepRun:
         self.vehicle_kf = (VehicleKalmanFilter(vehicle, self.ts, sp, sv) if sp > 0 or sv > 0
                            else None)
         self.platform = PlatformPredictor(self.ts, sp, sv)
+        self.beacon: DelayedFixFeed | None = None
+        self._fix_seq = -1
+        self.beacon_platform: TurnPredictor | ConstantVelocityPredictor | None = None
+        if cfg.beacon is not None:
+            b = cfg.beacon
+            self.beacon = DelayedFixFeed(b, self._platform_truth)
+            self.beacon_platform = make_beacon_predictor(cfg.platform_model, b)
         self.plant = QuadrotorPlant(vehicle)
         start = path.sample(0.0).pos + np.array([0.0, 0.0, cfg.target_height_m])
         self.plant.state = self.plant.hover_state(start + np.asarray(cfg.start_offset_m))
+
+    def _platform_truth(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        s = self.path.sample(t)
+        return s.pos, s.vel
+
+    def _platform_preview(self, k: int, t: float, p_pos: np.ndarray, p_vel: np.ndarray
+                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The platform over the horizon: per-tick fixes through the constant-jerk filter, or
+        the beacon's (late, sparse) fixes through the beacon predictor."""
+        if self.beacon is None or self.beacon_platform is None:
+            self.platform.update(p_pos, p_vel)
+            return self.platform.predict(self.mpc.N)
+        self.beacon.advance(t)
+        fix = self.beacon.latest()
+        if fix is not None and fix.seq != self._fix_seq:
+            self._fix_seq = fix.seq
+            self.beacon_platform.update(fix.t_s, np.asarray(fix.pos), np.asarray(fix.vel))
+        if self.beacon_platform.t_fix is None:  # nothing yet: the path's start, at rest
+            s = self.path.sample(0.0)
+            n = self.mpc.N + 1
+            return np.tile(s.pos, (n, 1)), np.zeros((n, 3)), np.zeros((n, 3))
+        return self.beacon_platform.predict(t, self.mpc.N, self.ts)
 
     def _measure(self, pos: np.ndarray, vel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         sp, sv = self.noise
@@ -147,10 +183,11 @@ class LockstepRun:
             return self._run()
 
     def _run(self) -> tuple[dict[str, Any], Trace]:
-        cfg, N = self.cfg, self.mpc.N
+        cfg = self.cfg
         steps = round(cfg.duration_s / self.ts)
         height = np.array([0.0, 0.0, cfg.target_height_m])
         trace = Trace()
+        self._fix_seq = -1
         u = self.mpc.u_prev.copy()
         overruns = overruns_wall = 0
         timer = TickTimer()
@@ -161,8 +198,7 @@ class LockstepRun:
             p_pos, p_vel = self._measure(truth.pos, truth.vel)
             with timer:
                 x_est = meas if self.vehicle_kf is None else self.vehicle_kf.update(meas, u)
-                self.platform.update(p_pos, p_vel)
-                pp, pv, pa = self.platform.predict(N)
+                pp, pv, pa = self._platform_preview(k, t, p_pos, p_vel)
                 preview = TargetPreview(pos=pp + height, vel=pv, acc=pa,
                                         floor_z=pp[:, 2] + cfg.floor_clearance_m)
                 res = self.mpc.step(x_est, preview, force_failure=k in cfg.force_failures_at)
@@ -178,6 +214,7 @@ class LockstepRun:
             trace.est_pos.append(x_est[:3].copy())
             trace.target_pos.append(truth.pos + height)
             trace.target_vel.append(truth.vel.copy())
+            trace.platform_est.append(pp[0].copy())
             trace.meas_pos.append(meas[:3].copy())
             trace.u.append(res.u.copy())
             trace.du.append(res.du.copy())
@@ -206,7 +243,49 @@ class LockstepRun:
             "iterations_p50": float(np.median(a["iterations"])) if len(a["iterations"]) else 0,
             "steps": len(trace.t),
         })
+        if self.beacon is not None:
+            metrics["platform"] = self._platform_metrics(a)
         return metrics, trace
+
+    def _platform_metrics(self, a: dict[str, np.ndarray]) -> dict[str, Any]:
+        """How well the beacon predictor knew the deck (3D rms after the first second):
+        ``estimate_rms_m`` the estimate at each fix's measurement time, fused up to that fix;
+        ``ahead_50ms_rms_m`` its prediction 50 ms past the fix; ``now_rms_m`` the deck the
+        MPC was given at each tick (k = 0 of the preview, from fixes 50-150 ms old)."""
+        assert self.beacon is not None
+        est = make_beacon_predictor(self.cfg.platform_model, self.cfg.beacon)  # type: ignore
+        post, ahead = [], []
+        for m in self.beacon.delivered:
+            if not est.update(m.t_s, m.pos, m.vel) or m.t_s < 1.0:
+                continue
+            p0, _, _ = est.predict(m.t_s, 5, 0.01)
+            post.append(p0[0] - self.path.sample(m.t_s).pos)
+            ahead.append(p0[5] - self.path.sample(m.t_s + 0.05).pos)
+        late = a["t"] >= 1.0
+        now_err = a["platform_est"][late] - (a["target_pos"][late]
+                                             - np.array([0.0, 0.0, self.cfg.target_height_m]))
+
+        def rms(e: Any) -> float:
+            e = np.asarray(e).reshape(-1, 3)
+            return float(np.sqrt(np.mean(np.sum(e ** 2, axis=1)))) if e.size else math.nan
+
+        return {"model": self.cfg.platform_model, "fixes": len(self.beacon.delivered),
+                "estimate_rms_m": rms(post), "ahead_50ms_rms_m": rms(ahead),
+                "now_rms_m": rms(now_err),
+                "now_horizontal_rms_m": rms(np.c_[now_err[:, :2], np.zeros(len(now_err))])}
+
+
+def make_beacon_predictor(model: str, b: BeaconConfig
+                          ) -> TurnPredictor | ConstantVelocityPredictor:
+    """The platform estimator for beacon fixes with the beacon's noise."""
+    if model == "turn":
+        return TurnPredictor(TurnFilterConfig(pos_sigma_m=max(b.sigma_h_m, 1e-3),
+                                              vel_sigma_mps=max(b.sigma_vel_mps, 1e-3),
+                                              vertical_sigma_m=max(b.sigma_v_m, 1e-3)))
+    if model == "cv":
+        return ConstantVelocityPredictor(max(b.sigma_h_m, 1e-3), max(b.sigma_vel_mps, 1e-3),
+                                         vertical_sigma_m=max(b.sigma_v_m, 1e-3))
+    raise ValueError(f"unknown platform model {model!r} (turn | cv)")
 
 
 def write_trace_csv(a: dict[str, np.ndarray], path: Path, metrics: dict[str, Any]) -> Path:

@@ -19,6 +19,7 @@ from flightctl.realtime import single_threaded_blas
 from flightctl.summary import summarise
 from flightctl.types import Command, CommandKind, PlatformFix, VehicleObservation
 from flightctl.vehicle import Vehicle
+from sim.beacon import BeaconConfig, DelayedFixFeed
 from sim.crazyflie.commander import STOP, Mode, Setpoint
 from sim.lockstep import NOISE_PROFILES
 from sim.paths import PlatformPath
@@ -36,6 +37,10 @@ class LandingRunConfig:
     start_height_m: float = 0.0        # 0: on the floor (takeoff first)
     platform_start_s: float = 2.0
     fix_hz: float = 100.0              # the paper's setup: a platform fix every tick
+    beacon_noise_m: float | None = None  # horizontal sigma; None: the noise profile's
+    beacon_latency_s: float = 0.0      # measurement to arrival (the loop assumes the same)
+    beacon_vel_noise_mps: float | None = None  # None: as beacon_noise_m, per second
+    beacon_glitches: tuple[tuple[float, float], ...] = ()  # (at_s, metres east)
     deck: DeckGeometry = field(default_factory=DeckGeometry)
     duration_s: float = 30.0
 
@@ -65,6 +70,29 @@ class _PlantIO:
     @property
     def link_ok(self) -> bool:
         return True
+
+
+def _beacon(cfg: LandingRunConfig, truth: Any, sigma: float) -> DelayedFixFeed:
+    """The platform's fixes as the beacon would deliver them (vertical 2x, velocity 1x/s)."""
+    n = sigma if cfg.beacon_noise_m is None else cfg.beacon_noise_m
+    nv = n if cfg.beacon_vel_noise_mps is None else cfg.beacon_vel_noise_mps
+    return DelayedFixFeed(BeaconConfig(rate_hz=cfg.fix_hz, sigma_h_m=n, sigma_v_m=2 * n,
+                                       sigma_vel_mps=nv, latency_s=cfg.beacon_latency_s,
+                                       glitches=cfg.beacon_glitches,
+                                       seed=cfg.seed + 11), truth)
+
+
+def _vel_sigma(cfg: LandingRunConfig, profile_sigma: float) -> float:
+    if cfg.beacon_noise_m is None:
+        return profile_sigma
+    return cfg.beacon_noise_m if cfg.beacon_vel_noise_mps is None else cfg.beacon_vel_noise_mps
+
+
+def _deck_truth(platform: MovingPlatform) -> Any:
+    def truth(t: float) -> tuple[np.ndarray, np.ndarray]:
+        pose = platform.pose(t)
+        return np.asarray(pose.pos, float), np.asarray(pose.vel, float)
+    return truth
 
 
 class _Feed:
@@ -114,13 +142,17 @@ def run_landing(vehicle: Vehicle, path: PlatformPath, flight: FlightConfig,
     plant.support = support
     tracker = TouchdownTracker(platform)
     io = _PlantIO(plant, rng, (sp, sv))
-    feed = _Feed(platform, rng, sp, cfg.fix_hz)
+    feed: _Feed | DelayedFixFeed = _Feed(platform, rng, sp, cfg.fix_hz)
+    if cfg.beacon_noise_m is not None or cfg.beacon_latency_s > 0 or cfg.beacon_glitches:
+        feed = _beacon(cfg, _deck_truth(platform), sp)
     if cfg.fix_hz >= 1.0 / flight.mpc.ts_s - 1e-9:
         flight = flight.with_(platform_model=PlatformModel.JERK)
     loop = FlightLoop(vehicle, io, feed, flight.with_(
         telemetry_sigma_m=sp, telemetry_sigma_mps=sv,
-        platform_sigma_m=sp, platform_sigma_mps=sv,
-        floor_z_m=floor))
+        platform_sigma_m=sp if cfg.beacon_noise_m is None else cfg.beacon_noise_m,
+        platform_sigma_mps=_vel_sigma(cfg, sv),
+        floor_z_m=floor), event=lambda t, kind, data: events.append((t, kind, data)))
+    events: list[tuple[float, str, dict[str, Any]]] = []
     ts = loop.ts
     steps = round(cfg.duration_s / ts)
     landed_at: float | None = None
@@ -144,7 +176,10 @@ def run_landing(vehicle: Vehicle, path: PlatformPath, flight: FlightConfig,
                 landed_at = t
             if landed_at is not None and t - landed_at > 1.2:
                 break
-    return summarise(loop, [asdict(td) for td in tracker.touchdowns])
+    summary = summarise(loop, [asdict(td) for td in tracker.touchdowns])
+    summary["events"] = [{"t_s": t, "kind": kind, **data} for t, kind, data in events
+                         if kind != "phase"]
+    return summary
 
 
 class _FirmwareIO:
@@ -197,12 +232,15 @@ def run_landing_firmware(vehicle: Vehicle, scenario: str, flight: FlightConfig,
     sp, sv = NOISE_PROFILES[cfg.noise]
     io = _FirmwareIO(world, vehicle)
     rng = np.random.default_rng(cfg.seed)
-    feed = _Feed(world.platform, rng, sp, cfg.fix_hz)
+    feed: _Feed | DelayedFixFeed = _Feed(world.platform, rng, sp, cfg.fix_hz)
+    if cfg.beacon_noise_m is not None or cfg.beacon_latency_s > 0:
+        feed = _beacon(cfg, _deck_truth(world.platform), sp)
     model = PlatformModel.JERK if cfg.fix_hz >= 1.0 / flight.mpc.ts_s - 1e-9 \
         else PlatformModel.TURN
     loop = FlightLoop(vehicle, io, feed, flight.with_(
         actuation=Actuation.ATTITUDE, platform_model=model,
-        platform_sigma_m=sp, platform_sigma_mps=sv))
+        platform_sigma_m=sp if cfg.beacon_noise_m is None else cfg.beacon_noise_m,
+        platform_sigma_mps=_vel_sigma(cfg, sv)))
     steps = round(cfg.duration_s / loop.ts)
     landed_at: float | None = None
     k_ms = 0

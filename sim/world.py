@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from flightctl.vehicle import Vehicle, load_vehicle
+from sim.beacon import BeaconConfig, SimBeacon
 from sim.crazyflie.firmware import Sensors, SimulatedCrazyflie
 from sim.impair import ImpairedDirection, Impairments, is_streaming
 from sim.paramfile import read_stored_params
@@ -58,9 +59,9 @@ class WorldConfig:
     platform_start_s: float = 2.0
     battery_soc: float = 1.0
     battery_capacity_mah: float = 250.0
-    platform_feed: tuple[str, int] | None = None     # interim truth feed (JSON over UDP)
-    platform_feed_hz: float = 10.0
-    platform_noise_m: float = 0.0
+    beacon_target: tuple[str, int] | None = None     # where the platform beacon sends
+    beacon: BeaconConfig = field(default_factory=BeaconConfig)
+    beacon_key: bytes | None = None                  # None: unsigned (--beacon-insecure)
     vehicle_file: str | None = None
 
 
@@ -109,7 +110,12 @@ class World:
         self._stop = False
         self.sock: socket.socket | None = None
         self.client: tuple[str, int] | None = None
-        self._feed_next_s = 0.0
+        self.beacon = SimBeacon(cfg.beacon, self._deck_truth, cfg.beacon_target,
+                                cfg.beacon_key) if cfg.beacon_target else None
+
+    def _deck_truth(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        pose = self.platform.pose(t_s)
+        return np.asarray(pose.pos, float), np.asarray(pose.vel, float)
 
     # ---- physics ----------------------------------------------------------------------
     def _deck_support(self, x: float, y: float) -> tuple[float, float, float, str] | None:
@@ -170,8 +176,9 @@ class World:
             self.bind()
         sock = self.sock
         assert sock is not None
-        feed_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM) \
-            if self.cfg.platform_feed else None
+        beacon_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM) \
+            if self.beacon is not None else None
+        beacon_wake = 0.0
         inbound: list[tuple[float, int, bytes]] = []
         outbound: list[tuple[float, int, bytes]] = []
         seq = 0
@@ -222,9 +229,9 @@ class World:
                 if self.client is not None:
                     with contextlib.suppress(OSError):
                         sock.sendto(data, self.client)
-            if feed_sock is not None and now >= self._feed_next_s:
-                self._send_feed(feed_sock, now)
-            wake = k * DT_S
+            if self.beacon is not None and beacon_sock is not None and now >= beacon_wake:
+                beacon_wake = self.beacon.service(now, beacon_sock)
+            wake = k * DT_S if beacon_sock is None else min(k * DT_S, beacon_wake)
             if inbound:
                 wake = min(wake, inbound[0][0])
             if outbound:
@@ -237,8 +244,8 @@ class World:
         self.stats.lateness_s.append(lateness[:n_late])
         self.stats.cpu_s = time.process_time() - cpu0
         self.stats.wall_s = time.perf_counter() - epoch
-        if feed_sock is not None:
-            feed_sock.close()
+        if beacon_sock is not None:
+            beacon_sock.close()
         sock.close()
         report = self.report()
         self._write_outputs(report)
@@ -250,18 +257,6 @@ class World:
         if when is not None:
             heapq.heappush(outbound, (when, seq, data))
         return seq + 1
-
-    def _send_feed(self, feed_sock: socket.socket, now: float) -> None:
-        """Interim platform feed (until the signed beacon): deck pose + noise as JSON."""
-        assert self.cfg.platform_feed is not None
-        self._feed_next_s = now + 1.0 / self.cfg.platform_feed_hz
-        d = self.deck_pose
-        noise = self.rng.normal(0.0, self.cfg.platform_noise_m, 3) \
-            if self.cfg.platform_noise_m > 0 else np.zeros(3)
-        msg = {"t": d.t_s, "pos": [d.pos[i] + float(noise[i]) for i in range(3)],
-               "vel": list(d.vel), "heading": d.heading_rad, "sent_monotonic": time.monotonic()}
-        with contextlib.suppress(OSError):
-            feed_sock.sendto(json.dumps(msg).encode(), self.cfg.platform_feed)
 
     # ---- outputs ----------------------------------------------------------------------
     def report(self) -> dict[str, Any]:
@@ -295,6 +290,7 @@ class World:
             "refused_param_writes": fw.params.refused_writes,
             "touchdowns": [asdict(t) for t in self.tracker.touchdowns],
             "final_position_m": [float(v) for v in self.plant.state.pos],
+            "beacon": self.beacon.stats() if self.beacon is not None else None,
         }
 
     def _write_outputs(self, report: dict[str, Any]) -> None:

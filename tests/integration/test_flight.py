@@ -98,8 +98,22 @@ def test_operator_stop_sends_the_supervisor_emergency_stop(tmp_path):
 def test_radio_uri_without_a_crazyradio_fails_fast_with_a_clear_message():
     t0 = time.monotonic()
     out = subprocess.run([sys.executable, "-m", "flightctl", "fly", "--uri",
-                          "radio://0/80/2M/E7E7E7E7E7", "--feed", "127.0.0.1:0"],
+                          "radio://0/80/2M/E7E7E7E7E7", "--beacon", "udpin:127.0.0.1:0",
+                          "--insecure"],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode != 0
     assert "no Crazyradio found" in out.stderr and "Traceback" not in out.stderr
     assert time.monotonic() - t0 < 20
+
+
+def test_a_5m_beacon_glitch_is_gated_out_logged_and_the_landing_goes_on():
+    """One fix 5 m east mid-approach: the platform filter refuses it, the loop logs it,
+    and the drone still lands on the deck."""
+    from sim.paths import make_path
+
+    s = run_landing(load_vehicle(), make_path("line", None, 1.0), FlightConfig(),
+                    LandingRunConfig(beacon_glitches=((2.5, 5.0),), duration_s=20.0))
+    rejected = [e for e in s["events"] if e["kind"] == "platform_fix_rejected"]
+    assert len(rejected) == 1
+    assert 2.4 <= rejected[0]["t_s"] <= 2.6 and rejected[0]["pos"][0] > 4.0
+    assert s["landed"]

@@ -76,3 +76,32 @@ def test_forced_failures_are_held_and_counted():
     a = trace.arrays()
     assert np.array_equal(a["u"][150], a["u"][149]) and np.array_equal(a["u"][151], a["u"][149])
     assert m["converged_s"] is not None
+
+
+def test_ellipse_with_a_10hz_beacon_estimates_the_deck_within_the_targets():
+    """Issue 5: ellipse 1 m/s, beacon 10 Hz, sigma 2 cm, 50 ms latency: the platform
+    estimate at each fix <= 1.5 cm rms and 50 ms ahead <= 2 cm rms (3D)."""
+    from sim.beacon import BeaconConfig
+    from sim.lockstep import LockstepConfig, LockstepRun
+
+    run = LockstepRun(load_vehicle(), make_path("ellipse", None, 1.0), preset("default"),
+                      LockstepConfig(duration_s=6.0, beacon=BeaconConfig(seed=7)))
+    m = run._platform_metrics(_beacon_only(run))
+    assert m["fixes"] >= 59
+    assert m["estimate_rms_m"] <= 0.015
+    assert m["ahead_50ms_rms_m"] <= 0.02
+
+
+def _beacon_only(run):
+    """Advance the beacon over the run without flying (the estimator metrics need only the
+    delivered fixes and the truth); returns the trace arrays the metrics read."""
+    import numpy as np
+
+    t = np.arange(0.0, run.cfg.duration_s, run.ts)
+    est = []
+    for k, tk in enumerate(t):
+        s = run.path.sample(tk)
+        pp, _, _ = run._platform_preview(k, tk, s.pos, s.vel)
+        est.append(pp[0])
+    truth = np.array([run.path.sample(tk).pos for tk in t])
+    return {"t": t, "platform_est": np.array(est), "target_pos": truth}

@@ -6,8 +6,8 @@ State x = [p, v] (world ENU), white-acceleration process noise of spectral densi
     F(dt) = [[I, dt I], [0, I]],   Q(dt) = q [[dt^3/3 I, dt^2/2 I], [dt^2/2 I, dt I]],
 
 measurements z = [p, v]. Fixes are fused at their measurement time; a fix whose squared
-Mahalanobis distance exceeds the gate is rejected as a glitch (but not more than
-``MAX_GATED_IN_ROW`` in a row: then the filter, not the fix, is off). Prediction is straight-line:
+Mahalanobis distance exceeds the gate is rejected as a glitch
+(:mod:`flightctl.estimation.gate`). Prediction is straight-line:
 p(t) = p + v (t - t_fix), a = 0.
 """
 
@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 from filterpy.kalman import KalmanFilter
 
-from flightctl.estimation.turn import GATE_CHI2_6DOF, MAX_GATED_IN_ROW
+from flightctl.estimation.gate import GATE_CHI2_6DOF, GlitchGate
 
 
 class ConstantVelocityPredictor:
@@ -27,10 +27,9 @@ class ConstantVelocityPredictor:
         kf.H = np.eye(6)
         sz = pos_sigma_m if vertical_sigma_m is None else vertical_sigma_m
         kf.R = np.diag([pos_sigma_m ** 2] * 2 + [sz ** 2] + [vel_sigma_mps ** 2] * 3)
-        self.kf, self.q, self.gate = kf, accel_sigma_mps2 ** 2, gate_chi2
+        self.kf, self.q, self.gate = kf, accel_sigma_mps2 ** 2, GlitchGate(gate_chi2)
         self.t_fix: float | None = None
         self.accepted = self.rejected = 0
-        self._gated_in_row = 0
 
     def _model(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         eye = np.eye(3)
@@ -44,23 +43,20 @@ class ConstantVelocityPredictor:
         if not np.all(np.isfinite(z)) or (self.t_fix is not None and t_s <= self.t_fix):
             self.rejected += 1
             return False
-        if self.t_fix is None:
+        verdict = "restart"  # the first fix starts the filter
+        if self.t_fix is not None:
+            F, Q = self._model(t_s - self.t_fix)
+            self.kf.predict(F=F, Q=Q)
+            verdict = self.gate.decide(z - self.kf.x[:, 0], self.kf.P + self.kf.R)
+        self.t_fix = t_s
+        if verdict == "restart":
             self.kf.x = z.reshape(6, 1).copy()
             self.kf.P = self.kf.R.copy()
-            self.t_fix = t_s
             self.accepted += 1
             return True
-        F, Q = self._model(t_s - self.t_fix)
-        self.kf.predict(F=F, Q=Q)
-        self.t_fix = t_s
-        y = z - self.kf.x[:, 0]
-        S = self.kf.P + self.kf.R
-        if float(y @ np.linalg.solve(S, y)) > self.gate and \
-                self._gated_in_row < MAX_GATED_IN_ROW:
-            self._gated_in_row += 1
+        if verdict == "drop":
             self.rejected += 1
             return False
-        self._gated_in_row = 0
         self.kf.update(z.reshape(6, 1))
         self.accepted += 1
         return True

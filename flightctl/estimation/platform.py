@@ -23,7 +23,7 @@ from filterpy.common import Q_discrete_white_noise
 from filterpy.kalman import KalmanFilter
 from scipy.linalg import block_diag
 
-from flightctl.estimation.turn import GATE_CHI2_6DOF, MAX_GATED_IN_ROW
+from flightctl.estimation.gate import GlitchGate
 
 MIN_TURN_SPEED_MPS = 0.05
 MAX_TURN_RATE_RADPS = 12.0
@@ -45,7 +45,8 @@ class PlatformPredictor:
         kf.F, kf.Q = self._model(ts)
         kf.H = np.hstack([np.eye(6), np.zeros((6, 6))])
         kf.R = np.diag([max(pos_sigma_m, 1e-4) ** 2] * 3 + [max(vel_sigma_mps, 1e-4) ** 2] * 3)
-        kf.P = np.diag([1.0] * 6 + [25.0] * 3 + [100.0] * 3)
+        self._P0 = np.diag([1.0] * 6 + [25.0] * 3 + [100.0] * 3)
+        kf.P = self._P0.copy()
         self.kf = kf
         self._initialised = False
 
@@ -65,12 +66,11 @@ class PlatformPredictor:
         return self._models[key]
 
     def update(self, pos: np.ndarray, vel: np.ndarray, dt: float | None = None,
-               gate_chi2: float | None = None) -> bool:
+               gate: GlitchGate | None = None) -> bool:
         """Predict over ``dt`` (default one tick) and fuse a fix (position [m], velocity
         [m/s], world ENU). Fixes that do not come exactly one tick apart need their real dt,
-        or the filter's clock drifts from the fixes' and the estimate lags the deck. With
-        ``gate_chi2``, a fix whose squared Mahalanobis distance y' S^-1 y exceeds it is not
-        fused (False returned; the prediction stands)."""
+        or the filter's clock drifts from the fixes' and the estimate lags the deck. A fix the
+        ``gate`` rejects is not fused (False returned; the prediction stands)."""
         z = np.r_[pos, vel].reshape(6, 1)
         if not self._initialised:
             self.kf.x = np.r_[pos, vel, np.zeros(6)].reshape(12, 1)
@@ -78,11 +78,15 @@ class PlatformPredictor:
             return True
         F, Q = self._model(self.ts if dt is None else dt)
         self.kf.predict(F=F, Q=Q)
-        if gate_chi2 is not None:
-            y = (z - self.kf.H @ self.kf.x)[:, 0]
-            S = self.kf.H @ self.kf.P @ self.kf.H.T + self.kf.R
-            if float(y @ np.linalg.solve(S, y)) > gate_chi2:
+        if gate is not None:
+            verdict = gate.decide((z - self.kf.H @ self.kf.x)[:, 0],
+                                  self.kf.H @ self.kf.P @ self.kf.H.T + self.kf.R)
+            if verdict == "drop":
                 return False
+            if verdict == "restart":
+                self.kf.P = self._P0.copy()
+                self._initialised = False
+                return self.update(pos, vel)
         self.kf.update(z)
         return True
 
@@ -160,7 +164,7 @@ class JerkPredictor:
         self.t_fix: float | None = None
         self.rejected = 0
         self.accepted = 0
-        self._gated_in_row = 0
+        self.gate = GlitchGate()
 
     def update(self, t_s: float, pos: np.ndarray, vel: np.ndarray) -> bool:
         if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))) or \
@@ -170,15 +174,11 @@ class JerkPredictor:
         # Predict over the real time since the last fix (a skipped fix, a 10.5 ms period):
         # stepping one nominal tick per fix lets the filter's clock drift and the estimate lag.
         dt = None if self.t_fix is None else min(t_s - self.t_fix, MAX_FIX_GAP_S)
-        # A glitch (one fix metres off) is gated out; a run of them means the filter is off.
-        gate = GATE_CHI2_6DOF if self._gated_in_row < MAX_GATED_IN_ROW else None
-        fused = self.p.update(pos, vel, dt, gate)
+        fused = self.p.update(pos, vel, dt, self.gate)
         self.t_fix = t_s
         if not fused:
-            self._gated_in_row += 1
             self.rejected += 1
             return False
-        self._gated_in_row = 0
         self.accepted += 1
         return True
 

@@ -11,10 +11,9 @@ the tangential acceleration [m/s^2]). With speed V = |v_xy| and heading h:
     a_xy = a_t [cos h, sin h] + V w [-sin h, cos h]
 
 integrated with midpoint substeps of at most ``SUBSTEP_S``. A fix [p, v] whose squared
-Mahalanobis distance exceeds ``gate_chi2`` is rejected (a glitch) and counted; after
-``MAX_GATED_IN_ROW`` rejections in a row the next fix is fused anyway (a run of "glitches" means
-the filter lost the platform), and a covariance that stops being positive definite restarts the
-filter on the fix instead of raising.
+Mahalanobis distance exceeds ``gate_chi2`` is rejected (a glitch) and counted (see
+:mod:`flightctl.estimation.gate`), and a covariance that stops being positive definite
+restarts the filter on the fix instead of raising.
 """
 
 from __future__ import annotations
@@ -25,9 +24,9 @@ from dataclasses import dataclass
 import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
+from flightctl.estimation.gate import GATE_CHI2_6DOF, GlitchGate
+
 NX = 9
-GATE_CHI2_6DOF = 22.46        # 99.9 % of chi-square with 6 degrees of freedom
-MAX_GATED_IN_ROW = 3          # more consecutive gated fixes: the filter lost the platform
 MAX_TURN_RATE = 8.0           # rad/s
 MAX_TURN_ACCEL = 60.0         # rad/s^2
 SUBSTEP_S = 0.02
@@ -89,14 +88,13 @@ class TurnPredictor:
         self.rejected = 0
         self.accepted = 0
         self.resets = 0
-        self._gated_in_row = 0
+        self.gate = GlitchGate(cfg.gate_chi2)
 
     def _reset(self, t_s: float, z: np.ndarray) -> None:
         """Restart on a fix: no turn, the fix's position and velocity."""
         self.ukf.x = np.r_[z, 0.0, 0.0, 0.0]
         self.ukf.P = np.diag([*np.diag(self.ukf.R), 4.0, 100.0, 1.0])
         self.t_fix = t_s
-        self._gated_in_row = 0
 
     def _q(self, dt: float) -> np.ndarray:
         """Process noise over dt: white acceleration on [p, v] per axis, integrated random
@@ -134,14 +132,15 @@ class TurnPredictor:
             ukf.Q = self._q(dt)
             ukf.predict(dt=dt)
             self.t_fix = t_s
-            y = z - ukf.x[:6]
-            S = ukf.P[:6, :6] + ukf.R
-            d2 = float(y @ np.linalg.solve(S, y))
-            if d2 > self.cfg.gate_chi2 and self._gated_in_row < MAX_GATED_IN_ROW:
-                # A glitch is one fix; a run of them means the filter, not the fixes, is off.
-                self._gated_in_row += 1
+            verdict = self.gate.decide(z - ukf.x[:6], ukf.P[:6, :6] + ukf.R)
+            if verdict == "drop":
                 self.rejected += 1
                 return False
+            if verdict == "restart":
+                self.resets += 1
+                self._reset(t_s, z)
+                self.accepted += 1
+                return True
             ukf.update(z)
         except np.linalg.LinAlgError:
             # The covariance lost positive definiteness (a violent manoeuvre): start over.
@@ -149,9 +148,7 @@ class TurnPredictor:
             self._reset(t_s, z)
             self.accepted += 1
             return True
-        if self._gated_in_row >= MAX_GATED_IN_ROW:
-            self.resets += 1
-        self._gated_in_row = 0
+
         ukf.x[6] = max(-MAX_TURN_RATE, min(MAX_TURN_RATE, ukf.x[6]))
         ukf.x[7] = max(-MAX_TURN_ACCEL, min(MAX_TURN_ACCEL, ukf.x[7]))
         self.accepted += 1

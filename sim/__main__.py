@@ -9,7 +9,7 @@ import sys
 
 from flightctl.beacon.signing import load_key_file
 from flightctl.errors import ConfigError
-from sim.beacon import add_beacon_arguments, beacon_config
+from sim.beacon import add_beacon_arguments, beacon_config, hostport
 from sim.impair import Impairments
 from sim.paths import SCENARIOS
 from sim.platform import DeckGeometry
@@ -29,13 +29,6 @@ def _two_floats(sep: str, form: str):  # type: ignore[no-untyped-def]
 
 _outage = _two_floats(":", "AT_S:DURATION_S")
 _pair = _two_floats(",", "X,Y")
-
-
-def _hostport(text: str) -> tuple[str, int]:
-    host, _, port = text.rpartition(":")
-    if not host or not port.isdigit():
-        raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}")
-    return host, int(port)
 
 
 def _beacon_key(args: argparse.Namespace) -> bytes | None:
@@ -74,7 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--battery-soc", type=float, default=1.0, help="initial state of charge")
     p.add_argument("--battery-capacity-mah", type=float, default=250.0,
                    help="battery capacity (small values drain in seconds, for fault tests)")
-    p.add_argument("--beacon", type=_hostport,
+    p.add_argument("--beacon", type=hostport,
                    help="run the platform's signed MAVLink beacon, sending to HOST:PORT")
     add_beacon_arguments(p, prefix="beacon-")
     p.add_argument("--vehicle", help="vehicle TOML (default: the Crazyflie 2.0 file)")

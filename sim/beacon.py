@@ -250,7 +250,8 @@ def _glitch(text: str) -> tuple[float, float]:
     return at, metres
 
 
-def _hostport(text: str) -> tuple[str, int]:
+def hostport(text: str) -> tuple[str, int]:
+    """An argparse type for HOST:PORT."""
     host, _, port = text.rpartition(":")
     if not host or not port.isdigit():
         raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}")
@@ -301,7 +302,7 @@ def main(argv: list[str] | None = None) -> int:
 
     p = argparse.ArgumentParser(prog="python -m sim.beacon",
                                 description="a simulated signed MAVLink platform beacon")
-    p.add_argument("--to", type=_hostport, required=True, help="HOST:PORT of the bridge")
+    p.add_argument("--to", type=hostport, required=True, help="HOST:PORT of the bridge")
     p.add_argument("--scenario", choices=SCENARIOS, default="ellipse")
     p.add_argument("--path", help="replay a CSV (t,x,y[,z]) or GPX path")
     p.add_argument("--path-scale", type=float, default=1.0)

@@ -147,7 +147,7 @@ class LockstepRun:
         s = self.path.sample(t)
         return s.pos, s.vel
 
-    def _platform_preview(self, k: int, t: float, p_pos: np.ndarray, p_vel: np.ndarray
+    def _platform_preview(self, t: float, p_pos: np.ndarray, p_vel: np.ndarray
                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The platform over the horizon: per-tick fixes through the constant-jerk filter, or
         the beacon's (late, sparse) fixes through the beacon predictor."""
@@ -198,7 +198,7 @@ class LockstepRun:
             p_pos, p_vel = self._measure(truth.pos, truth.vel)
             with timer:
                 x_est = meas if self.vehicle_kf is None else self.vehicle_kf.update(meas, u)
-                pp, pv, pa = self._platform_preview(k, t, p_pos, p_vel)
+                pp, pv, pa = self._platform_preview(t, p_pos, p_vel)
                 preview = TargetPreview(pos=pp + height, vel=pv, acc=pa,
                                         floor_z=pp[:, 2] + cfg.floor_clearance_m)
                 res = self.mpc.step(x_est, preview, force_failure=k in cfg.force_failures_at)

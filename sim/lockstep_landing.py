@@ -88,13 +88,6 @@ def _vel_sigma(cfg: LandingRunConfig, profile_sigma: float) -> float:
     return cfg.beacon_noise_m if cfg.beacon_vel_noise_mps is None else cfg.beacon_vel_noise_mps
 
 
-def _deck_truth(platform: MovingPlatform) -> Any:
-    def truth(t: float) -> tuple[np.ndarray, np.ndarray]:
-        pose = platform.pose(t)
-        return np.asarray(pose.pos, float), np.asarray(pose.vel, float)
-    return truth
-
-
 class _Feed:
     def __init__(self, platform: MovingPlatform, rng: np.random.Generator, sigma: float,
                  hz: float) -> None:
@@ -144,7 +137,7 @@ def run_landing(vehicle: Vehicle, path: PlatformPath, flight: FlightConfig,
     io = _PlantIO(plant, rng, (sp, sv))
     feed: _Feed | DelayedFixFeed = _Feed(platform, rng, sp, cfg.fix_hz)
     if cfg.beacon_noise_m is not None or cfg.beacon_latency_s > 0 or cfg.beacon_glitches:
-        feed = _beacon(cfg, _deck_truth(platform), sp)
+        feed = _beacon(cfg, platform.motion, sp)
     if cfg.fix_hz >= 1.0 / flight.mpc.ts_s - 1e-9:
         flight = flight.with_(platform_model=PlatformModel.JERK)
     loop = FlightLoop(vehicle, io, feed, flight.with_(
@@ -234,7 +227,7 @@ def run_landing_firmware(vehicle: Vehicle, scenario: str, flight: FlightConfig,
     rng = np.random.default_rng(cfg.seed)
     feed: _Feed | DelayedFixFeed = _Feed(world.platform, rng, sp, cfg.fix_hz)
     if cfg.beacon_noise_m is not None or cfg.beacon_latency_s > 0:
-        feed = _beacon(cfg, _deck_truth(world.platform), sp)
+        feed = _beacon(cfg, world.platform.motion, sp)
     model = PlatformModel.JERK if cfg.fix_hz >= 1.0 / flight.mpc.ts_s - 1e-9 \
         else PlatformModel.TURN
     loop = FlightLoop(vehicle, io, feed, flight.with_(

@@ -6,6 +6,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from sim.paths import PlatformPath
 
 
@@ -83,6 +85,11 @@ class MovingPlatform:
         p = sample.pos
         return DeckPose(t_s, (float(p[0]), float(p[1]), float(p[2]) + self.geometry.height_m),
                         (float(vel[0]), float(vel[1]), float(vel[2])), self._heading, turn)
+
+    def motion(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Deck surface centre [m] and velocity [m/s] at t (what the beacon measures)."""
+        pose = self.pose(t_s)
+        return np.asarray(pose.pos, float), np.asarray(pose.vel, float)
 
     def inside(self, pose: DeckPose, x: float, y: float, margin_m: float = 0.0) -> bool:
         dx, dy = pose.to_deck(x, y)

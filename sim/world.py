@@ -110,12 +110,8 @@ class World:
         self._stop = False
         self.sock: socket.socket | None = None
         self.client: tuple[str, int] | None = None
-        self.beacon = SimBeacon(cfg.beacon, self._deck_truth, cfg.beacon_target,
+        self.beacon = SimBeacon(cfg.beacon, self.platform.motion, cfg.beacon_target,
                                 cfg.beacon_key) if cfg.beacon_target else None
-
-    def _deck_truth(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
-        pose = self.platform.pose(t_s)
-        return np.asarray(pose.pos, float), np.asarray(pose.vel, float)
 
     # ---- physics ----------------------------------------------------------------------
     def _deck_support(self, x: float, y: float) -> tuple[float, float, float, str] | None:

@@ -246,7 +246,7 @@ class BeaconBridge:
         msgs = parser.parse_buffer(data) or []
         junk = parser.buf_len() > 0
         for m in msgs:
-            if m.get_type() in ("BAD_DATA",) or m.get_type().startswith("UNKNOWN"):
+            if _is_junk(m):
                 junk = True
             else:
                 self._handle_frame(m, rx_s)
@@ -256,7 +256,7 @@ class BeaconBridge:
     def handle_stream(self, data: bytes, rx_s: float) -> None:
         """Bytes from a serial stream (frames may span reads)."""
         for m in self._serial_parser.parse_buffer(data) or []:
-            if m.get_type() == "BAD_DATA" or m.get_type().startswith("UNKNOWN"):
+            if _is_junk(m):
                 self._reject("malformed", None)
             else:
                 self._handle_frame(m, rx_s)
@@ -367,6 +367,12 @@ class BeaconBridge:
             return {"accepted": self.accepted, "rejected": dict(sorted(self.rejected.items())),
                     "messages": dict(sorted(self.messages.items())),
                     "datagrams": self.datagrams}
+
+
+def _is_junk(m: Any) -> bool:
+    """Bytes that are no frame of a known message (bad prefix/length/CRC, unknown id)."""
+    kind = m.get_type()
+    return bool(kind == "BAD_DATA" or kind.startswith("UNKNOWN"))
 
 
 def _open_serial(device: str, baud: int) -> int:

@@ -99,9 +99,9 @@ def _beacon_only(run):
 
     t = np.arange(0.0, run.cfg.duration_s, run.ts)
     est = []
-    for k, tk in enumerate(t):
+    for tk in t:
         s = run.path.sample(tk)
-        pp, _, _ = run._platform_preview(k, tk, s.pos, s.vel)
+        pp, _, _ = run._platform_preview(tk, s.pos, s.vel)
         est.append(pp[0])
     truth = np.array([run.path.sample(tk).pos for tk in t])
     return {"t": t, "platform_est": np.array(est), "target_pos": truth}

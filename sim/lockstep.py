@@ -17,7 +17,7 @@ import numpy as np
 
 from flightctl.control.config import MpcConfig
 from flightctl.control.mpc import Applied, MpcController
-from flightctl.control.reference import TargetPreview
+from flightctl.control.reference import PreviewSmoother, TargetPreview
 from flightctl.estimation.cv import ConstantVelocityPredictor
 from flightctl.estimation.platform import PlatformPredictor
 from flightctl.estimation.turn import TurnFilterConfig, TurnPredictor
@@ -52,6 +52,14 @@ class LockstepConfig:
     force_failures_at: tuple[int, ...] = ()
     beacon: BeaconConfig | None = None   # None: a fix every tick, with the noise profile
     platform_model: str = "turn"         # with a beacon: turn | cv
+    # Preview continuity across ticks and fixes (flightctl.control.reference.PreviewSmoother):
+    # blend 1 = raw, only the acceleration bound. Measured on the 10 Hz ellipse: 0.3 kept one
+    # seed of four from flipping with the old turn extrapolation; with the turn-rate prior
+    # it costs about 1 cm, so both are raw by default.
+    preview_blend: float = 1.0
+    beacon_preview_blend: float = 1.0
+    max_preview_acc_mps2: float | None = None  # None: g tan(the feedforward's tilt limit)
+    turn_prior_tau_s: float | None = 0.1  # the turn model's turn-rate prior (None: w_dot)
 
 
 @dataclass
@@ -138,7 +146,13 @@ class LockstepRun:
         if cfg.beacon is not None:
             b = cfg.beacon
             self.beacon = DelayedFixFeed(b, self._platform_truth)
-            self.beacon_platform = make_beacon_predictor(cfg.platform_model, b)
+            self.beacon_platform = make_beacon_predictor(cfg.platform_model, b,
+                                                         cfg.turn_prior_tau_s)
+        blend = cfg.preview_blend if cfg.beacon is None else cfg.beacon_preview_blend
+        a_max = cfg.max_preview_acc_mps2
+        if a_max is None:
+            a_max = vehicle.gravity_mps2 * math.tan(mpc_cfg.ff_max_tilt_rad)
+        self.smoother = PreviewSmoother(blend, a_max)
         self.plant = QuadrotorPlant(vehicle)
         start = path.sample(0.0).pos + np.array([0.0, 0.0, cfg.target_height_m])
         self.plant.state = self.plant.hover_state(start + np.asarray(cfg.start_offset_m))
@@ -188,6 +202,7 @@ class LockstepRun:
         height = np.array([0.0, 0.0, cfg.target_height_m])
         trace = Trace()
         self._fix_seq = -1
+        self.smoother.reset()
         u = self.mpc.u_prev.copy()
         overruns = overruns_wall = 0
         timer = TickTimer()
@@ -198,7 +213,7 @@ class LockstepRun:
             p_pos, p_vel = self._measure(truth.pos, truth.vel)
             with timer:
                 x_est = meas if self.vehicle_kf is None else self.vehicle_kf.update(meas, u)
-                pp, pv, pa = self._platform_preview(t, p_pos, p_vel)
+                pp, pv, pa = self.smoother(*self._platform_preview(t, p_pos, p_vel))
                 preview = TargetPreview(pos=pp + height, vel=pv, acc=pa,
                                         floor_z=pp[:, 2] + cfg.floor_clearance_m)
                 res = self.mpc.step(x_est, preview, force_failure=k in cfg.force_failures_at)
@@ -253,7 +268,8 @@ class LockstepRun:
         ``ahead_50ms_rms_m`` its prediction 50 ms past the fix; ``now_rms_m`` the deck the
         MPC was given at each tick (k = 0 of the preview, from fixes 50-150 ms old)."""
         assert self.beacon is not None
-        est = make_beacon_predictor(self.cfg.platform_model, self.cfg.beacon)  # type: ignore
+        est = make_beacon_predictor(self.cfg.platform_model, self.cfg.beacon,  # type: ignore
+                                    self.cfg.turn_prior_tau_s)
         post, ahead = [], []
         for m in self.beacon.delivered:
             if not est.update(m.t_s, m.pos, m.vel) or m.t_s < 1.0:
@@ -275,13 +291,14 @@ class LockstepRun:
                 "now_horizontal_rms_m": rms(np.c_[now_err[:, :2], np.zeros(len(now_err))])}
 
 
-def make_beacon_predictor(model: str, b: BeaconConfig
+def make_beacon_predictor(model: str, b: BeaconConfig, turn_prior_tau_s: float | None = None
                           ) -> TurnPredictor | ConstantVelocityPredictor:
     """The platform estimator for beacon fixes with the beacon's noise."""
     if model == "turn":
         return TurnPredictor(TurnFilterConfig(pos_sigma_m=max(b.sigma_h_m, 1e-3),
                                               vel_sigma_mps=max(b.sigma_vel_mps, 1e-3),
-                                              vertical_sigma_m=max(b.sigma_v_m, 1e-3)))
+                                              vertical_sigma_m=max(b.sigma_v_m, 1e-3),
+                                              turn_prior_tau_s=turn_prior_tau_s))
     if model == "cv":
         return ConstantVelocityPredictor(max(b.sigma_h_m, 1e-3), max(b.sigma_vel_mps, 1e-3),
                                          vertical_sigma_m=max(b.sigma_v_m, 1e-3))

@@ -1,4 +1,4 @@
-"""A condensed linear MPC: the QP in the input increments U = [du_0 .. du_{N-1}] (and one slack).
+"""A condensed linear MPC: the QP in the input increments U = [du_0 .. du_{N-1}] (and slacks).
 
 Augmented dynamics with a known affine drift c_k (reference preview, feedforward changes):
 
@@ -13,7 +13,7 @@ Cost (OSQP form, 1/2 x' P x + q' x with x = [U, s]):
 Constraints (rows built once, bounds updated per tick):
     |du_k| <= du_max                                    (box)
     u_min <= u_{-1} + sum_{j<=k} du_j <= u_max          (command range)
-    lo_k <= S Z_k (+ s for soft rows),  S Z_k <= hi_k   (state rows), s >= 0
+    lo_k <= S Z_k (+ s_g for soft rows of group g),  S Z_k <= hi_k   (state rows), s >= 0
 
 Move blocking: du is held over blocks of steps, U = Mb W with W the per-block increments, so
 the QP has 4 x (number of blocks) variables; the range and state rows are imposed at the block
@@ -26,7 +26,7 @@ updates q, l and u.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import osqp
@@ -57,11 +57,16 @@ def stacked_prediction(Aa: np.ndarray, Ba: np.ndarray, N: int
 class StateRows:
     """Rows S (nc x nz) of the augmented state constrained at every step k = 1..N.
 
-    ``soft[i]`` rows get the slack on their lower bound (lo - s <= S Z); the rest are hard.
+    ``soft[i]`` rows get a slack on their lower bound (lo - s <= S Z); the rest are hard.
+    ``groups[i]`` is the slack a soft row uses (default: all share slack 0), so unrelated
+    constraints (the floor, the tilt) do not relax each other; slack 0 is weighted by the QP's
+    ``slack_weights``, slack j >= 1 by ``group_weights[j - 1]`` (quadratic, linear).
     """
 
     S: np.ndarray
     soft: tuple[bool, ...]
+    groups: tuple[int, ...] | None = None
+    group_weights: tuple[tuple[float, float], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -89,6 +94,8 @@ class QpSolution:
     slack: float
     iterations: int
     solve_time_s: float
+    slacks: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    """Every slack (slack 0 first, = ``slack``)."""
 
 
 class CondensedQP:
@@ -127,7 +134,16 @@ class CondensedQP:
         nU = nb * nu
         self.n_free = nU
         self.has_slack = rows is not None and any(rows.soft)
-        nx = nU + (1 if self.has_slack else 0)
+        groups: tuple[int, ...] = ()
+        weights = [tuple(slack_weights)]
+        if rows is not None:
+            groups = rows.groups if rows.groups is not None else (0,) * len(rows.soft)
+            if len(groups) != len(rows.soft) or min(groups, default=0) < 0 or \
+                    max(groups, default=0) > len(rows.group_weights):
+                raise SolverError(f"slack groups {groups} do not match the rows' weights")
+            weights += [tuple(w) for w in rows.group_weights]
+        self.n_slack = len(weights) if self.has_slack else 0
+        nx = nU + self.n_slack
         self.n_var = nx
 
         # The cost is scaled so that its largest curvature is 1: ADMM's step size rho is then
@@ -135,10 +151,9 @@ class CondensedQP:
         self.cost_scale = 1.0 / float(np.max(np.diag(2.0 * H)))
         P = np.zeros((nx, nx))
         P[:nU, :nU] = 2.0 * H * self.cost_scale
-        w2, w1 = slack_weights
-        self._q_slack = w1 * self.cost_scale
-        if self.has_slack:
-            P[nU, nU] = 2.0 * w2 * self.cost_scale
+        self._q_slack = np.array([w[1] for w in weights]) * self.cost_scale
+        for j in range(self.n_slack):
+            P[nU + j, nU + j] = 2.0 * weights[j][0] * self.cost_scale
         row_blocks = [np.hstack([np.eye(nU), np.zeros((nU, nx - nU))])]
         # u_k - u_{-1} = sum_{j<=k} du_j, at the block ends.
         cum = np.kron(np.tril(np.ones((N, N)))[ends], np.eye(nu)) @ Mb
@@ -154,14 +169,14 @@ class CondensedQP:
             A_state = S_big @ GamB
             slack_col = np.zeros((nb * nc, nx - nU))
             if self.has_slack:
-                slack_col[:, 0] = np.tile(np.array(rows.soft, float), nb)
+                for i, (soft, g) in enumerate(zip(rows.soft, groups, strict=True)):
+                    if soft:
+                        slack_col[i::nc, g] = 1.0
             row_blocks.append(np.hstack([A_state, slack_col]))
             self._S_Phi = S_big @ self.Phi
             self._S_Gc = S_big @ self.Gc
         if self.has_slack:
-            e = np.zeros((1, nx))
-            e[0, nU] = 1.0
-            row_blocks.append(e)
+            row_blocks.append(np.hstack([np.zeros((self.n_slack, nU)), np.eye(self.n_slack)]))
         A = np.vstack(row_blocks)
         self._n_rows = A.shape[0]
         self._l = np.full(self._n_rows, -np.inf)
@@ -169,7 +184,7 @@ class CondensedQP:
         self._l[:nU] = -np.tile(self.du_max, nb)
         self._u[:nU] = np.tile(self.du_max, nb)
         if self.has_slack:
-            self._l[-1] = 0.0
+            self._l[-self.n_slack:] = 0.0
         self._solver = osqp.OSQP()
         self._solver.setup(
             sp.csc_matrix(np.triu(P)), np.zeros(nx), sp.csc_matrix(A), self._l, self._u,
@@ -199,7 +214,7 @@ class CondensedQP:
         q = np.empty(self.n_var)
         q[:nU] = (self._F_phi @ Z0 + self._F_c @ C) * self.cost_scale
         if self.has_slack:
-            q[nU] = self._q_slack
+            q[nU:] = self._q_slack
         lo, hi = self._l, self._u
         lo[nU:2 * nU] = np.tile(self.u_min - u_prev, nb)
         hi[nU:2 * nU] = np.tile(self.u_max - u_prev, nb)
@@ -219,6 +234,7 @@ class CondensedQP:
         ok = (status_val == osqp.SolverStatus.OSQP_SOLVED and x is not None
               and bool(np.all(np.isfinite(x))))
         U = self.Mb @ np.asarray(x[:nU]) if ok else np.zeros(self.N * nu)
-        slack = float(x[nU]) if ok and self.has_slack else 0.0
+        slacks = np.asarray(x[nU:], float).copy() if ok else np.zeros(self.n_slack)
+        slack = float(slacks[0]) if slacks.size else 0.0
         return QpSolution(ok=ok, status=str(res.info.status), U=U, slack=slack,
-                          iterations=int(res.info.iter), solve_time_s=elapsed)
+                          iterations=int(res.info.iter), solve_time_s=elapsed, slacks=slacks)

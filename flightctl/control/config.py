@@ -48,6 +48,18 @@ class MpcConfig:
     du_max: float = 0.05
     max_position_error_m: float = 0.4
     floor_soft_weights: tuple[float, float] = (1e4, 1e2)
+    # Soft bound on |roll| and |pitch| over the horizon, with its own slack (None: none; e.g.
+    # 0.8 leaves the feedback 6 deg above the feedforward's clip ff_max_tilt_rad). Off by
+    # default: it holds in the plan, but with N = 30 the ellipse diverged with it (no failed
+    # solve) and through a 10 Hz beacon it did not stop the flips (notes/tracking.md).
+    max_tilt_rad: float | None = None
+    tilt_soft_weights: tuple[float, float] = (1e4, 1e2)
+    ff_max_tilt_rad: float = 0.7
+    # The feedforward command is taken this far ahead in the preview (None: the vehicle's
+    # motor time constant): a first-order motor produces at t the thrust commanded at t - tau.
+    ff_lead_s: float | None = None
+    # Bound on each motor's feedforward command around the collective (the torque share).
+    ff_max_differential: float | None = 0.1
     fallback_after: int = 3
     solver: SolverSettings = field(default_factory=SolverSettings)
     # Paper formulation weights (Q1 on e_p, Q2 on e_v, R on du).

@@ -19,7 +19,7 @@ from scipy.linalg import solve_discrete_are
 from flightctl.control.condensed import CondensedQP, StateRows
 from flightctl.control.config import Formulation, MpcConfig, Terminal, default_move_blocks
 from flightctl.control.reference import FeedforwardBuilder, TargetPreview
-from flightctl.model.layout import IZ, NU, NX, POS, VEL
+from flightctl.model.layout import IPHI, ITHETA, IZ, NU, NX, POS, VEL
 from flightctl.model.linear import LinearModel
 from flightctl.vehicle import Vehicle
 
@@ -92,7 +92,19 @@ class ErrorStateModel:
         self.K = K
         self.nz = nz
         self.max_error = cfg.max_position_error_m
-        self.rows = StateRows(S=np.eye(nz)[[IZ]], soft=(True,))
+        # Soft rows at the block ends: e_z >= floor - z_r (slack 0) and, with a tilt bound,
+        # |phi_r + e_phi| <= max_tilt and |theta_r + e_theta| <= max_tilt (slack 1, so a tilt
+        # violation never relaxes the floor). A row bounds only from below, so each angle
+        # appears twice, once negated.
+        self.max_tilt = cfg.max_tilt_rad
+        S = np.eye(nz)[[IZ]]
+        if self.max_tilt is None:
+            self.rows = StateRows(S=S, soft=(True,))
+        else:
+            e = np.eye(nz)
+            S = np.vstack([S, e[IPHI], -e[IPHI], e[ITHETA], -e[ITHETA]])
+            self.rows = StateRows(S=S, soft=(True,) * 5, groups=(0, 1, 1, 1, 1),
+                                  group_weights=(cfg.tilt_soft_weights,))
 
     def closed_loop_radius(self) -> float:
         """Spectral radius of Aa - Ba K, the unconstrained closed loop (< 1: stable)."""
@@ -117,7 +129,11 @@ class ErrorStateModel:
         du_ff = np.diff(u_ff[:-1], axis=0, prepend=u_ff[:1])
         C = np.hstack([-du_ff @ B.T, -du_ff]).ravel()
         lo = (floor_z[1:] - xr[1:, IZ]).reshape(N, 1)
-        return Z0, C, lo, np.full((N, 1), np.inf), xr
+        if self.max_tilt is not None:
+            m = self.max_tilt
+            phi, theta = xr[1:, IPHI], xr[1:, ITHETA]
+            lo = np.column_stack([lo, -m - phi, -m + phi, -m - theta, -m + theta])
+        return Z0, C, lo, np.full(lo.shape, np.inf), xr
 
     def states(self, Z: np.ndarray, xr: np.ndarray, x0: np.ndarray) -> np.ndarray:
         return np.vstack([x0, Z[:, :NX] + xr[1:]])
@@ -198,7 +214,10 @@ class MpcController:
         self.vehicle = vehicle
         self.model = model
         self.N = cfg.horizon
-        self.feedforward = FeedforwardBuilder(vehicle, cfg.ts_s)
+        lead = vehicle.motor_time_constant_s if cfg.ff_lead_s is None else cfg.ff_lead_s
+        self.feedforward = FeedforwardBuilder(vehicle, cfg.ts_s, max_tilt_rad=cfg.ff_max_tilt_rad,
+                                              lead_s=lead,
+                                              max_differential=cfg.ff_max_differential)
         self.fallback = ErrorStateModel(model, cfg)
         self.form: ErrorStateModel | PaperModel
         if cfg.formulation is Formulation.PAPER:

@@ -54,6 +54,30 @@ def turn_propagate(x: np.ndarray, dt: float) -> np.ndarray:
     return np.array([px, py, pz + vz * dt, V * math.cos(h), V * math.sin(h), vz, w, wd, at])
 
 
+def turn_propagate_prior(x: np.ndarray, dt: float, w0: float, tau_s: float) -> np.ndarray:
+    """The turn motion over ``dt`` with the turn rate relaxing to the prior mean ``w0``,
+    w(t) = w0 + (w - w0) exp(-t / tau), instead of extrapolating its rate w_dot (kept in the
+    state, not used): the prediction the preview uses with a turn-rate prior."""
+    px, py, pz, vx, vy, vz, w, wd, at = (float(v) for v in x)
+    V = math.hypot(vx, vy)
+    if V < MIN_TURN_SPEED:
+        return np.array([px + vx * dt, py + vy * dt, pz + vz * dt, vx, vy, vz, w, wd, at])
+    h = math.atan2(vy, vx)
+    n = max(1, math.ceil(abs(dt) / SUBSTEP_S))
+    step = dt / n
+    half, full = math.exp(-0.5 * step / tau_s), math.exp(-step / tau_s)
+    for _ in range(n):
+        wm = w0 + (w - w0) * half
+        hm = h + 0.5 * wm * step
+        Vm = max(V + 0.5 * at * step, 0.0)
+        px += Vm * math.cos(hm) * step
+        py += Vm * math.sin(hm) * step
+        h += wm * step
+        w = w0 + (w - w0) * full
+        V = max(V + at * step, 0.0)
+    return np.array([px, py, pz + vz * dt, V * math.cos(h), V * math.sin(h), vz, w, wd, at])
+
+
 @dataclass(frozen=True)
 class TurnFilterConfig:
     pos_sigma_m: float = 0.02
@@ -63,6 +87,12 @@ class TurnFilterConfig:
     turn_jerk_sigma: float = 60.0      # rad/s^3, random walk on w_dot
     tangential_jerk_sigma: float = 3.0  # m/s^3, random walk on a_t
     gate_chi2: float = GATE_CHI2_6DOF
+    # Turn-rate prior of the prediction (None: extrapolate w with its rate w_dot): the turn
+    # rate relaxes with this time constant to its own long-run mean, learned over
+    # turn_prior_mean_s. For a platform that keeps circling (the paper's ellipse: mean
+    # 2.6 rad/s, 1 to 8 rad/s) this halves the preview's acceleration error at 10 Hz.
+    turn_prior_tau_s: float | None = None
+    turn_prior_mean_s: float = 2.5
 
     @classmethod
     def road(cls, sigma_h_m: float = 0.02, sigma_v_m: float = 0.04,
@@ -89,6 +119,7 @@ class TurnPredictor:
         self.accepted = 0
         self.resets = 0
         self.gate = GlitchGate(cfg.gate_chi2)
+        self.turn_mean = 0.0            # the prior's mean turn rate [rad/s]
 
     def _reset(self, t_s: float, z: np.ndarray) -> None:
         """Restart on a fix: no turn, the fix's position and velocity."""
@@ -151,8 +182,15 @@ class TurnPredictor:
 
         ukf.x[6] = max(-MAX_TURN_RATE, min(MAX_TURN_RATE, ukf.x[6]))
         ukf.x[7] = max(-MAX_TURN_ACCEL, min(MAX_TURN_ACCEL, ukf.x[7]))
+        self.turn_mean += min(1.0, dt / self.cfg.turn_prior_mean_s) * (ukf.x[6] - self.turn_mean)
         self.accepted += 1
         return True
+
+    def _propagate(self, x: np.ndarray, dt: float) -> np.ndarray:
+        tau = self.cfg.turn_prior_tau_s
+        if tau is None:
+            return turn_propagate(x, dt)
+        return turn_propagate_prior(x, dt, self.turn_mean, tau)
 
     @property
     def turn_rate(self) -> float:
@@ -166,10 +204,10 @@ class TurnPredictor:
             raise RuntimeError("no platform fix fused yet")
         n = steps + 1
         pos, vel, acc = np.empty((n, 3)), np.empty((n, 3)), np.zeros((n, 3))
-        xk = turn_propagate(self.ukf.x, max(0.0, t0_s - self.t_fix))
+        xk = self._propagate(self.ukf.x, max(0.0, t0_s - self.t_fix))
         for k in range(n):
             if k:
-                xk = turn_propagate(xk, ts)
+                xk = self._propagate(xk, ts)
             pos[k], vel[k] = xk[0:3], xk[3:6]
             V = math.hypot(xk[3], xk[4])
             if V >= MIN_TURN_SPEED:

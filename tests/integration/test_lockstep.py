@@ -105,3 +105,52 @@ def _beacon_only(run):
         est.append(pp[0])
     truth = np.array([run.path.sample(tk).pos for tk in t])
     return {"t": t, "platform_est": np.array(est), "target_pos": truth}
+
+
+class _ExactPreviewRun(LockstepRun):
+    """The platform's exact future as the preview: isolates the controller from the predictor."""
+
+    def _platform_preview(self, t, p_pos, p_vel):
+        s = [self.path.sample(t + k * self.ts) for k in range(self.mpc.N + 1)]
+        return (np.array([x.pos for x in s]), np.array([x.vel for x in s]),
+                np.array([x.acc for x in s]))
+
+
+def test_ellipse_with_the_exact_preview_meets_issue_2():
+    """The feedforward leads the motors by their time constant: given the deck's exact future,
+    the ellipse (8 m/s^2 at the ends) converges within 3 s to sub-cm tracking. Without the
+    lead it converged only at 9.99 s (velocity error 0.23 m/s at the ends), rms 1.39 cm."""
+    run = _ExactPreviewRun(V, make_path("ellipse", None, 1.0), preset("default"),
+                           LockstepConfig(duration_s=10.0))
+    m, trace = run.run()
+    a = trace.arrays()
+    assert m["converged_s"] is not None and m["converged_s"] <= 3.0
+    assert m["rms_error_m"] <= 0.006
+    vel_err = np.linalg.norm(a["vel"] - a["target_vel"], axis=1)[a["t"] >= 3.0]
+    assert vel_err.max() < 0.1
+
+
+def test_ellipse_with_the_estimated_preview_tracks_closer():
+    """Bounding the torque share of the feedforward (it is the attitude differentiated twice)
+    and the lead: rms 1.47 -> about 1.2 cm on the no-noise ellipse, tilt below 50 deg."""
+    m, trace = _run("ellipse")
+    a = trace.arrays()
+    tilt = np.degrees(np.arccos(np.cos(a["euler"][:, 0]) * np.cos(a["euler"][:, 1])))
+    assert not m["diverged"] and m["rms_error_m"] <= 0.013
+    assert tilt.max() < 50.0
+
+
+def test_ellipse_through_a_10hz_beacon_no_longer_flips():
+    """Issue 5's setup (10 Hz, 2 cm, 2 cm/s, 50 ms): with the turn model's w_dot extrapolation
+    the preview's acceleration was wrong by 3.3 m/s^2 rms (no better than zero) and the
+    vehicle flipped within 0.5-3 s on every seed tried; with the turn-rate prior it stays up.
+    The issue's 3 cm is still not met (about 15 cm): see notes/tracking.md."""
+    from sim.beacon import BeaconConfig
+
+    run = LockstepRun(V, make_path("ellipse", None, 1.0), preset("default"),
+                      LockstepConfig(duration_s=8.0, beacon=BeaconConfig(seed=7)))
+    m, trace = run.run()
+    a = trace.arrays()
+    tilt = np.degrees(np.arccos(np.cos(a["euler"][:, 0]) * np.cos(a["euler"][:, 1])))
+    assert not m["diverged"] and tilt.max() < 70.0
+    assert m["rms_error_m"] <= 0.25

@@ -96,3 +96,57 @@ def test_feedforward_rates_invert_the_euler_kinematics():
     for k in range(N + 1):
         np.testing.assert_allclose(euler_rate_matrix(xr[k, 6], xr[k, 7]) @ xr[k, 9:12],
                                    eta_dot[k], atol=1e-9)
+
+
+def test_preview_smoother_passes_consistent_predictions_and_spreads_jumps():
+    from flightctl.control.reference import PreviewSmoother
+
+    ts, n = 0.01, 11
+    sm = PreviewSmoother(blend=0.3, max_acc_mps2=8.0)
+
+    def pred(t0, offset=0.0):
+        t = t0 + ts * np.arange(n)
+        pos = np.column_stack([t + offset, np.zeros(n), np.zeros(n)])
+        vel = np.column_stack([np.ones(n), np.zeros(n), np.zeros(n)])
+        acc = np.column_stack([np.zeros(n), np.full(n, 20.0), np.zeros(n)])
+        return pos, vel, acc
+
+    for k in range(5):  # a consistent (constant-velocity) prediction passes unchanged
+        p, v, a = sm(*pred(k * ts))
+        assert np.allclose(p, pred(k * ts)[0]) and np.allclose(v[:, 0], 1.0)
+        assert np.allclose(np.linalg.norm(a[:, :2], axis=1), 8.0)  # capped horizontally
+    p, _, _ = sm(*pred(5 * ts, offset=0.1))  # a fix moves the deck 10 cm: spread, not a step
+    assert np.allclose(p[:, 0] - pred(5 * ts)[0][:, 0], 0.03)
+
+
+def test_tilt_bound_is_a_soft_row_with_its_own_slack():
+    """Roll and pitch are bounded over the horizon by soft rows whose slack is not the floor's
+    (a tilt violation must not let the plan sink through the floor)."""
+    import dataclasses
+
+    from flightctl.control.condensed import SolverSettings
+
+    N = 10
+    prev = TargetPreview(pos=np.tile([0.4, 0.4, 0.0], (N + 1, 1)), vel=np.zeros((N + 1, 3)),
+                         acc=np.zeros((N + 1, 3)), floor_z=np.full(N + 1, -1.0))
+    slow_ok = SolverSettings(time_limit_s=1.0)  # behaviour, not timing (this VM stalls)
+
+    def worst_tilt(max_tilt):
+        cfg = preset("default", solver=slow_ok, max_tilt_rad=max_tilt)
+        mpc = MpcController(V, M, cfg)
+        x, worst = np.zeros(12), 0.0
+        for _ in range(40):
+            r = mpc.step(x, prev)
+            assert r.applied is Applied.MPC
+            x = r.predicted_x[1]
+            worst = max(worst, float(np.abs(r.predicted_x[:, 6:8]).max()))
+        return mpc, worst
+
+    free, worst_free = worst_tilt(None)
+    bound, worst_bound = worst_tilt(0.15)
+    assert preset("default").max_tilt_rad is None  # opt-in (see the config)
+    assert free.qp.n_slack == 1 and bound.qp.n_slack == 2
+    assert bound.form.rows.S.shape[0] == 5 and bound.form.rows.groups == (0, 1, 1, 1, 1)
+    assert worst_free > 0.25            # about 17 deg unbounded
+    assert worst_bound <= 0.15 + 0.04   # soft: within about 2 deg of the bound (free: 17)
+    assert dataclasses.is_dataclass(bound.cfg)

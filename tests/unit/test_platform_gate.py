@@ -48,3 +48,36 @@ def test_a_lasting_jump_is_followed_after_the_run_limit(name):
     assert accepted[MAX_GATED_IN_ROW]
     pos, _, _ = est.predict(3.0 + 20 / hz, 0, 0.01)
     assert pos[0, 0] == pytest.approx(3.0 + 20 / hz + 5.0, abs=0.5)
+
+
+def test_turn_rate_prior_halves_the_preview_acceleration_error_on_the_ellipse():
+    """10 Hz fixes (2 cm, 2 cm/s, 50 ms late) of the paper's ellipse (1 to 8 rad/s): the
+    acceleration the preview feeds forward, 0..0.1 s past now, against the truth."""
+    import numpy as np
+
+    from flightctl.estimation.turn import TurnFilterConfig, TurnPredictor
+    from sim.beacon import BeaconConfig, DelayedFixFeed
+    from sim.paths import make_path
+
+    path = make_path("ellipse", None, 1.0)
+
+    def acc_rms(tau):
+        feed = DelayedFixFeed(BeaconConfig(seed=7), lambda t: (path.sample(t).pos,
+                                                               path.sample(t).vel))
+        est, seq, err = TurnPredictor(TurnFilterConfig(turn_prior_tau_s=tau)), -1, []
+        for k in range(800):
+            t = k * 0.01
+            feed.advance(t)
+            f = feed.latest()
+            if f is not None and f.seq != seq:
+                seq = f.seq
+                est.update(f.t_s, np.asarray(f.pos), np.asarray(f.vel))
+            if t >= 3.0:
+                _, _, pa = est.predict(t, 10, 0.01)
+                truth = np.array([path.sample(t + i * 0.01).acc for i in range(11)])
+                err.append(np.linalg.norm(pa[:, :2] - truth[:, :2], axis=1))
+        return float(np.sqrt(np.mean(np.square(err))))
+
+    without, with_prior = acc_rms(None), acc_rms(0.1)
+    assert without > 3.0            # about 4.3 m/s^2: no better than predicting zero
+    assert with_prior < 0.65 * without

@@ -4,7 +4,7 @@ Exit status: 0 done (``diff`` also when it printed differences, as ``git diff`` 
 1 ``verify`` found a mismatch, or the vehicle could not be reached or refused a request;
 2 the file is malformed or does not fit the vehicle's TOC (one line naming the file and the
 entry, no traceback). The file is checked before connecting, and against the TOC before
-anything is written. See ``flightctl.params.ops`` for what each action compares and writes.
+anything is written. See ``flightctl.link.params`` for what each action compares and writes.
 """
 
 from __future__ import annotations
@@ -20,8 +20,8 @@ from flightctl.errors import ConfigError
 if TYPE_CHECKING:  # cflib is imported when an action runs, not when the CLI is built
     from cflib.crazyflie import Crazyflie
 
+    from flightctl.link.params import Difference
     from flightctl.params.file import ParamFile
-    from flightctl.params.ops import Difference
 
 EXIT_OK, EXIT_MISMATCH, EXIT_LINK, EXIT_USAGE = 0, 1, 1, 2
 
@@ -67,8 +67,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]
 def run(args: argparse.Namespace) -> int:
     """Run one ``params`` action from parsed arguments; returns the exit status."""
     from flightctl.link.crazyflie import LinkError
+    from flightctl.link.session import open_crazyflie
     from flightctl.params.file import load_param_file
-    from flightctl.params.session import open_crazyflie
 
     action = _ACTIONS[args.params_action]
     cache = None if args.no_cache else args.cache
@@ -85,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _pull(cf: Crazyflie, args: argparse.Namespace, _: ParamFile | None) -> int:
-    from flightctl.params import ops
+    from flightctl.link import params as ops
 
     states = ops.pull(cf, args.file, stored_only=args.stored_only)
     stored = sum(1 for s in states.values() if s.is_stored)
@@ -95,7 +95,7 @@ def _pull(cf: Crazyflie, args: argparse.Namespace, _: ParamFile | None) -> int:
 
 
 def _push(cf: Crazyflie, args: argparse.Namespace, pf: ParamFile | None) -> int:
-    from flightctl.params import ops
+    from flightctl.link import params as ops
 
     assert pf is not None
     for line in ops.push(cf, pf):
@@ -105,7 +105,7 @@ def _push(cf: Crazyflie, args: argparse.Namespace, pf: ParamFile | None) -> int:
 
 
 def _diff(cf: Crazyflie, args: argparse.Namespace, pf: ParamFile | None) -> int:
-    from flightctl.params import ops
+    from flightctl.link import params as ops
 
     assert pf is not None
     diffs = ops.compare(cf, pf, include_unlisted=not args.listed_only)
@@ -115,7 +115,7 @@ def _diff(cf: Crazyflie, args: argparse.Namespace, pf: ParamFile | None) -> int:
 
 
 def _verify(cf: Crazyflie, args: argparse.Namespace, pf: ParamFile | None) -> int:
-    from flightctl.params import ops
+    from flightctl.link import params as ops
 
     assert pf is not None
     diffs = ops.compare(cf, pf, include_unlisted=not args.listed_only)
@@ -136,7 +136,7 @@ def format_diff(diffs: list[Difference], file_label: str | Path,
                 vehicle_label: str) -> list[str]:
     """Differences grouped by param, ``-`` the file's side and ``+`` the vehicle's (empty
     when there are none)."""
-    from flightctl.params.ops import show_value
+    from flightctl.link.params import show_value
 
     if not diffs:
         return []

@@ -12,9 +12,9 @@ import yaml
 from cflib.crazyflie import Crazyflie
 from cflib.localization.param_io import ParamFileManager
 
+from flightctl.link.params import verify_params
 from flightctl.params import cli
 from flightctl.params.file import load_param_file
-from flightctl.params.ops import verify_params
 from flightctl.sitl import Sitl, SitlError
 from tests.integration.cfclient import connect
 

@@ -43,6 +43,12 @@ def read_toml(path: Path) -> dict[str, Any]:
         raise ConfigError(f"{path}: no such file") from exc
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: not UTF-8 text (byte {exc.start})") from exc
+    except RecursionError as exc:
+        raise ConfigError(f"{path}: not valid TOML: arrays or tables nested too deeply") from exc
+    except ValueError as exc:  # e.g. an integer longer than Python's 4300-digit limit
+        raise ConfigError(f"{path}: not valid TOML: {' '.join(str(exc).split())}") from exc
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read: {exc}") from exc
 
@@ -52,14 +58,20 @@ def _check_number(where: str, value: Any, field: Field, integral: bool) -> float
         raise ConfigError(f"{where}: expected a number, got {type(value).__name__} {value!r}")
     if integral and not isinstance(value, int):
         raise ConfigError(f"{where}: expected an integer, got {value!r}")
-    if not math.isfinite(value):
-        raise ConfigError(f"{where}: must be finite, got {value!r}")
+    if isinstance(value, float) and not math.isfinite(value):  # ints are finite; huge ones
+        raise ConfigError(f"{where}: must be finite, got {value!r}")  # overflow isfinite()
     unit = f" {field.unit}" if field.unit else ""
     if field.lo is not None and value < field.lo:
         raise ConfigError(f"{where}: {value!r}{unit} is below the minimum {field.lo}{unit}")
     if field.hi is not None and value > field.hi:
         raise ConfigError(f"{where}: {value!r}{unit} is above the maximum {field.hi}{unit}")
-    return value if integral else float(value)
+    if integral:
+        return value
+    try:
+        return float(value)
+    except OverflowError:
+        raise ConfigError(f"{where}: an integer of {len(str(abs(value)))} digits is too large "
+                          f"for a float") from None
 
 
 def check_value(where: str, value: Any, field: Field) -> Any:

@@ -137,11 +137,38 @@ def _check_samples(source: str, t: np.ndarray, xyz: np.ndarray) -> None:
     bad = np.flatnonzero(~np.isfinite(np.column_stack([t, xyz])).all(axis=1))
     if bad.size:
         raise ConfigError(f"{source}: sample {bad[0] + 1} has a NaN or infinite value")
-    step = np.diff(t)
+    # The interpolator sees times and positions relative to the first sample: a difference
+    # may overflow, and a step may round away (|t| near 2**52).
+    with np.errstate(over="ignore", invalid="ignore"):
+        rel = np.column_stack([t - t[0], xyz - xyz[0]])
+    bad = np.flatnonzero(~np.isfinite(rel).all(axis=1))
+    if bad.size:
+        raise ConfigError(f"{source}: sample {bad[0] + 1} is too far from the first sample")
+    step = np.diff(rel[:, 0])
     if np.any(step <= 0):
         i = int(np.flatnonzero(step <= 0)[0])
         raise ConfigError(f"{source}: time does not increase at sample {i + 2} "
                           f"(t = {t[i + 1]} after {t[i]})")
+
+
+def _interpolated(source: str, name: str, t: np.ndarray, xyz: np.ndarray) -> SampledPath:
+    """The PCHIP path, refused when its velocity or acceleration overflows between two
+    samples (a huge jump in a tiny time step) instead of giving NaN or raising at run time."""
+    path: SampledPath | None = None
+    with np.errstate(all="ignore"):
+        try:
+            path = SampledPath(name, t, xyz)
+            coef = np.concatenate([p.c for p in (path._interp, path._d1, path._d2)])
+            bad = np.flatnonzero(~np.isfinite(coef).all(axis=(0, 2)))
+        except ValueError:  # PCHIP's own slopes overflowed
+            path = None
+            slope = np.diff(xyz, axis=0) / np.diff(t)[:, None]
+            bad = np.flatnonzero(~np.isfinite(slope).all(axis=1))
+    if path is None or bad.size:
+        i = int(bad[0]) if bad.size else 0
+        raise ConfigError(f"{source}: samples {i + 1} to {i + 2} move too far in too little "
+                          f"time to interpolate (t = {t[i]} to {t[i + 1]})")
+    return path
 
 
 def load_csv_path(path: Path, scale: float = 1.0) -> SampledPath:
@@ -149,9 +176,14 @@ def load_csv_path(path: Path, scale: float = 1.0) -> SampledPath:
     source = str(path)
     try:
         with path.open(newline="", encoding="utf-8") as fh:
-            rows = list(csv.reader(fh))
+            reader = csv.reader(fh)
+            rows = list(reader)
     except OSError as exc:
         raise ConfigError(f"{source}: cannot read: {exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{source}: not UTF-8 text (byte {exc.start})") from exc
+    except csv.Error as exc:  # e.g. a field over the csv module's size limit
+        raise ConfigError(f"{source}: line {reader.line_num}: {exc}") from exc
     if not rows:
         raise ConfigError(f"{source}: empty file")
     header = [h.strip().lower() for h in rows[0]]
@@ -174,8 +206,10 @@ def load_csv_path(path: Path, scale: float = 1.0) -> SampledPath:
     arr = np.array(values, float).reshape(-1, len(cols))
     if not has_z:
         arr = np.column_stack([arr, np.zeros(len(arr))])
-    _check_samples(source, arr[:, 0], arr[:, 1:])
-    return SampledPath(path.stem, arr[:, 0], arr[:, 1:] * scale)
+    with np.errstate(over="ignore"):
+        xyz = arr[:, 1:] * scale
+    _check_samples(source, arr[:, 0], xyz)
+    return _interpolated(source, path.stem, arr[:, 0], xyz)
 
 
 def load_gpx_path(path: Path, scale: float = 1.0) -> SampledPath:
@@ -192,21 +226,32 @@ def load_gpx_path(path: Path, scale: float = 1.0) -> SampledPath:
         gpx = gpxpy.parse(path.read_text(encoding="utf-8"))
     except OSError as exc:
         raise ConfigError(f"{source}: cannot read: {exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{source}: not UTF-8 text (byte {exc.start})") from exc
     except gpxpy.gpx.GPXException as exc:
-        raise ConfigError(f"{source}: not a valid GPX file: {exc}") from exc
+        raise ConfigError(f"{source}: not a valid GPX file: {' '.join(str(exc).split())}"
+                          ) from exc
     points = [p for trk in gpx.tracks for seg in trk.segments for p in seg.points]
     if any(p.time is None for p in points):
         raise ConfigError(f"{source}: every track point needs a <time>")
+    if len({p.time.utcoffset() is None for p in points}) > 1:  # type: ignore[union-attr]
+        raise ConfigError(f"{source}: track point times mix UTC offsets and local times")
     if len(points) < 2:
         raise ConfigError(f"{source}: a path needs at least 2 track points, got {len(points)}")
     t0 = points[0].time
     t = np.array([(p.time - t0).total_seconds() for p in points])  # type: ignore[operator]
-    lat = np.array([p.latitude for p in points])
-    lon = np.array([p.longitude for p in points])
+    lat = np.array([p.latitude for p in points], float)
+    lon = np.array([p.longitude for p in points], float)
+    bad = np.flatnonzero(~((np.abs(lat) <= 90.0) & (np.abs(lon) <= 180.0)))
+    if bad.size:  # NaN and inf included; checked before the conversion warns about them
+        i = int(bad[0])
+        raise ConfigError(f"{source}: track point {i + 1}: lat {lat[i]}, lon {lon[i]} is not "
+                          f"a position (latitude -90..90, longitude -180..180)")
     e, n, _ = pymap3d.geodetic2enu(lat, lon, 0.0, lat[0], lon[0], 0.0)
-    xyz = np.column_stack([e, n, np.zeros_like(e)])
+    with np.errstate(over="ignore"):
+        xyz = np.column_stack([e, n, np.zeros_like(e)]) * scale
     _check_samples(source, t, xyz)
-    return SampledPath(path.stem, t, xyz * scale)
+    return _interpolated(source, path.stem, t, xyz)
 
 
 def make_path(scenario: str | None = None, path_file: str | Path | None = None,

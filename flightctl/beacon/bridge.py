@@ -244,7 +244,7 @@ class BeaconBridge:
             self.datagrams += 1
         parser = new_parser()
         msgs = parser.parse_buffer(data) or []
-        junk = parser.buf_len() > 0
+        junk = parser.buf_len() > 0 or not data   # an empty datagram is no frame either
         for m in msgs:
             if _is_junk(m):
                 junk = True

@@ -17,7 +17,7 @@ string '250'`` (a ``ParamFileError``, which is a ``ConfigError``: the CLI exits 
 
 ``check_against_toc`` adds the checks that need the vehicle's parameter table (the name
 exists, is persistent and writable, the value fits its C type); it takes plain ``ParamSpec``
-values so that both the cflib side (``flightctl.params.ops``) and the SITL (``sim.paramfile``)
+values so that both the cflib side (``flightctl.link.params``) and the SITL (``sim.paramfile``)
 use it. This module does not import cflib.
 """
 
@@ -103,6 +103,9 @@ CTYPES: dict[str, tuple[str, bool, float, float]] = {
 }
 
 
+_FLOAT_MAX = 1.7976931348623157e308
+
+
 # ---- reading ------------------------------------------------------------------------------
 class _UniqueKeyLoader(yaml.SafeLoader):
     """A SafeLoader that refuses a key given twice in one mapping (PyYAML keeps the last)."""
@@ -164,6 +167,10 @@ def load_param_file(path: str | Path) -> ParamFile:
         doc = yaml.load(text, Loader=_UniqueKeyLoader)  # a SafeLoader subclass: safe
     except yaml.YAMLError as exc:
         raise ParamFileError(f"{source}: not valid YAML: {_yaml_problem(exc)}") from exc
+    except RecursionError as exc:
+        raise ParamFileError(f"{source}: not valid YAML: nested too deeply") from exc
+    except ValueError as exc:  # e.g. an integer longer than Python's 4300-digit limit
+        raise ParamFileError(f"{source}: not valid YAML: {' '.join(str(exc).split())}") from exc
     return parse_param_document(doc, source)
 
 
@@ -254,10 +261,11 @@ def check_against_toc(pf: ParamFile, toc: Mapping[str, ParamSpec]) -> None:
 def _check_fits(value: Number, ctype: str, where: str) -> None:
     _, integer, lo, hi = CTYPES[ctype]
     if integer:
-        if not float(value).is_integer() or not lo <= value <= hi:
+        # an int needs no is_integer() check (float() of a huge one overflows)
+        if (isinstance(value, float) and not value.is_integer()) or not lo <= value <= hi:
             raise ParamFileError(f"{where} must be an integer from {int(lo)} to {int(hi)} "
                                  f"({ctype} on the vehicle), got {value!r}")
-    elif not lo <= value <= hi:
+    elif not lo <= value <= hi or (isinstance(value, int) and abs(value) > _FLOAT_MAX):
         raise ParamFileError(f"{where} must be within +-{hi:g} ({ctype} on the vehicle), got "
                              f"{value!r}")
 

@@ -10,6 +10,9 @@ from pathlib import Path
 from typing import Any
 
 from flightctl.errors import ConfigError
+from flightctl.faults.cli import register as register_faults
+from flightctl.flightlog.cli import register as register_logs
+from flightctl.mc_cli import register as register_mc
 from flightctl.params.cli import register as register_params
 
 EXIT_OK = 0
@@ -158,12 +161,29 @@ def cmd_sim_land(args: argparse.Namespace) -> int:
                                if args.beacon_rate else 0.0,
                                beacon_vel_noise_mps=args.beacon_vel_noise)
     if args.through_firmware:
+        if args.log:
+            raise ConfigError("--log with --through-firmware is not supported yet; drop one")
         summary = run_landing_firmware(vehicle, args.scenario, FlightConfig(), run_cfg,
                                        args.speed, args.path)
     else:
         path = make_path(None if args.path else args.scenario, args.path, args.speed,
                          args.path_scale)
-        summary = run_landing(vehicle, path, FlightConfig(), run_cfg)
+        recorder = None
+        if args.log:
+            from flightctl.flightlog.recorder import FlightRecorder, flight_attachments
+
+            recorder = FlightRecorder(args.log, {
+                "mode": "lockstep", "scenario": path.name, "speed_mps": args.speed,
+                "seed": args.seed, "noise": args.noise, "vehicle": vehicle.source,
+                "run": run_cfg, "config": FlightConfig()},
+                flight_attachments(vehicle, FlightConfig()))
+        summary = {}
+        try:
+            summary = run_landing(vehicle, path, FlightConfig(), run_cfg, recorder=recorder)
+        finally:
+            if recorder is not None:
+                recorder.close(summary or None)
+                summary["log"] = str(args.log)
     if args.json:
         print(json.dumps(summary))
     else:
@@ -173,7 +193,6 @@ def cmd_sim_land(args: argparse.Namespace) -> int:
 
 def cmd_sim(args: argparse.Namespace) -> int:
     from flightctl.plots import tracking_figures
-    from sim.lockstep import write_trace_csv
 
     if args.land:
         return cmd_sim_land(args)
@@ -186,7 +205,11 @@ def cmd_sim(args: argparse.Namespace) -> int:
                                  run.ts)
         metrics["plots"] = [str(f) for f in files]
     if args.log:
-        metrics["log"] = str(write_trace_csv(arrays, Path(args.log), metrics))
+        from flightctl.flightlog.trace import write_trace_log
+
+        meta = {"scenario": path.name, "preset": args.preset, "horizon": run.mpc.N,
+                "speed_mps": args.speed, "seed": args.seed, "noise": args.noise}
+        metrics["log"] = str(write_trace_log(arrays, args.log, meta, metrics))
     if args.json:
         print(json.dumps(metrics))
     else:
@@ -212,8 +235,11 @@ def _print_metrics(m: dict[str, Any]) -> None:
 def cmd_tune(args: argparse.Namespace) -> int:
     from sim.tune import run_tune
 
+    if args.address and args.backend != "dask":
+        raise ConfigError("--address needs --backend dask")
     summary = run_tune(q1=args.q1, q2=args.q2, out_dir=Path(args.out), workers=args.workers,
-                       scenario=args.scenario, steps=args.steps, progress=not args.json)
+                       scenario=args.scenario, steps=args.steps, progress=not args.json,
+                       backend=args.backend, address=args.address)
     if args.json:
         print(json.dumps(summary))
     else:
@@ -242,20 +268,31 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 def cmd_fly(args: argparse.Namespace) -> int:
     from flightctl.beacon.bridge import BeaconBridge
+    from flightctl.errors import PreflightError
     from flightctl.flightconfig import FlightConfig
-    from flightctl.fly import fly_uri
+    from flightctl.fly import DEFAULT_PARAMS, fly_uri
     from flightctl.link.crazyflie import LinkError
     from flightctl.loop import WallClock
     from flightctl.vehicle import load_vehicle
 
+    params = None
+    if args.no_params_check:
+        print("flightctl fly: WARNING: --no-params-check: the firmware params are not verified",
+              file=sys.stderr)
+    else:
+        params = Path(args.params) if args.params else DEFAULT_PARAMS
+        if not params.is_file():
+            raise ConfigError(f"--params: no such file {params} (pass the firmware_params "
+                              "file this vehicle flies with, or --no-params-check)")
     clock = WallClock()
     bridge = BeaconBridge(_bridge_config(args, args.beacon), lambda m: m - clock.t0)
     try:
         with bridge:
             _, summary = fly_uri(args.uri, bridge, clock, FlightConfig(),
                                  load_vehicle(args.vehicle), args.log,
-                                 {"beacon": args.beacon, "beacon_insecure": args.insecure})
-    except LinkError as exc:
+                                 {"mode": "fly", "beacon": args.beacon,
+                                  "beacon_insecure": args.insecure}, params_file=params)
+    except (LinkError, PreflightError) as exc:
         print(f"flightctl fly: {exc}", file=sys.stderr)
         return EXIT_FAILED
     if args.json:
@@ -335,8 +372,27 @@ def cmd_bench(args: argparse.Namespace) -> int:
                 print(f"  this machine alone: {st['gaps_over_3ms']} stalls > 3 ms in "
                       f"{st['seconds']:.0f} s, worst {st['worst_ms']:.1f} ms")
         return EXIT_OK
-    print("flightctl bench: the MPC benchmark is not built yet; use --sitl", file=sys.stderr)
-    return EXIT_USAGE
+    if args.logs:
+        from flightctl.bench import logs as log_bench
+
+        r = log_bench.run(flight_s=args.seconds if args.seconds != 20.0 else 60.0)
+        if args.json:
+            print(json.dumps({"logs": r}))
+        else:
+            po = r["pandas_open_s"]
+            print(f"flight log of a {r['flight_s']:.1f} s SITL flight ({r['ticks']} ticks, "
+                  f"{r['log_mb']:.1f} MB MCAP):")
+            print(f"  load_dataframe (pandas): median {po['median']:.3f} s, max {po['max']:.3f} s "
+                  f"(target < 1 s)")
+            print(f"  CSV export: {r['csv_rows']} rows in {r['csv_export_s']:.3f} s; one row per "
+                  f"tick: {r['one_row_per_tick']}")
+        return EXIT_OK
+    from flightctl.bench import mpc as mpc_bench
+
+    result = mpc_bench.run_all(quick=args.quick, progress=not args.no_progress,
+                               cache_dir=args.codegen_dir)
+    print(json.dumps(result) if args.json else mpc_bench.format_report(result))
+    return EXIT_OK
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -353,7 +409,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run_options(p)
     p.add_argument("--json", action="store_true")
     p.add_argument("--plot", metavar="DIR", help="write the paper's figures as PNG")
-    p.add_argument("--log", metavar="FILE", help="write one CSV row per tick")
+    p.add_argument("--log", metavar="FILE", help="write the flight log (MCAP, one message per "
+                                                 "tick; see `flightctl logs`)")
     p.add_argument("--land", action="store_true",
                    help="fly the landing mission (takeoff, track, descend, touch down)")
     p.add_argument("--through-firmware", action="store_true",
@@ -375,6 +432,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--q1", type=_range, default=(1.0, 250.0, 10), help="LO:HI:COUNT")
     p.add_argument("--q2", type=_range, default=(0.0, 2.0, 5), help="LO:HI:COUNT")
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--backend", default="local", choices=("local", "dask"))
+    p.add_argument("--address", help="dask scheduler tcp://HOST:PORT (default: a local "
+                                     "cluster of --workers processes)")
     p.add_argument("--scenario", default="line")
     p.add_argument("--steps", type=int, default=100, help="ticks per run (paper: 100)")
     p.add_argument("--out", default="out/tune", help="results and heatmaps directory")
@@ -395,7 +455,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--beacon", default="udpin:0.0.0.0:14550",
                    help="platform beacon link: udpin:HOST:PORT or serial:DEVICE[:BAUD]")
     _add_beacon_options(p)
-    p.add_argument("--log", default="out/fly/flight.csv")
+    p.add_argument("--log", default="out/fly/flight.mcap", help="flight log (MCAP)")
+    p.add_argument("--params", help="firmware_params YAML verified before takeoff (default: "
+                                    "firmware_params/crazyflie2-sitl.yaml)")
+    p.add_argument("--no-params-check", action="store_true",
+                   help="skip the firmware params preflight (warns)")
     p.add_argument("--vehicle", help="vehicle TOML file")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_fly)
@@ -416,6 +480,9 @@ def build_parser() -> argparse.ArgumentParser:
     m.set_defaults(func=cmd_beacon_monitor)
 
     register_params(sub)
+    register_logs(sub)
+    register_mc(sub)
+    register_faults(sub)
 
     p = sub.add_parser("sitl", help="run the SITL world (same options as python -m sim)")
     p.add_argument("sim_args", nargs=argparse.REMAINDER)
@@ -423,9 +490,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="benchmarks (speed and real-time targets)")
     p.add_argument("--sitl", action="store_true", help="SITL real-time benchmark")
-    p.add_argument("--seconds", type=float, default=20.0)
-    p.add_argument("--quick", action="store_true")
+    p.add_argument("--logs", action="store_true",
+                   help="flight-log benchmark: a 60 s SITL flight's log into pandas and CSV")
+    p.add_argument("--seconds", type=float, default=20.0,
+                   help="with --sitl: run length; with --logs: flight length (default 60)")
+    p.add_argument("--quick", action="store_true", help="a small run (tests, < 60 s)")
     p.add_argument("--json", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.add_argument("--codegen-dir", default="out/bench/codegen",
+                   help="where OSQP's generated C code is built and cached")
     p.set_defaults(func=cmd_bench)
     return parser
 

@@ -7,3 +7,7 @@ class ConfigError(ValueError):
 
 class SolverError(RuntimeError):
     """A QP could not be set up (not raised for an ordinary failed solve: that is a status)."""
+
+
+class PreflightError(RuntimeError):
+    """The vehicle failed a preflight check (e.g. its firmware params differ from the file)."""

@@ -9,9 +9,9 @@ folds its ground-truth touchdown into the summary.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import signal
-import subprocess
 import sys
 import time
 from collections.abc import Callable
@@ -19,32 +19,30 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from flightctl import __version__
 from flightctl.beacon.bridge import BeaconBridge, BridgeConfig
 from flightctl.beacon.signing import generate_key_file, load_key_file
+from flightctl.errors import PreflightError
 from flightctl.flightconfig import FlightConfig, PlatformModel
-from flightctl.flightlog.recorder import FlightRecorder, plot_arrays, read_log
+from flightctl.flightlog.plots import plot_log
+from flightctl.flightlog.recorder import (
+    FlightRecorder,
+    flight_attachments,
+    open_log,
+    to_json_value,
+)
 from flightctl.link.crazyflie import CrazyflieLink, LinkError
 from flightctl.link.io import LinkVehicleIO
 from flightctl.loop import FlightLoop, PlatformFeed, WallClock
-from flightctl.plots import tracking_figures
 from flightctl.realtime import single_threaded_blas
 from flightctl.sitl import Sitl
 from flightctl.summary import summarise
 from flightctl.vehicle import Vehicle, load_vehicle
 
 FIRST_TELEMETRY_TIMEOUT_S = 2.0
+# The settings the stack flies with (a source checkout; pass --params for another file).
+DEFAULT_PARAMS = Path(__file__).resolve().parents[1] / "firmware_params" / "crazyflie2-sitl.yaml"
 # cflib caches a TOC by its CRC: the second connect to the same firmware skips the fetch.
 TOC_CACHE = Path.home() / ".cache" / "flightctl" / "cflib-toc"
-
-
-def _git_describe() -> str:
-    try:
-        out = subprocess.run(["git", "describe", "--always", "--dirty"], capture_output=True,
-                             text=True, timeout=5, cwd=Path(__file__).parent)
-        return out.stdout.strip() or "unknown"
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
 
 
 class _Interrupt:
@@ -68,26 +66,43 @@ class _Interrupt:
 def fly_uri(uri: str, feed: PlatformFeed, clock: WallClock, cfg: FlightConfig,
             vehicle: Vehicle, log_path: str | Path | None = None,
             meta: dict[str, Any] | None = None,
-            operator_stop: Callable[[], bool] = lambda: False
+            operator_stop: Callable[[], bool] = lambda: False,
+            params_file: str | Path | None = None,
+            final_summary: Callable[[FlightLoop], dict[str, Any]] | None = None,
+            on_loop: Callable[[FlightLoop], None] | None = None,
             ) -> tuple[FlightLoop, dict[str, Any]]:
-    """Fly one mission; return (loop, summary without ground truth). ``operator_stop`` (or
-    Ctrl-C) asks for the supervisor emergency stop."""
+    """Fly one mission; return (loop, summary). ``operator_stop`` (or Ctrl-C) asks for the
+    supervisor emergency stop. With ``params_file`` the vehicle's firmware params are verified
+    against it before anything flies (``PreflightError``). ``final_summary`` (default: the
+    loop's own, without ground truth) is called after the link is down, and what it returns
+    is stored in the log and returned."""
     # cflib's threads and the feed share the GIL with the loop: a short switch interval keeps a
     # tick from waiting up to the default 5 ms for one of them.
     sys.setswitchinterval(0.0005)
     TOC_CACHE.mkdir(parents=True, exist_ok=True)
     link = CrazyflieLink(uri, vehicle, cache_dir=str(TOC_CACHE))
     link.connect()
+    params_meta: dict[str, Any] = {"file": None, "verified": False}
+    try:
+        if params_file is not None:
+            params_meta = preflight_params(link, Path(params_file))
+    except BaseException:
+        link.shutdown()
+        raise
     recorder = None
     if log_path is not None:
         recorder = FlightRecorder(log_path, {
-            "flightctl": __version__, "git": _git_describe(), "uri": uri,
-            "vehicle": vehicle.source, "config": _config_dict(cfg),
-            "clock_t0_monotonic_s": clock.t0, **(meta or {})})
+            "uri": uri, "vehicle": vehicle.source,
+            "config": _config_dict(cfg), "firmware_params": params_meta,
+            "clock_t0_monotonic_s": clock.t0, **(meta or {})},
+            flight_attachments(vehicle, cfg, params_file))
     io = LinkVehicleIO(link, lambda m: m - clock.t0)
     loop = FlightLoop(vehicle, io, feed, cfg,
                       record=recorder.record if recorder else None,
-                      event=recorder.event if recorder else None)
+                      event=recorder.event if recorder else None,
+                      params_verified=params_meta["verified"] or params_file is None)
+    if on_loop is not None:  # a hook for the fault scenarios (flightctl faults)
+        on_loop(loop)
     try:
         link.unlock_thrust()
         deadline = time.monotonic() + FIRST_TELEMETRY_TIMEOUT_S
@@ -101,26 +116,35 @@ def fly_uri(uri: str, feed: PlatformFeed, clock: WallClock, cfg: FlightConfig,
             loop.run(clock, should_stop=lambda: intr.requested or operator_stop())
     finally:
         landed = link.shutdown()
-        if recorder is not None:
-            recorder.event(clock.now(), "shutdown", {"supervisor_landed": landed})
-            recorder.close()
-    return loop, summarise(loop, [])
+        summary: dict[str, Any] | None = None
+        try:
+            summary = (final_summary or (lambda lp: summarise(lp, [])))(loop)
+        finally:  # the summary must never cost the log its clean close
+            if recorder is not None:
+                recorder.event(clock.now(), "shutdown", {"supervisor_landed": landed})
+                recorder.close(summary)
+    return loop, summary or {}
+
+
+def preflight_params(link: CrazyflieLink, path: Path) -> dict[str, Any]:
+    """Verify the vehicle's firmware params against ``path``; raise on any mismatch."""
+    from flightctl.link.params import verify_params
+
+    if link.cf is None:
+        raise PreflightError(f"{link.uri}: not connected, cannot verify {path}")
+    mismatches = verify_params(link.cf, path, include_unlisted=False)
+    if mismatches:
+        raise PreflightError(
+            f"{link.uri}: firmware params differ from {path} ({len(mismatches)} mismatches; "
+            f"run `flightctl params push --uri {link.uri} {path}`):\n  "
+            + "\n  ".join(mismatches))
+    return {"file": str(path), "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
+            "verified": True}
 
 
 def _config_dict(cfg: FlightConfig) -> dict[str, Any]:
-    from dataclasses import asdict
-    from enum import Enum
-
-    def clean(v: Any) -> Any:
-        if isinstance(v, Enum):
-            return v.value
-        if isinstance(v, dict):
-            return {k: clean(x) for k, x in v.items()}
-        if isinstance(v, list | tuple):
-            return [clean(x) for x in v]
-        return v
-
-    return clean(asdict(cfg))
+    value: dict[str, Any] = to_json_value(cfg)
+    return value
 
 
 def demo(scenario: str = "ellipse", speed_mps: float = 1.0, out_dir: str | Path = "out/demo",
@@ -144,37 +168,42 @@ def demo(scenario: str = "ellipse", speed_mps: float = 1.0, out_dir: str | Path 
     bridge = BeaconBridge(BridgeConfig("udpin:127.0.0.1:0", load_key_file(key_path),
                                        latency_s=beacon_latency_ms / 1e3),
                           lambda m: m - clock.t0)
-    log_path = out / "flight.csv"
+    log_path = out / "flight.mcap"
     truth_path = out / "truth.csv"
     args = ["--scenario", scenario, "--speed", str(speed_mps), "--seed", str(seed),
             "--beacon", f"127.0.0.1:{bridge.address[1]}", "--beacon-key-file", str(key_path),
             "--beacon-rate", str(beacon_hz), "--beacon-noise", str(beacon_noise_m),
             "--beacon-vel-noise", str(beacon_vel_noise_mps), "--beacon-follow-target",
             "--beacon-latency-ms", str(beacon_latency_ms), "--truth-log", str(truth_path),
-            *sitl_args]
+            "--params", str(DEFAULT_PARAMS), *sitl_args]
+    info: dict[str, Any] = {}
+
+    def with_ground_truth(loop: FlightLoop) -> dict[str, Any]:
+        time.sleep(1.2)  # let the world judge whether the drone stayed on the deck
+        report = sitl.stop() or {}
+        summary = summarise(loop, report.get("touchdowns", []))
+        summary["sitl"] = {k: report.get(k) for k in (
+            "lateness_ms", "cpu_percent", "malformed", "supervisor_state", "uplink",
+            "downlink", "estop", "epoch_monotonic_s")}
+        summary["clock_t0_monotonic_s"] = clock.t0
+        summary["beacon"] = {"bridge": bridge.stats(), "sent": report.get("beacon")}
+        summary["log"] = str(log_path)
+        summary["truth_log"] = str(truth_path)
+        info.update(summary)
+        return summary
+
     try:
         with bridge, Sitl(args) as sitl:
-            loop, _ = fly_uri(sitl.uri, bridge, clock, cfg, vehicle, log_path,
-                              {"mode": "sitl", "scenario": scenario, "speed_mps": speed_mps,
-                               "seed": seed, "beacon_hz": beacon_hz,
-                               "beacon_noise_m": beacon_noise_m,
-                               "beacon_vel_noise_mps": beacon_vel_noise_mps,
-                               "beacon_latency_ms": beacon_latency_ms}, operator_stop)
-            time.sleep(1.2)  # let the world judge whether the drone stayed on the deck
+            fly_uri(sitl.uri, bridge, clock, cfg, vehicle, log_path,
+                    {"mode": "sitl", "scenario": scenario, "speed_mps": speed_mps,
+                     "seed": seed, "beacon_hz": beacon_hz, "beacon_noise_m": beacon_noise_m,
+                     "beacon_vel_noise_mps": beacon_vel_noise_mps,
+                     "beacon_latency_ms": beacon_latency_ms}, operator_stop,
+                    params_file=DEFAULT_PARAMS, final_summary=with_ground_truth)
     finally:
         bridge.close()
-    report = sitl.report or {}
-    summary = summarise(loop, report.get("touchdowns", []))
-    summary["sitl"] = {k: report.get(k) for k in ("lateness_ms", "cpu_percent", "malformed",
-                                                  "supervisor_state", "uplink", "downlink",
-                                                  "estop", "epoch_monotonic_s")}
-    summary["clock_t0_monotonic_s"] = clock.t0
-    summary["beacon"] = {"bridge": bridge.stats(), "sent": report.get("beacon")}
-    summary["log"] = str(log_path)
-    summary["truth_log"] = str(truth_path)
+    summary = info
     if plots:
-        _, cols = read_log(log_path)
-        figs = tracking_figures(plot_arrays(cols), out / "plots", f"SITL {scenario}")
-        summary["plots"] = [str(f) for f in figs]
+        summary["plots"] = [str(f) for f in plot_log(open_log(log_path), out / "plots")]
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary

@@ -24,6 +24,7 @@ from flightctl.control.reference import TargetPreview
 from flightctl.estimation.platform import JerkPredictor
 from flightctl.estimation.turn import TurnFilterConfig, TurnPredictor
 from flightctl.estimation.vehicle_kf import VehicleKalmanFilter
+from flightctl.faults.inject import ComputeFaults
 from flightctl.flightconfig import Actuation, ControlModel, FlightConfig, PlatformModel
 from flightctl.mission import (
     AIRBORNE_PHASES,
@@ -94,6 +95,10 @@ class TickRecord:
     x_est: np.ndarray
     meas: np.ndarray
     telemetry_age_s: float
+    vbat_v: float
+    fix_pos: np.ndarray      # newest accepted platform fix (raw), world ENU [m]
+    fix_vel: np.ndarray      # its velocity [m/s]
+    fix_t: float             # its measurement time on the loop clock [s]
     platform_pos: np.ndarray
     platform_vel: np.ndarray
     platform_age_s: float
@@ -133,8 +138,10 @@ class LoopStats:
 class FlightLoop:
     def __init__(self, vehicle: Vehicle, io: VehicleIO, feed: PlatformFeed, cfg: FlightConfig,
                  record: Callable[[TickRecord], None] | None = None,
-                 event: Callable[[float, str, dict[str, Any]], None] | None = None) -> None:
+                 event: Callable[[float, str, dict[str, Any]], None] | None = None,
+                 params_verified: bool = True) -> None:
         self.vehicle, self.io, self.feed, self.cfg = vehicle, io, feed, cfg
+        self.params_verified = params_verified
         self.ts = cfg.mpc.ts_s
         self.model = hover_model(vehicle, self.ts)
         self.attitude_model = (cfg.actuation == Actuation.ATTITUDE
@@ -168,6 +175,7 @@ class FlightLoop:
         self._obs_seq = -1
         self._frozen_since: float | None = None
         self._last_values: tuple[float, ...] | None = None
+        self._values_since = 0.0
         self._x_est: np.ndarray | None = None
         self._ahead = 0.0
         self._fix: PlatformFix | None = None
@@ -187,8 +195,11 @@ class FlightLoop:
             values = tuple(float(v) for v in obs.state)
             if values != self._last_values:
                 self._last_values, self._frozen_since = values, None
+                self._values_since = obs.sample_t_s
             elif self._frozen_since is None:
-                self._frozen_since = now
+                # Frozen since the first sample that carried these values, not since the
+                # repeat arrived (a late repeat must not hide how long they have been frozen).
+                self._frozen_since = min(now, self._values_since)
             if obs.finite:
                 meas = obs.state
                 x = self.kf.update(meas, self._u_applied) if self.kf is not None else meas.copy()
@@ -265,7 +276,9 @@ class FlightLoop:
         pos = tuple(float(v) for v in x[0:3]) if x is not None else (math.nan,) * 3
         vel = tuple(float(v) for v in x[3:6]) if x is not None else (math.nan,) * 3
         airborne = self.mission.phase in AIRBORNE_PHASES or bool(obs and obs.flying)
-        std = self._position_std(obs)
+        # Telemetry older than the hold limit: the position is a prediction, not known.
+        std = self._position_std(obs) if tel_age <= self.cfg.safety.telemetry_hold_s \
+            else math.inf
         sin = SafetyInputs(
             t_s=now, telemetry_age_s=tel_age, telemetry_finite=bool(obs and obs.finite),
             telemetry_frozen_s=frozen, platform_age_s=plat_age if have_platform else math.inf,
@@ -273,7 +286,7 @@ class FlightLoop:
             tumbled=bool(obs and obs.tumbled), crashed=bool(obs and obs.crashed),
             locked=bool(obs and obs.locked), vehicle_pos_m=pos,  # type: ignore[arg-type]
             solver_failures_in_row=self.mpc.failures_in_row, operator_stop=self._operator_stop,
-            airborne=airborne, link_ok=self.io.link_ok, params_verified=True,
+            airborne=airborne, link_ok=self.io.link_ok, params_verified=self.params_verified,
             position_std_m=std)
         action, events = self.monitor.update(sin)
         for ev in events:
@@ -294,6 +307,8 @@ class FlightLoop:
         if transition is not None:
             self._on_transition(now, transition.source, transition.target, transition.condition,
                                 x, pp, pv)
+        if self.faults is not None:  # fault injection only (flightctl faults); None in flight
+            self.faults.before_control(now, self.mission.phase.name)
         result, cmd = self._control(guidance, x, pp, pv, pa, now)
         cmd = self._override(cmd, action)
         self.io.send(cmd)
@@ -306,14 +321,22 @@ class FlightLoop:
         self.stats.compute_cpu_ms.append((time.thread_time() - t_thread) * 1e3)
         self.stats.lateness_ms.append(lateness_s * 1e3)
         self.stats.overruns += compute > self.ts
+        self._overrun_streak = self._overrun_streak + 1 if compute > self.ts else 0
+        if self._overrun_streak == OVERRUN_STREAK:
+            self.event(now, "overrun_streak", {"ticks": OVERRUN_STREAK,
+                                               "compute_ms": round(compute * 1e3, 2)})
         target_pos = guidance.target_m if guidance.target_m is not None else (math.nan,) * 3
         target_vel = guidance.target_vel_mps if guidance.target_vel_mps is not None \
             else (math.nan,) * 3
+        fix = self._fix
         rec = TickRecord(
             t=now, phase=prev_phase.name if transition is None else self.mission.phase.name,
             x_est=x.copy() if x is not None else np.full(12, np.nan),
             meas=obs.state.copy() if obs is not None else np.full(12, np.nan),
-            telemetry_age_s=tel_age,
+            telemetry_age_s=tel_age, vbat_v=obs.vbat_v if obs is not None else math.nan,
+            fix_pos=np.asarray(fix.pos, float) if fix is not None else np.full(3, np.nan),
+            fix_vel=np.asarray(fix.vel, float) if fix is not None else np.full(3, np.nan),
+            fix_t=fix.t_s if fix is not None else math.nan,
             platform_pos=pp[0].copy() if pp is not None else np.full(3, np.nan),
             platform_vel=pv[0].copy() if pv is not None else np.full(3, np.nan),
             platform_age_s=plat_age, target_pos=np.asarray(target_pos, float),
@@ -400,7 +423,8 @@ class FlightLoop:
             g = Guidance(GuidanceMode.TRACK_DECK, g.target_m, g.target_vel_mps, 0.0)
             if pp is None or x[2] - pp[0][2] < TOUCHED_M:
                 return None, self._idle_command(now)  # on the deck: level, motors winding down
-        result = self.mpc.step(x, self._preview(g, pp, pv, pa))
+        fail = self.faults is not None and self.faults.solver_fails(now)
+        result = self.mpc.step(x, self._preview(g, pp, pv, pa), force_failure=fail)
         cap = self._thrust_cap(now)
         if isinstance(self.mpc, AttitudeMpc):
             cmd = self._attitude_model_command(result, x, cap)
@@ -515,6 +539,9 @@ class FlightLoop:
             clock.wait_until(t_next)
 
     stage_failures = 0
+    _overrun_streak = 0
+    faults: ComputeFaults | None = None
+    """Injected compute faults (:mod:`flightctl.faults.inject`); None except under test."""
 
     def _level_hold(self) -> Command:
         if self.cfg.actuation == Actuation.MOTORS:
@@ -524,6 +551,7 @@ class FlightLoop:
 
 
 MAX_FAILED_TICKS = 50
+OVERRUN_STREAK = 10   # ticks over budget in a row that raise an ``overrun_streak`` event
 TOUCHED_M = 0.005   # height above the deck below which TOUCHDOWN stops planning
 
 

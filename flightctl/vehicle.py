@@ -122,6 +122,14 @@ class Vehicle:
         return 4.0 * float(self.thrust_n(self.command_max))
 
 
+def vehicle_file_text(vehicle: Vehicle) -> str:
+    """The TOML text the vehicle was loaded from (the shipped file for the default)."""
+    if vehicle.source.startswith("<package>/"):
+        ref = resources.files("flightctl") / "data" / vehicle.source.removeprefix("<package>/")
+        return ref.read_text(encoding="utf-8")
+    return Path(vehicle.source).read_text(encoding="utf-8")
+
+
 def load_vehicle(path: str | Path | None = None) -> Vehicle:
     """Load and validate a vehicle file; ``None`` loads the shipped Crazyflie 2.0 file."""
     if path is None:

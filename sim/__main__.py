@@ -13,7 +13,7 @@ from sim.beacon import add_beacon_arguments, beacon_config, hostport
 from sim.impair import Impairments
 from sim.paths import SCENARIOS
 from sim.platform import DeckGeometry
-from sim.world import World, WorldConfig, install_signal_handlers
+from sim.world import FAULT_KINDS, Fault, World, WorldConfig, install_signal_handlers
 
 
 def _two_floats(sep: str, form: str):  # type: ignore[no-untyped-def]
@@ -28,6 +28,13 @@ def _two_floats(sep: str, form: str):  # type: ignore[no-untyped-def]
 
 
 _outage = _two_floats(":", "AT_S:DURATION_S")
+
+
+def _fault(text: str) -> Fault:
+    try:
+        return Fault.parse(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from exc
 _pair = _two_floats(",", "X,Y")
 
 
@@ -70,6 +77,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--beacon", type=hostport,
                    help="run the platform's signed MAVLink beacon, sending to HOST:PORT")
     add_beacon_arguments(p, prefix="beacon-")
+    p.add_argument("--fault", type=_fault, action="append", default=[],
+                   help="inject KIND:AT_S:DURATION_S[:VALUE] (repeatable; kinds: "
+                        + ", ".join(FAULT_KINDS) + ")")
+    p.add_argument("--fault-control", type=hostport,
+                   help="HOST:PORT taking JSON fault datagrams {kind, duration_s, value}, "
+                        "applied on arrival")
     p.add_argument("--vehicle", help="vehicle TOML (default: the Crazyflie 2.0 file)")
     p.add_argument("--realtime", type=int, default=0, metavar="PRIO",
                    help="SCHED_FIFO priority 1-99 for the world (needs root or CAP_SYS_NICE)")
@@ -90,7 +103,8 @@ def main(argv: list[str] | None = None) -> int:
             start_xy_m=args.start, platform_start_s=args.platform_start,
             battery_soc=args.battery_soc, battery_capacity_mah=args.battery_capacity_mah,
             beacon_target=args.beacon, beacon=beacon_config(args, "beacon-", args.seed + 4),
-            beacon_key=_beacon_key(args), vehicle_file=args.vehicle)
+            beacon_key=_beacon_key(args), vehicle_file=args.vehicle,
+            faults=tuple(args.fault), fault_control=args.fault_control)
         world = World(cfg)
         port = world.bind()
     except (ConfigError, ValueError, OSError) as exc:

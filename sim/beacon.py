@@ -26,8 +26,9 @@ import math
 import socket
 import sys
 import time
+from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -92,6 +93,11 @@ class BeaconMeasurer:
 
     def __post_init__(self) -> None:
         self._glitches = sorted(self.cfg.glitches)
+
+    @property
+    def glitches_pending(self) -> list[tuple[float, float]]:
+        """The glitches still to come, (at_s, metres east), sorted (a fault may add one)."""
+        return self._glitches
 
     def due(self, t_s: float) -> list[Measurement]:
         """Every fix measured up to ``t_s`` (none lost to dropouts)."""
@@ -168,6 +174,9 @@ class SimBeacon:
         self.frames_out = 0
         self._next_heartbeat = 0.0
         self.sent: dict[str, int] = {"HEARTBEAT": 0, "GLOBAL_POSITION_INT": 0, "GPS_RAW_INT": 0}
+        self.outages: list[tuple[float, float]] = []   # (start_s, duration_s): frames dropped
+        self.blacked_out = 0
+        self.recorded: deque[tuple[float, bytes]] | None = None   # for a replay attacker
 
     def _push(self, when: float, msg: Any) -> None:
         """Queue a message; it is signed when it leaves, so signing timestamps increase in
@@ -230,15 +239,113 @@ class SimBeacon:
             self._encode_fixes(t_s)
         while self._queue and self._queue[0][0] <= t_s:
             _, _, msg = heapq.heappop(self._queue)
+            if any(start <= t_s < start + d for start, d in self.outages):
+                self.blacked_out += 1
+                continue
             self.frames_out += 1
+            frame = self.encoder.encode(msg)
+            if self.recorded is not None:
+                self.recorded.append((t_s, frame))
             with contextlib.suppress(OSError):  # nobody listening: a radio would not know
-                sock.sendto(self.encoder.encode(msg), self.target)
+                sock.sendto(frame, self.target)
         nxt = min(self.measurer.next_s, self._next_heartbeat)
         return min(nxt, self._queue[0][0]) if self._queue else nxt
 
+    def glitch_now(self, t_s: float, metres: float) -> None:
+        """Displace the next fix measured from ``t_s`` on by ``metres`` east."""
+        self.measurer.glitches_pending.append((t_s, metres))
+        self.measurer.glitches_pending.sort()
+
     def stats(self) -> dict[str, object]:
         return {"sent": dict(self.sent), "dropped": self.measurer.dropped,
-                "glitched": self.measurer.glitched}
+                "glitched": self.measurer.glitched, "blacked_out": self.blacked_out}
+
+
+ROGUE_MODES = ("unsigned", "wrong_key", "replay", "future", "other_sysid")
+"""Hostile streams beside the genuine beacon (fault injection):
+
+- ``unsigned``: the beacon's sysid, no signature;
+- ``wrong_key``: the beacon's sysid signed with another key;
+- ``replay``: the genuine beacon's own signed frames, captured and every 5th re-sent 0.5 s
+  later;
+- ``future``: forged (another key) with a signing timestamp one hour ahead, trying to push the
+  receiver's timestamp forward so the genuine frames look like replays;
+- ``other_sysid``: a second, correctly keyed beacon with system id + 1.
+
+All but ``replay`` report the deck ``ROGUE_OFFSET_M`` east of where it is (an attempt to steer
+the drone off the deck)."""
+ROGUE_OFFSET_M = 1.0
+ROGUE_RATE_HZ = 20.0       # the hostile stream's fix rate (a flood is the fuzzers' job)
+REPLAY_DELAY_S = 0.5
+REPLAY_EVERY = 5           # re-send every 5th captured frame (20 Hz of a 100 Hz beacon)
+_OTHER_KEY = bytes(range(100, 132))
+
+
+class RogueBeacon:
+    """One hostile stream (:data:`ROGUE_MODES`) from ``start_s`` to ``end_s`` (world time),
+    sent to the genuine beacon's target."""
+
+    def __init__(self, mode: str, genuine: SimBeacon, truth: Truth, key: bytes | None,
+                 start_s: float, end_s: float) -> None:
+        if mode not in ROGUE_MODES:
+            raise ValueError(f"unknown rogue beacon mode {mode!r}: one of {ROGUE_MODES}")
+        self.mode, self.genuine, self.end_s = mode, genuine, end_s
+        self.replayed = 0
+        self._seen = 0
+        self.frames = 0
+        self._beacon: SimBeacon | None = None
+        if mode == "replay":
+            genuine.recorded = deque()
+            return
+        c = genuine.cfg
+
+        def shifted(t: float) -> tuple[np.ndarray, np.ndarray]:
+            pos, vel = truth(t)
+            return np.asarray(pos, float) + np.array([ROGUE_OFFSET_M, 0.0, 0.0]), vel
+
+        sysid = c.sysid + 1 if mode == "other_sysid" else c.sysid
+        beacon = SimBeacon(replace(c, sysid=sysid, seed=c.seed + 99, rate_hz=ROGUE_RATE_HZ,
+                                   gpi_rate_hz=ROGUE_RATE_HZ), shifted, genuine.target, None)
+        if mode == "wrong_key":
+            beacon.encoder = Encoder(sysid, c.compid, _OTHER_KEY, c.link_id)
+        elif mode == "future":
+            beacon.encoder = Encoder(sysid, c.compid, _OTHER_KEY, c.link_id,
+                                     clock=lambda: time.time() + 3600.0)
+        elif mode == "other_sysid":
+            beacon.encoder = Encoder(sysid, c.compid, key, c.link_id)
+        beacon.measurer.next_s = beacon._next_heartbeat = start_s
+        beacon._next_raw = beacon._next_gpi = start_s
+        self._beacon = beacon
+
+    @property
+    def done(self) -> bool:
+        return self._beacon is None and self.genuine.recorded is None
+
+    def service(self, t_s: float, sock: socket.socket) -> float:
+        """Send what is due; return when to run next (world time)."""
+        if t_s >= self.end_s:
+            self._beacon = None
+            self.genuine.recorded = None
+            return math.inf
+        if self._beacon is not None:
+            wake = self._beacon.service(t_s, sock)
+            self.frames = self._beacon.frames_out
+            return wake
+        rec = self.genuine.recorded
+        assert rec is not None
+        while rec and rec[0][0] <= t_s - REPLAY_DELAY_S:
+            _, frame = rec.popleft()
+            self._seen += 1
+            if self._seen % REPLAY_EVERY:
+                continue
+            self.replayed += 1
+            with contextlib.suppress(OSError):
+                sock.sendto(frame, self.genuine.target)
+        return rec[0][0] + REPLAY_DELAY_S if rec else t_s + 0.01
+
+    def stats(self) -> dict[str, object]:
+        return {"mode": self.mode, "frames": self.frames if self.mode != "replay"
+                else self.replayed}
 
 
 # ---- python -m sim.beacon ------------------------------------------------------------------

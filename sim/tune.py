@@ -8,12 +8,15 @@ i.e. 1 s) and two metrics are recorded:
 
 Results go to ``results.jsonl`` one line per grid point as soon as it finishes, so an
 interrupted sweep resumes where it stopped; the heatmaps are redrawn from the whole file.
+Grid points run on local processes (default) or a Dask cluster (``backend="dask"``,
+``address`` its scheduler; :func:`flightctl.montecarlo.map_unordered`): a point is
+deterministic, so every backend gives the same results.
 """
 
 from __future__ import annotations
 
 import json
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +32,9 @@ def _point(args: tuple[float, float, str, int]) -> dict[str, Any]:
 
     q1, q2, scenario, steps = args
     cfg = preset("paper", paper_q1=q1, paper_q2=q2)
+    # Lock-step has no deadline: lift OSQP's wall-clock limit so that a point's result does
+    # not depend on the machine's load (or the backend); max_iter still bounds each solve.
+    cfg = cfg.with_(solver=replace(cfg.solver, time_limit_s=1e10))
     run = LockstepRun(load_vehicle(), make_path(scenario), cfg,
                       LockstepConfig(duration_s=steps * cfg.ts_s))
     _, trace = run.run()
@@ -48,7 +54,9 @@ def _key(q1: float, q2: float) -> str:
 
 def run_tune(q1: tuple[float, float, int], q2: tuple[float, float, int], out_dir: Path,
              workers: int = 2, scenario: str = "line", steps: int = 100,
-             progress: bool = True) -> dict[str, Any]:
+             progress: bool = True, backend: str = "local",
+             address: str | None = None) -> dict[str, Any]:
+    from flightctl.montecarlo import map_unordered
     from flightctl.plots import heatmap
 
     q1s = np.linspace(*q1[:2], q1[2])
@@ -68,22 +76,11 @@ def run_tune(q1: tuple[float, float, int], q2: tuple[float, float, int], out_dir
     resumed = len(q1s) * len(q2s) - len(todo)
     with results_file.open("a", encoding="utf-8") as fh, \
             tqdm(total=len(todo), disable=not progress, desc="tune", unit="run") as bar:
-        if workers <= 1:
-            for job in todo:
-                row = _point(job)
-                done[_key(row["q1"], row["q2"])] = row
-                fh.write(json.dumps(row) + "\n")
-                fh.flush()
-                bar.update()
-        else:
-            with ProcessPoolExecutor(workers) as pool:
-                futures = [pool.submit(_point, job) for job in todo]
-                for fut in as_completed(futures):
-                    row = fut.result()
-                    done[_key(row["q1"], row["q2"])] = row
-                    fh.write(json.dumps(row) + "\n")
-                    fh.flush()
-                    bar.update()
+        for row in map_unordered(_point, todo, backend, max(1, workers), address):
+            done[_key(row["q1"], row["q2"])] = row
+            fh.write(json.dumps(row) + "\n")
+            fh.flush()
+            bar.update()
     grids = {m: np.array([[done[_key(a, b)][m] for a in q1s] for b in q2s])
              for m in ("mse", "final")}
     plots = [

@@ -12,18 +12,20 @@ from __future__ import annotations
 import contextlib
 import heapq
 import json
+import math
 import select
 import signal
 import socket
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from flightctl.vehicle import Vehicle, load_vehicle
-from sim.beacon import BeaconConfig, SimBeacon
+from sim.beacon import ROGUE_MODES, BeaconConfig, RogueBeacon, SimBeacon
+from sim.crazyflie import supervisor as sup
 from sim.crazyflie.firmware import Sensors, SimulatedCrazyflie
 from sim.impair import ImpairedDirection, Impairments, is_streaming
 from sim.paramfile import read_stored_params
@@ -37,6 +39,79 @@ MAX_CATCH_UP_S = 0.2
 TRUTH_COLUMNS = ("t", "x", "y", "z", "vx", "vy", "vz", "qw", "qx", "qy", "qz", "p", "q", "r",
                  "m1", "m2", "m3", "m4", "deck_x", "deck_y", "deck_z", "deck_heading",
                  "supervisor_state")
+
+
+FAULT_KINDS = ("outage", "loss", "latency", "link_error", "telemetry_nan", "telemetry_inf",
+               "telemetry_frozen", "battery_sag", "tumble", "crash", "beacon_outage",
+               "beacon_glitch", "beacon_rogue")
+"""Injectable faults (``--fault KIND:AT:DURATION[:VALUE]`` or a JSON datagram to
+``--fault-control``, applied on arrival):
+
+- ``outage``: the radio drops everything both ways for DURATION;
+- ``loss``: streaming packets lost with probability VALUE each way for DURATION;
+- ``latency``: VALUE ms more latency each way for DURATION (a spike);
+- ``link_error``: the world's UDP port closes for DURATION (default 50 ms): cflib's socket gets
+  ICMP port unreachable and its driver raises a link error, as a radio dongle error would;
+- ``telemetry_nan`` / ``telemetry_inf`` / ``telemetry_frozen``: the estimator's log variables
+  (``stateEstimate*``, ``kalman.*``) read NaN, inf or their value at the onset for DURATION;
+  the log service packs them as the firmware does (integers: NaN -> 0, inf saturated; floats
+  pass through);
+- ``battery_sag``: the cell's internal resistance rises so that the loaded voltage is VALUE V
+  at hover current (a damaged cell) for DURATION (0: for good);
+- ``tumble``: the supervisor's tumble detector reports tumbled for DURATION (default 1 s);
+- ``crash``: the supervisor enters Crashed;
+- ``beacon_outage``: the platform beacon sends nothing for DURATION;
+- ``beacon_glitch``: the next fix is displaced VALUE m east;
+- ``beacon_rogue``: a hostile stream (mode VALUE, :data:`sim.beacon.ROGUE_MODES`) beside the
+  genuine one for DURATION.
+"""
+
+
+@dataclass(frozen=True)
+class Fault:
+    """One fault; ``at_s`` world time (None: now), ``value`` a number or a rogue mode."""
+
+    kind: str
+    at_s: float | None = None
+    duration_s: float = 0.0
+    value: float | str = 0.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in FAULT_KINDS:
+            raise ValueError(f"unknown fault {self.kind!r}: one of {', '.join(FAULT_KINDS)}")
+        if self.duration_s < 0 or (self.at_s is not None and self.at_s < 0):
+            raise ValueError(f"fault {self.kind}: time and duration must be >= 0")
+        if self.kind == "beacon_rogue" and self.value not in ROGUE_MODES:
+            raise ValueError(f"beacon_rogue needs a mode, one of {', '.join(ROGUE_MODES)}")
+        if self.kind != "beacon_rogue" and not isinstance(self.value, int | float):
+            raise ValueError(f"fault {self.kind}: VALUE must be a number, got {self.value!r}")
+
+    @staticmethod
+    def parse(text: str) -> Fault:
+        """``KIND:AT:DURATION[:VALUE]`` (the ``--fault`` option)."""
+        parts = text.split(":")
+        if len(parts) not in (3, 4):
+            raise ValueError(f"expected KIND:AT_S:DURATION_S[:VALUE], got {text!r}")
+        value: float | str = 0.0
+        if len(parts) == 4:
+            try:
+                value = float(parts[3])
+            except ValueError:
+                value = parts[3]
+        try:
+            at, dur = float(parts[1]), float(parts[2])
+        except ValueError:
+            raise ValueError(f"expected KIND:AT_S:DURATION_S[:VALUE], got {text!r}") from None
+        return Fault(parts[0], at, dur, value)
+
+    @staticmethod
+    def from_json(data: bytes) -> Fault:
+        """A control datagram: ``{"kind", "duration_s"?, "value"?}`` (applied now)."""
+        d = json.loads(data)
+        if not isinstance(d, dict):
+            raise ValueError("a fault datagram is a JSON object")
+        return Fault(str(d["kind"]), None, float(d.get("duration_s", 0.0)),
+                     d.get("value", 0.0))
 
 
 @dataclass(frozen=True)
@@ -63,6 +138,8 @@ class WorldConfig:
     beacon: BeaconConfig = field(default_factory=BeaconConfig)
     beacon_key: bytes | None = None                  # None: unsigned (--beacon-insecure)
     vehicle_file: str | None = None
+    faults: tuple[Fault, ...] = ()                   # scheduled faults (world time)
+    fault_control: tuple[str, int] | None = None     # UDP address taking JSON faults
 
 
 @dataclass
@@ -112,6 +189,110 @@ class World:
         self.client: tuple[str, int] | None = None
         self.beacon = SimBeacon(cfg.beacon, self.platform.motion, cfg.beacon_target,
                                 cfg.beacon_key) if cfg.beacon_target else None
+        self._init_faults()
+
+    # ---- fault injection ---------------------------------------------------------------
+    def _init_faults(self) -> None:
+        """Hooks for :data:`FAULT_KINDS`: the estimator's log variables read through a
+        corruption filter, the tumble detector can be overridden."""
+        self._pending = sorted(self.cfg.faults, key=lambda f: f.at_s or 0.0)
+        self._active: list[tuple[float, Fault]] = []      # (end_s, fault)
+        self.fault_log: list[dict[str, Any]] = []
+        self.rogues: list[RogueBeacon] = []
+        self._telemetry_fault: str | None = None
+        self._force_tumble = False
+        self._sock_reopen_s: float | None = None
+        self._base_r = self.fw.battery.r
+        self.supervisor_history: list[tuple[float, str]] = []
+        self._last_sup: sup.State | None = None
+        log = self.fw.log
+        for i, var in enumerate(log.variables):
+            if var.group in ("stateEstimate", "stateEstimateZ", "kalman"):
+                log.variables[i] = replace(var, read=self._corrupted(var.read))
+        tumble_update = self.fw.tumble.update
+
+        def update(now_ms: int, acc_g: tuple[float, float, float]) -> bool:
+            return True if self._force_tumble else tumble_update(now_ms, acc_g)
+
+        self.fw.tumble.update = update  # type: ignore[method-assign]
+
+    def _corrupted(self, read: Any) -> Any:
+        frozen: list[float | None] = [None]
+
+        def corrupted() -> float:
+            kind = self._telemetry_fault
+            if kind is None:
+                frozen[0] = None
+                return float(read())
+            if kind == "telemetry_nan":
+                return math.nan
+            if kind == "telemetry_inf":
+                return math.inf
+            held = frozen[0]
+            if held is None:
+                held = frozen[0] = float(read())
+            return held
+        return corrupted
+
+    def inject(self, fault: Fault, now: float) -> None:
+        """Start ``fault`` at world time ``now``."""
+        k, dur, end = fault.kind, fault.duration_s, now + fault.duration_s
+        if k == "outage":
+            for d in (self.uplink, self.downlink):
+                d.imp = replace(d.imp, outages=(*d.imp.outages, (now, dur)))
+        elif k in ("loss", "latency"):
+            for d in (self.uplink, self.downlink):
+                d.imp = replace(d.imp, loss=float(fault.value)) if k == "loss" else \
+                    replace(d.imp, latency_ms=self.cfg.impairments.latency_ms
+                            + float(fault.value))
+        elif k == "link_error":
+            end = now + (dur or 0.05)
+            self._sock_reopen_s = end
+        elif k.startswith("telemetry_"):
+            self._telemetry_fault = k
+        elif k == "battery_sag":
+            b = self.fw.battery
+            r = (b.ocv() - float(fault.value)) / (b.idle_a + b.hover_a)
+            b.r = max(self._base_r, r)
+        elif k == "tumble":
+            end = now + (dur or 1.0)
+            self._force_tumble = True
+        elif k == "crash":
+            self.fw.status = sup.Status(sup.State.CRASHED, self.fw.now_ms)
+        elif k == "beacon_outage" and self.beacon is not None:
+            self.beacon.outages.append((now, dur))
+        elif k == "beacon_glitch" and self.beacon is not None:
+            self.beacon.glitch_now(now, float(fault.value))
+        elif k == "beacon_rogue" and self.beacon is not None:
+            self.rogues.append(RogueBeacon(str(fault.value), self.beacon, self.platform.motion,
+                                           self.cfg.beacon_key, now, end))
+        self._active.append((end, fault))
+        self.fault_log.append({"kind": k, "start_s": now, "end_s": end, "value": fault.value})
+
+    def _end_fault(self, fault: Fault) -> None:
+        k = fault.kind
+        if k in ("loss", "latency"):
+            for d in (self.uplink, self.downlink):
+                d.imp = replace(d.imp, loss=self.cfg.impairments.loss,
+                                latency_ms=self.cfg.impairments.latency_ms)
+        elif k.startswith("telemetry_"):
+            self._telemetry_fault = None
+        elif k == "battery_sag" and fault.duration_s > 0:
+            self.fw.battery.r = self._base_r
+        elif k == "tumble":
+            self._force_tumble = False
+
+    def _service_faults(self, now: float) -> None:
+        while self._pending and (self._pending[0].at_s or 0.0) <= now:
+            self.inject(self._pending.pop(0), now)
+        if self._active:
+            still = []
+            for end, f in self._active:
+                if now >= end and (f.duration_s > 0 or f.kind in ("link_error", "tumble")):
+                    self._end_fault(f)
+                else:
+                    still.append((end, f))
+            self._active = still
 
     # ---- physics ----------------------------------------------------------------------
     def _deck_support(self, x: float, y: float) -> tuple[float, float, float, str] | None:
@@ -141,6 +322,9 @@ class World:
         self.plant.advance(u, DT_S)
         self.tracker.update(t + DT_S, self.plant, self.deck_pose)
         self._record_truth(t + DT_S)
+        if self.fw.status.state != self._last_sup:
+            self._last_sup = self.fw.status.state
+            self.supervisor_history.append((round(t, 3), self._last_sup.name))
         return out
 
     def _record_truth(self, t: float) -> None:
@@ -161,7 +345,8 @@ class World:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((self.cfg.host, self.cfg.port))
         self.sock.setblocking(False)
-        return int(self.sock.getsockname()[1])
+        self._port = int(self.sock.getsockname()[1])
+        return self._port
 
     def request_stop(self, *_: Any) -> None:
         self._stop = True
@@ -175,6 +360,11 @@ class World:
         beacon_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM) \
             if self.beacon is not None else None
         beacon_wake = 0.0
+        ctrl = None
+        if self.cfg.fault_control is not None:
+            ctrl = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            ctrl.bind(self.cfg.fault_control)
+            ctrl.setblocking(False)
         inbound: list[tuple[float, int, bytes]] = []
         outbound: list[tuple[float, int, bytes]] = []
         seq = 0
@@ -188,7 +378,12 @@ class World:
             now = time.perf_counter() - epoch
             if limit is not None and now >= limit:
                 break
-            while True:
+            if ctrl is not None:
+                self._read_control(ctrl, now)
+            self._service_faults(now)
+            if self._sock_reopen_s is not None:
+                sock = self._link_error(sock, now)
+            while sock.fileno() >= 0:
                 try:
                     data, addr = sock.recvfrom(256)
                 except (BlockingIOError, InterruptedError):
@@ -222,30 +417,67 @@ class World:
                 now = time.perf_counter() - epoch
             while outbound and outbound[0][0] <= now:
                 _, _, data = heapq.heappop(outbound)
-                if self.client is not None:
+                if self.client is not None and sock.fileno() >= 0:
                     with contextlib.suppress(OSError):
                         sock.sendto(data, self.client)
             if self.beacon is not None and beacon_sock is not None and now >= beacon_wake:
                 beacon_wake = self.beacon.service(now, beacon_sock)
+            if beacon_sock is not None:
+                for rogue in self.rogues:
+                    beacon_wake = min(beacon_wake, rogue.service(now, beacon_sock))
             wake = k * DT_S if beacon_sock is None else min(k * DT_S, beacon_wake)
+            if self._sock_reopen_s is not None:
+                wake = min(wake, self._sock_reopen_s)
             if inbound:
                 wake = min(wake, inbound[0][0])
             if outbound:
                 wake = min(wake, outbound[0][0])
             timeout = wake - (time.perf_counter() - epoch)
             if timeout > 0:
+                waiting = [x for x in (sock, ctrl) if x is not None and x.fileno() >= 0]
                 with contextlib.suppress(InterruptedError):
-                    select.select([sock], [], [], timeout)
+                    select.select(waiting, [], [], timeout)
         self.stats.steps = k
         self.stats.lateness_s.append(lateness[:n_late])
         self.stats.cpu_s = time.process_time() - cpu0
         self.stats.wall_s = time.perf_counter() - epoch
         if beacon_sock is not None:
             beacon_sock.close()
+        if ctrl is not None:
+            ctrl.close()
         sock.close()
         report = self.report()
         self._write_outputs(report)
         return report
+
+    def _read_control(self, ctrl: socket.socket, now: float) -> None:
+        """Apply every fault datagram waiting on the control socket (bad ones are counted)."""
+        while True:
+            try:
+                data, _ = ctrl.recvfrom(4096)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                return
+            try:
+                self.inject(Fault.from_json(data), now)
+            except (ValueError, KeyError, TypeError):
+                self.fw.counters.malformed["fault_control"] += 1
+
+    def _link_error(self, sock: socket.socket, now: float) -> socket.socket:
+        """``link_error``: keep the port closed until the reopen time, then bind it again."""
+        assert self._sock_reopen_s is not None
+        if sock.fileno() >= 0 and now < self._sock_reopen_s:
+            sock.close()
+            return sock
+        if now < self._sock_reopen_s:
+            return sock
+        self._sock_reopen_s = None
+        fresh = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        fresh.bind((self.cfg.host, self._port))
+        fresh.setblocking(False)
+        self.sock = fresh
+        return fresh
 
     def _queue_down(self, outbound: list[tuple[float, int, bytes]], now: float, data: bytes,
                     seq: int) -> int:
@@ -287,6 +519,10 @@ class World:
             "touchdowns": [asdict(t) for t in self.tracker.touchdowns],
             "final_position_m": [float(v) for v in self.plant.state.pos],
             "beacon": self.beacon.stats() if self.beacon is not None else None,
+            "faults": self.fault_log,
+            "rogue_beacons": [r.stats() for r in self.rogues],
+            "supervisor_history": self.supervisor_history,
+            "last_setpoint_s": fw.setpoint_ms * DT_S if fw.setpoint_ms is not None else None,
         }
 
     def _write_outputs(self, report: dict[str, Any]) -> None:

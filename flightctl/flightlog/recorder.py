@@ -1,107 +1,334 @@
-"""Per-tick flight log as CSV, crash-safe: a crash loses at most the last 50 ms of rows.
+"""Crash-safe flight log as MCAP: one JSON message per tick and per event.
 
-Line 1 is ``# {json}``: schema version, units and the configuration that flew; line 2 the
-column names; then one row per tick, flushed every ``FLUSH_EVERY`` ticks (crash-safe to 50 ms).
-Events (phase changes, safety actions, rejected fixes) go to ``<log>.events.jsonl``, one JSON
-object per line, flushed as they happen.
-Units: SI, world ENU, body FLU; angles in radians.
+Why MCAP: Foxglove and PlotJuggler open it directly (JSON messages with a JSON Schema per
+channel), it carries attachments (the vehicle and config files that flew) and metadata, and
+its records are self-delimiting, so a file cut short by a crash reads up to the last complete
+record. ``read_log`` / ``load_dataframe`` give numpy columns or a pandas DataFrame in one call,
+``flightctl logs export --csv`` a CSV with one row per tick.
+
+Layout:
+- metadata record ``flightctl`` with key ``header``: JSON with ``schema_version``, ``units``,
+  ``frames``, ``columns``, versions (flightctl, cflib, pymavlink, osqp, numpy), git describe,
+  the config that flew and the caller's meta (mode, uri, scenario ...);
+- attachments: the vehicle TOML, the firmware params YAML, the config as JSON (when given);
+- channel ``/flightctl/tick`` (schema ``flightctl.Tick``, :mod:`flightctl.flightlog.schema`);
+- channel ``/flightctl/event`` (``{"t", "kind", ...}``): phase changes, safety actions,
+  rejected beacon frames, shutdown;
+- at a clean close, metadata ``flightctl.summary`` and the MCAP summary section.
+
+Crash safety: the writer finishes its chunk and flushes to the OS every ``FLUSH_EVERY`` ticks
+and at every event, so ``kill -9`` loses at most the last 50 ms (the bound is 0.1 s); the OS
+keeps what was flushed when the process dies.
 """
 
 from __future__ import annotations
 
-import csv
+import dataclasses
 import json
 import math
+import struct
+import subprocess
+import time
+from collections.abc import Iterator
+from enum import Enum
+from importlib import metadata
 from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
+from mcap.exceptions import McapError
+from mcap.records import Attachment, Channel, Footer, Message, Metadata
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
 
-from flightctl.loop import TickRecord
-
-SCHEMA_VERSION = 1
-FLUSH_EVERY = 5   # ticks: a crash loses at most 50 ms of rows (the bound is 0.1 s)
-STATE = ("x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw", "p", "q", "r")
-COLUMNS = (
-    "t", "phase",
-    *(f"est_{n}" for n in STATE), *(f"meas_{n}" for n in STATE), "telemetry_age_s",
-    "platform_x", "platform_y", "platform_z", "platform_vx", "platform_vy", "platform_vz",
-    "platform_age_s", "target_x", "target_y", "target_z", "target_vx", "target_vy",
-    "target_vz", "mpc_applied", "solver_status", "iterations", "solve_ms",
-    "u1", "u2", "u3", "u4", "du1", "du2", "du3", "du4",
-    "cmd", "cmd_roll", "cmd_pitch", "cmd_yaw_rate", "cmd_thrust_n", "cmd_m1", "cmd_m2",
-    "cmd_m3", "cmd_m4", "safety_action", "compute_ms", "lateness_ms",
+from flightctl.errors import ConfigError
+from flightctl.flightlog.schema import (
+    COLUMNS,
+    EVENT_JSON_SCHEMA,
+    FRAMES,
+    INT_COLUMNS,
+    SCHEMA_VERSION,
+    TEXT_COLUMNS,
+    UNITS,
+    tick_json_schema,
 )
-UNITS = {"t": "s", "est_x": "m", "est_vx": "m/s", "est_roll": "rad", "est_p": "rad/s",
-         "telemetry_age_s": "s", "platform_x": "m", "target_x": "m", "solve_ms": "ms",
-         "u1": "motor command 0..1", "cmd_roll": "rad", "cmd_yaw_rate": "rad/s",
-         "cmd_thrust_n": "N", "compute_ms": "ms", "lateness_ms": "ms"}
+from flightctl.vehicle import Vehicle, vehicle_file_text
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+RECORD_LIMIT = 64 * 1024 * 1024  # bytes: a corrupt length field must not allocate gigabytes
+FLUSH_EVERY = 5     # ticks: a crash loses at most 50 ms of rows (the bound is 0.1 s)
+TICK_TOPIC = "/flightctl/tick"
+EVENT_TOPIC = "/flightctl/event"
+HEADER_KEY = "flightctl"
+SUMMARY_KEY = "flightctl.summary"
 
 
-def _f(v: float) -> str:
-    return "nan" if not math.isfinite(v) else f"{v:.6g}"
+class LogReadError(ConfigError):
+    """A file that is not a readable flightctl log; the message names the file and why."""
 
 
-class FlightRecorder:
-    def __init__(self, path: str | Path, meta: dict[str, Any]) -> None:
+def library_versions() -> dict[str, str]:
+    """Versions of the packages that shape a flight, for the log header."""
+    out = {}
+    for name in ("flightctl", "cflib", "pymavlink", "osqp", "numpy", "scipy", "filterpy"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def git_describe() -> str:
+    """``git describe --always --dirty`` of the source tree, or "unknown" (an installed copy)."""
+    try:
+        out = subprocess.run(["git", "describe", "--always", "--dirty"], capture_output=True,
+                             text=True, timeout=5, cwd=Path(__file__).parent)
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def _clean(v: Any) -> Any:
+    """A value as strict JSON: non-finite floats become null, numpy scalars plain numbers,
+    dataclasses dicts, enums their values, paths strings."""
+    if dataclasses.is_dataclass(v) and not isinstance(v, type):
+        return _clean(dataclasses.asdict(v))
+    if isinstance(v, Enum):
+        return _clean(v.value)
+    if isinstance(v, Path):
+        return str(v)
+    if isinstance(v, float | np.floating):
+        f = float(v)
+        return f if math.isfinite(f) else None
+    if isinstance(v, np.integer):
+        return int(v)
+    if isinstance(v, dict):
+        return {str(k): _clean(x) for k, x in v.items()}
+    if isinstance(v, list | tuple | np.ndarray):
+        return [_clean(x) for x in v]
+    return v
+
+
+class LogWriter:
+    """Writes rows (dicts over :data:`COLUMNS`) and events into one MCAP file."""
+
+    def __init__(self, path: str | Path, meta: dict[str, Any],
+                 attachments: dict[str, Path | bytes] | None = None) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._f: IO[str] = open(self.path, "w", newline="")  # noqa: SIM115 - closed in close()
-        self._events: IO[str] = open(self.events_path, "w")  # noqa: SIM115
-        head = {"schema_version": SCHEMA_VERSION, "units": UNITS, "frames": "world ENU, body FLU",
-                **meta}
-        self._f.write("# " + json.dumps(head) + "\n")
-        self._csv = csv.writer(self._f)
-        self._csv.writerow(COLUMNS)
-        self._f.flush()
+        self._f: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        self._w = Writer(self._f, compression=CompressionType.NONE)
+        self._w.start(profile="", library=f"flightctl {library_versions()['flightctl']}")
+        self.t0_unix_s = time.time()
+        header = {"schema_version": SCHEMA_VERSION, "units": UNITS, "frames": FRAMES,
+                  "columns": list(COLUMNS), "versions": library_versions(),
+                  "git": git_describe(),
+                  "t0_unix_s": self.t0_unix_s, **_clean(meta)}
+        self._w.add_metadata(HEADER_KEY, {"header": json.dumps(header)})
+        for name, content in (attachments or {}).items():
+            data = content.read_bytes() if isinstance(content, Path) else content
+            self._w.add_attachment(int(self.t0_unix_s * 1e9), int(self.t0_unix_s * 1e9), name,
+                                   _media_type(name), data)
+        tick_schema = self._w.register_schema("flightctl.Tick", "jsonschema",
+                                              json.dumps(tick_json_schema()).encode())
+        event_schema = self._w.register_schema("flightctl.Event", "jsonschema",
+                                               json.dumps(EVENT_JSON_SCHEMA).encode())
+        self._tick = self._w.register_channel(TICK_TOPIC, "json", tick_schema)
+        self._event = self._w.register_channel(EVENT_TOPIC, "json", event_schema)
+        self._w.flush()
         self.rows = 0
+        self.events = 0
+        self.closed = False
 
-    @property
-    def events_path(self) -> Path:
-        return self.path.with_suffix(".events.jsonl")
+    def _stamp(self, t: float) -> int:
+        return int((self.t0_unix_s + t) * 1e9)
 
-    def record(self, r: TickRecord) -> None:
-        c = r.command
-        motors = c.motors if c.motors is not None else (math.nan,) * 4
-        row = [_f(r.t), r.phase, *map(_f, r.x_est), *map(_f, r.meas), _f(r.telemetry_age_s),
-               *map(_f, r.platform_pos), *map(_f, r.platform_vel), _f(r.platform_age_s),
-               *map(_f, r.target_pos), *map(_f, r.target_vel), r.applied, r.solver_status,
-               r.iterations, _f(r.solve_ms), *map(_f, r.u), *map(_f, r.du), c.kind.value,
-               _f(c.roll_rad), _f(c.pitch_rad), _f(c.yaw_rate_rads), _f(c.thrust_n),
-               *map(_f, motors), r.safety_action, _f(r.compute_ms), _f(r.lateness_ms)]
-        self._csv.writerow(row)
+    def write_row(self, row: dict[str, Any]) -> None:
+        """One tick; ``row`` maps every column to its value (missing ones are written null)."""
+        t = float(row["t"])
+        data = json.dumps({c: _clean(row.get(c)) for c in COLUMNS}).encode()
+        self._w.add_message(self._tick, self._stamp(t), data, self._stamp(t), self.rows)
         self.rows += 1
         if self.rows % FLUSH_EVERY == 0:
-            self._f.flush()
+            self._w.flush()
 
     def event(self, t: float, kind: str, data: dict[str, Any]) -> None:
-        self._events.write(json.dumps({"t": round(t, 4), "kind": kind, **data}) + "\n")
-        self._events.flush()
+        msg = json.dumps({"t": round(t, 4), "kind": kind, **_clean(data)}).encode()
+        self._w.add_message(self._event, self._stamp(t), msg, self._stamp(t), self.events)
+        self.events += 1
+        self._w.flush()
 
-    def close(self) -> None:
-        self._f.flush()
+    def close(self, summary: dict[str, Any] | None = None) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        if summary is not None:
+            self._w.add_metadata(SUMMARY_KEY, {"summary": json.dumps(_clean(summary))})
+        self._w.finish()
         self._f.close()
-        self._events.close()
+
+    def __enter__(self) -> LogWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _media_type(name: str) -> str:
+    suffix = Path(name).suffix.lower()
+    return {".toml": "application/toml", ".yaml": "application/yaml",
+            ".yml": "application/yaml", ".json": "application/json"}.get(suffix,
+                                                                        "application/octet-stream")
+
+
+to_json_value = _clean
+
+
+def flight_attachments(vehicle: Vehicle, config: Any,
+                       params_file: str | Path | None = None) -> dict[str, Path | bytes]:
+    """The files that flew, to carry inside the log: vehicle TOML, config, firmware params."""
+    out: dict[str, Path | bytes] = {
+        f"vehicle/{Path(vehicle.source).name}": vehicle_file_text(vehicle).encode(),
+        "config/flight_config.json": json.dumps(_clean(config), indent=2).encode()}
+    if params_file is not None:
+        out[f"firmware_params/{Path(params_file).name}"] = Path(params_file)
+    return out
+
+
+class FlightRecorder(LogWriter):
+    """The flight loop's recorder: :class:`flightctl.loop.TickRecord` -> one row."""
+
+    def record(self, r: Any, truth: tuple[Any, Any] | None = None) -> None:
+        """One tick; ``truth`` = (position, velocity) of the simulated vehicle, if known."""
+        c = r.command
+        motors = c.motors if c.motors is not None else (math.nan,) * 4
+        tp, tv = truth if truth is not None else ((math.nan,) * 3, (math.nan,) * 3)
+        values: list[Any] = [
+            r.t, r.phase, *r.x_est, *r.meas, *tp, *tv, r.telemetry_age_s, r.vbat_v, *r.fix_pos,
+            *r.fix_vel, r.fix_t, *r.platform_pos, *r.platform_vel, r.platform_age_s,
+            *r.target_pos, *r.target_vel, r.applied, r.solver_status, int(r.iterations),
+            r.solve_ms, *r.u, *r.du, c.kind.value, c.roll_rad, c.pitch_rad, c.yaw_rate_rads,
+            c.thrust_n, *motors, r.safety_action, r.compute_ms, r.lateness_ms]
+        self.write_row(dict(zip(COLUMNS, values, strict=True)))
+
+
+# ---- reading ----------------------------------------------------------------------------
+class FlightLog:
+    """Everything in one log file: header, attachments, tick rows, events, summary."""
+
+    def __init__(self, path: Path, header: dict[str, Any], rows: list[dict[str, Any]],
+                 events: list[dict[str, Any]], attachments: dict[str, bytes],
+                 summary: dict[str, Any] | None, complete: bool) -> None:
+        self.path, self.header, self.rows, self.events = path, header, rows, events
+        self.attachments, self.summary, self.complete = attachments, summary, complete
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """Column arrays: floats (NaN for null), ints, or strings for the text columns."""
+        names = [n for n in (self.header.get("columns") or COLUMNS) if isinstance(n, str)]
+        cols: dict[str, np.ndarray] = {}
+        for name in names:
+            values = [r.get(name) for r in self.rows]
+            if name in TEXT_COLUMNS:
+                cols[name] = np.array(["" if v is None else str(v) for v in values])
+            elif name in INT_COLUMNS:
+                cols[name] = np.array([v if isinstance(v, int) and not isinstance(v, bool)
+                                       and abs(v) < 2 ** 62
+                                       else 0 for v in values], dtype=np.int64)
+            else:
+                cols[name] = np.array([v if _is_number(v) else math.nan for v in values],
+                                      float)
+        return cols
+
+
+def _records(f: IO[bytes], path: Path) -> Iterator[Any]:
+    """MCAP records up to the end, or up to the first broken one (a crash cuts the last)."""
+    magic = f.read(8)
+    f.seek(0)
+    if magic != MCAP_MAGIC:
+        raise LogReadError(f"{path}: not an MCAP flight log (starts {magic[:8]!r})")
+    try:
+        yield from StreamReader(f, skip_magic=False, record_size_limit=RECORD_LIMIT).records
+    except (McapError, EOFError, ValueError, KeyError, IndexError, struct.error,
+            OverflowError, MemoryError, UnicodeDecodeError, AttributeError, TypeError):
+        return  # everything before the broken record stands
+
+
+def _json_object(data: bytes | str) -> dict[str, Any] | None:
+    """A JSON object, or None for anything else (a corrupt record)."""
+    try:
+        value = json.loads(data)
+    except (ValueError, UnicodeDecodeError, RecursionError):
+        return None
+    return value if isinstance(value, dict) else None
+
+
+def open_log(path: str | Path) -> FlightLog:
+    """Read a log written by :class:`LogWriter`, complete or cut short by a crash.
+
+    Reading stops at the first record that does not decode (a crash's torn tail, or damage):
+    what came before it stands and ``complete`` is False. A missing or corrupt header is a
+    :class:`LogReadError` naming the file."""
+    p = Path(path)
+    if not p.is_file():
+        raise LogReadError(f"{p}: no such log file")
+    header: dict[str, Any] | None = None
+    rows: list[dict[str, Any]] = []
+    events: list[dict[str, Any]] = []
+    attachments: dict[str, bytes] = {}
+    summary = None
+    complete = False
+    channels: dict[int, str] = {}
+    with open(p, "rb") as f:
+        for rec in _records(f, p):
+            if isinstance(rec, Message):
+                topic = channels.get(rec.channel_id)
+                if topic not in (TICK_TOPIC, EVENT_TOPIC):
+                    continue
+                obj = _json_object(rec.data)
+                if obj is None or (topic == TICK_TOPIC and not _is_tick(obj)):
+                    break  # damaged from here on
+                (rows if topic == TICK_TOPIC else events).append(obj)
+            elif isinstance(rec, Channel):
+                channels[rec.id] = rec.topic
+            elif isinstance(rec, Metadata):
+                if rec.name == HEADER_KEY:
+                    header = _json_object(rec.metadata.get("header", ""))
+                    if header is None:
+                        raise LogReadError(f"{p}: corrupt '{HEADER_KEY}' header metadata")
+                elif rec.name == SUMMARY_KEY:
+                    summary = _json_object(rec.metadata.get("summary", ""))
+            elif isinstance(rec, Attachment):
+                attachments[str(rec.name)] = bytes(rec.data)
+            elif isinstance(rec, Footer):
+                complete = True
+    if header is None:
+        raise LogReadError(f"{p}: an MCAP file but not a flightctl log (no '{HEADER_KEY}' "
+                           "metadata)")
+    if not isinstance(header.get("columns", []), list):
+        raise LogReadError(f"{p}: corrupt '{HEADER_KEY}' header: 'columns' is not a list")
+    return FlightLog(p, header, rows, events, attachments, summary, complete)
+
+
+def _is_number(v: object) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _is_tick(obj: dict[str, Any]) -> bool:
+    return _is_number(obj.get("t"))
 
 
 def read_log(path: str | Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-    """(meta, columns) of a flight log; text columns stay strings."""
-    p = Path(path)
-    with open(p) as f:
-        first = f.readline()
-        if not first.startswith("# "):
-            raise ValueError(f"{p}: not a flightctl log (no '# {{meta}}' first line)")
-        meta = json.loads(first[2:])
-        rows = list(csv.reader(f))
-    header, body = rows[0], rows[1:]
-    cols: dict[str, np.ndarray] = {}
-    for i, name in enumerate(header):
-        values = [row[i] for row in body if len(row) == len(header)]
-        try:
-            cols[name] = np.array([float(v) for v in values])
-        except ValueError:
-            cols[name] = np.array(values)
-    return meta, cols
+    """(header, column arrays) of a flight log; text columns stay strings."""
+    log = open_log(path)
+    return log.header, log.columns()
+
+
+def load_dataframe(path: str | Path) -> Any:
+    """The tick table as a pandas DataFrame (one row per tick, one column per field)."""
+    import pandas as pd
+
+    log = open_log(path)
+    return pd.DataFrame(log.columns())
 
 
 def plot_arrays(cols: dict[str, np.ndarray]) -> dict[str, np.ndarray]:

@@ -32,7 +32,20 @@ from flightctl.link.units import thrust_command
 from flightctl.vehicle import Vehicle
 
 STOP_STREAM_HZ = 20.0
+TELEMETRY_RESTART_S = 0.5
+"""No state sample for this long on a live link: create the log blocks again (the firmware
+deletes every block after 1 s of radio silence, so an outage that long would otherwise leave
+the ground blind for good). Retried at the same interval while nothing arrives."""
+RECONNECT_TIMEOUT_S = 2.0
+RECONNECT_FOR_S = 10.0
+"""After cflib reports the link lost: reconnect (each attempt with this deadline) for this
+long, so setpoints flow again before the firmware's 2 s watchdog locks a flying drone."""
 _drivers_ready = False
+
+
+def _close_quietly(cf: Crazyflie) -> None:
+    with contextlib.suppress(Exception):
+        cf.close_link()
 
 
 class LinkError(RuntimeError):
@@ -54,6 +67,8 @@ class LinkStats:
     setpoints_sent: int = 0
     link_errors: list[str] = field(default_factory=list)
     connect_attempts: int = 0
+    reconnects: int = 0
+    telemetry_restarts: int = 0
 
 
 class CrazyflieLink:
@@ -76,6 +91,10 @@ class CrazyflieLink:
         self._lost = threading.Event()
         self.stats = LinkStats()
         self._configs: list[LogConfig] = []
+        self._closing = False
+        self._reconnecting = threading.Lock()
+        self._last_state_rx = time.monotonic()
+        self._last_restart = 0.0
 
     # ---- connection -------------------------------------------------------------------
     def connect(self) -> None:
@@ -126,10 +145,66 @@ class CrazyflieLink:
                                 "check its USB permissions (udev rules)")
             raise LinkError(f"{self.uri}: connection failed: {first}")
         self._start_logging(cf)
+        sock = getattr(cf.link, "socket", None)
+        if sock is not None and cf.link.get_name() == "udp":
+            # cflib's UDP receive thread waits 1 s per recv; on a link error cflib joins it
+            # from the thread that hit the error (the flight loop, for a send): 50 ms bounds
+            # that stall. (Its run() has set its own timeout by the time we are connected.)
+            with contextlib.suppress(OSError):
+                sock.settimeout(0.05)
 
     def _on_lost(self, uri: str, msg: str) -> None:
-        self.stats.link_errors.append(str(msg))
+        self.stats.link_errors.append(str(msg).strip().splitlines()[0] if str(msg).strip()
+                                      else "link lost")
         self._lost.set()
+        if not self._closing and self._reconnecting.acquire(blocking=False):
+            threading.Thread(target=self._reconnect, name="flightctl-reconnect",
+                             daemon=True).start()
+
+    def _reconnect(self) -> None:
+        """Reconnect after a link error (cflib closed its link): new Crazyflie, TOC from the
+        cache, log blocks again; give up after RECONNECT_FOR_S."""
+        try:
+            deadline = time.monotonic() + RECONNECT_FOR_S
+            while not self._closing and time.monotonic() < deadline:
+                # cflib closed its link already; closing the rest may join its receive thread
+                # (up to its 1 s socket timeout): never wait for that here.
+                old, self.cf, self._configs = self.cf, None, []
+                if old is not None:
+                    threading.Thread(target=_close_quietly, args=(old,), daemon=True).start()
+                timeout, self.connect_timeout_s = self.connect_timeout_s, RECONNECT_TIMEOUT_S
+                try:
+                    self._connect_once()
+                    self.stats.reconnects += 1
+                    self._last_state_rx = time.monotonic()
+                    return
+                except LinkError as exc:
+                    self.stats.link_errors.append(f"reconnect: {exc}")
+                    self._lost.set()
+                    time.sleep(0.05)
+                finally:
+                    self.connect_timeout_s = timeout
+        finally:
+            self._reconnecting.release()
+
+    def keep_telemetry(self) -> None:
+        """Called every loop tick: when no state sample has come for TELEMETRY_RESTART_S on a
+        link that is up, reset the firmware's logging and create the blocks again."""
+        now = time.monotonic()
+        cf = self.cf
+        if cf is None or self.lost or not self._configs or self._reconnecting.locked():
+            return
+        if now - self._last_state_rx < TELEMETRY_RESTART_S or \
+                now - self._last_restart < TELEMETRY_RESTART_S:
+            return
+        self._last_restart = now
+        self.stats.telemetry_restarts += 1
+        try:
+            cf.log.reset()
+            self._configs = []
+            self._start_logging(cf)
+        except Exception as exc:  # cflib raises bare exceptions; try again next interval
+            self.stats.link_errors.append(f"telemetry restart: {exc}")
 
     @property
     def lost(self) -> bool:
@@ -152,6 +227,7 @@ class CrazyflieLink:
 
     def _on_state(self, fw_ms: int, data: dict[str, float], _: LogConfig) -> None:
         sample = decode_state(int(fw_ms), time.monotonic(), data)
+        self._last_state_rx = sample.rx_s
         with self._lock:
             self._state = sample
             self.stats.state_samples += 1
@@ -189,9 +265,13 @@ class CrazyflieLink:
                                         self.thrust_command(thrust_n))
         self.stats.setpoints_sent += 1
 
-    def unlock_thrust(self) -> None:
+    def unlock_thrust(self, repeats: int = 10) -> None:
+        """Release the firmware's thrust lock (a zero-thrust setpoint). Sent ``repeats`` times:
+        setpoints are a stream nobody acknowledges, and one lost here keeps the motors locked
+        for the whole flight (seen on the SITL under 20 % loss)."""
         if self.cf is not None:
-            self.cf.commander.send_setpoint(0.0, 0.0, 0.0, 0)
+            for _ in range(repeats):
+                self.cf.commander.send_setpoint(0.0, 0.0, 0.0, 0)
 
     def send_stop(self) -> None:
         if self.cf is not None:
@@ -206,16 +286,21 @@ class CrazyflieLink:
         """Stream stop setpoints at 20 Hz until the supervisor reports not flying (then the
         firmware watchdog is ignored), or ``timeout_s``; then close. True if it saw landed."""
         landed = False
+        wait_until = time.monotonic() + RECONNECT_TIMEOUT_S
+        while self._reconnecting.locked() and time.monotonic() < wait_until:
+            time.sleep(0.01)  # a reconnect under way: let it finish, then stream the stops
         if self.cf is not None and not self.lost:
             deadline = time.monotonic() + timeout_s
             t_sent = time.monotonic()
             while time.monotonic() < deadline:
                 self.send_stop()
+                self.keep_telemetry()
                 _, health = self.latest()
                 if health is not None and health.rx_s > t_sent and not health.bit("flying"):
                     landed = True
                     break
                 time.sleep(1.0 / STOP_STREAM_HZ)
+        self._closing = True
         self._teardown()
         return landed
 

@@ -13,10 +13,18 @@ from collections.abc import Callable
 import numpy as np
 
 from flightctl.link.crazyflie import CrazyflieLink
-from flightctl.link.telemetry import PM_LOW_POWER
+from flightctl.link.telemetry import PM_LOW_POWER, StateSample
 from flightctl.types import Command, CommandKind, VehicleObservation
 
 DEFAULT_RTT_S = 0.004
+MAX_SPEED_MPS = 10.0
+JUMP_SLACK_M = 0.05
+"""A state sample whose position moved more than MAX_SPEED_MPS x (time since the previous
+sample, by the firmware's clock or the ground's) + JUMP_SLACK_M is corrupt, not flown: over
+``stateEstimateZ`` a NaN estimate arrives as 0 mm (the firmware's float -> int16 conversion)
+and an infinite one saturated, so a jump is how the ground sees them first. Such a sample,
+and any sample while the latest health sample carries a non-finite battery voltage or
+estimator variance, is reported as not finite."""
 
 
 class LinkVehicleIO:
@@ -25,22 +33,45 @@ class LinkVehicleIO:
         self.to_loop_time = to_loop_time
         self.sent: dict[str, int] = {}
         self._motor_refusals = 0
+        self._checked: tuple[object, bool] | None = None   # (sample, plausible)
+        self._prev_state: object | None = None
 
     def _rtt(self) -> float:
         rtt = self.link.round_trip_s
         return rtt if math.isfinite(rtt) and rtt > 0 else DEFAULT_RTT_S
 
+    def _plausible(self, state: StateSample) -> bool:
+        """False for a sample that jumped (module constants); judged once per sample."""
+        if self._checked is not None and self._checked[0] is state:
+            return self._checked[1]
+        prev = self._prev_state
+        ok = True
+        if isinstance(prev, StateSample):
+            # The firmware's 24-bit ms stamp: samples delayed in a burst still moved only
+            # as far as the firmware time between them allows.
+            fw_dt = ((state.fw_ms - prev.fw_ms) % (1 << 24)) / 1e3
+            dt = max(0.0, state.rx_s - prev.rx_s, fw_dt)
+            jump = math.dist(state.pos, prev.pos)
+            ok = not jump > MAX_SPEED_MPS * dt + JUMP_SLACK_M
+        self._prev_state = state
+        self._checked = (state, ok)
+        return ok
+
     def observe(self) -> VehicleObservation | None:
+        self.link.keep_telemetry()
         state, health = self.link.latest()
         if state is None:
             return None
         roll, pitch, yaw = state.euler
         x = np.array([*state.pos, *state.vel, roll, pitch, yaw, *state.rates], float)
         half = 0.5 * self._rtt()
+        finite = state.finite() and bool(np.all(np.isfinite(x))) and self._plausible(state)
+        if health is not None:
+            finite = finite and all(math.isfinite(v) for v in (health.vbat_v,
+                                                                *health.position_var_m2))
         obs = VehicleObservation(
             seq=self.link.stats.state_samples, sample_t_s=self.to_loop_time(state.rx_s) - half,
-            state=x, finite=state.finite() and bool(np.all(np.isfinite(x))),
-            uplink_delay_s=half)
+            state=x, finite=finite, uplink_delay_s=half)
         if health is None:
             return obs
         return VehicleObservation(

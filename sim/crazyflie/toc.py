@@ -105,7 +105,7 @@ def pack_value(fmt: str, value: float) -> bytes:
     bits = 8 * size
     lo, hi = (-(1 << (bits - 1)), (1 << (bits - 1)) - 1) if signed else (0, (1 << bits) - 1)
     v = float(value)
-    iv = 0 if v != v else int(max(lo, min(hi, round(v))))
+    iv = 0 if v != v else round(max(lo, min(hi, v)))  # inf saturates, never raises
     return struct.pack(fmt, iv)
 
 

@@ -62,9 +62,11 @@ def test_full_landing_over_udp_through_cflib(tmp_path):
         "shutdown must leave the drone out of the watchdog trap"
     assert s["sitl"]["estop"] is None
     meta, cols = read_log(s["log"])
-    assert meta["schema_version"] == 1 and meta["mode"] == "sitl"
+    assert meta["schema_version"] == 2 and meta["mode"] == "sitl"
+    assert meta["firmware_params"]["verified"] is True
     assert {"TAKEOFF", "APPROACH", "DESCEND", "TOUCHDOWN", "LANDED"} <= set(cols["phase"])
-    assert all((tmp_path / "plots" / f).exists() for f in ("path.png", "compute_time.png"))
+    assert all((tmp_path / "plots" / f).exists() for f in ("path.png", "compute_time.png",
+                                                            "landing_closeup.png"))
 
 
 def test_radio_outage_during_approach_holds_then_lands_in_place(tmp_path):

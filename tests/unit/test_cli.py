@@ -34,7 +34,7 @@ def test_bad_path_file_and_unknown_scenario_exit_nonzero(tmp_path, capsys):
 
 def test_sim_json_plots_and_log(tmp_path, capsys):
     code = main(["sim", "--scenario", "line", "--duration", "3", "--json",
-                 "--plot", str(tmp_path / "plots"), "--log", str(tmp_path / "run.csv")])
+                 "--plot", str(tmp_path / "plots"), "--log", str(tmp_path / "run.mcap")])
     assert code == 0
     out = json.loads(capsys.readouterr().out)
     for key in ("converged_s", "min_error_m", "t_min_error_s", "rms_error_m", "final_error_m",
@@ -44,8 +44,14 @@ def test_sim_json_plots_and_log(tmp_path, capsys):
     names = {p.name for p in (tmp_path / "plots").iterdir()}
     assert {"path.png", "control.png", "position_error.png", "velocity_error.png",
             "compute_time.png"} <= names
-    lines = (tmp_path / "run.csv").read_text().splitlines()
-    assert len(lines) == 301 and lines[0].startswith("t_s,")
+    from flightctl.flightlog.recorder import read_log
+
+    header, cols = read_log(tmp_path / "run.mcap")
+    assert header["mode"] == "lockstep" and header["scenario"] == "line"
+    assert len(cols["t"]) == 300 and set(cols["phase"]) == {"TRACK"}
+    # the plant's truth and the controller's estimate are separate columns
+    assert abs(cols["truth_x"][0] - cols["target_x"][0] + 1.1) < 1e-6
+    assert np.all(np.isfinite(cols["est_x"])) and np.all(np.isfinite(cols["u1"]))
 
 
 def test_tune_sweeps_and_resumes(tmp_path, capsys):

@@ -1,0 +1,189 @@
+"""Full flight-loop tick benchmark: estimators + mission + safety + MPC + setpoint packing.
+
+``FlightLoop.tick`` is driven by ``sim.lockstep_landing.run_landing`` (the lock-step landing:
+motor commands, seed noise, a platform fix every tick, plant and moving deck at 1 kHz), with
+a ``FlightLoop`` subclass that times each ``tick`` on an injected clock; the plant is not timed.
+Missions are flown back to back and only mission ticks count (from takeoff until LANDED or
+STOPPED; the idle ticks after landing are not timed). ``blocks`` x ``ticks_per_block`` ticks;
+an overrun is a tick whose compute exceeds the budget (one control period, 10 ms). The clock
+and the budget are parameters, so a test can inject a slow tick without sleeping.
+
+Peak memory is measured in a separate, untimed pass (tracemalloc slows Python down): the
+tracemalloc peak of one block, and the process's ru_maxrss at the end.
+"""
+
+from __future__ import annotations
+
+import resource
+import sys
+import time
+import tracemalloc
+from collections.abc import Callable
+from contextlib import contextmanager
+from typing import Any
+
+import numpy as np
+
+from flightctl.flightconfig import FlightConfig
+from flightctl.loop import FlightLoop, TickRecord
+from flightctl.realtime import single_threaded_blas
+from flightctl.vehicle import Vehicle, load_vehicle
+
+PAPER_DEADLINE_MISS_PERCENT = 0.71  # the paper: ticks over 10 ms (MATLAB quadprog)
+
+
+class _BlockFullError(Exception):
+    """Raised from a tick once the block has its ticks (ends ``run_landing`` early)."""
+
+
+class _MissionOverError(Exception):
+    """Raised from the first tick after the mission is done (LANDED or STOPPED)."""
+
+
+class _Sink:
+    """Where the timed loop reports: per-tick seconds, MPC ticks, the clock, the block size."""
+
+    def __init__(self, ticks: int, clock: Callable[[], float],
+                 on_tick: Callable[[], None]) -> None:
+        self.ticks, self.clock, self.on_tick = ticks, clock, on_tick
+        self.seconds: list[float] = []
+        self.cpu_seconds: list[float] = []  # the thread's CPU time of the same ticks
+        self.mpc_ticks = 0
+
+
+class TimedFlightLoop(FlightLoop):
+    """A FlightLoop whose ``tick`` is timed on ``sink.clock`` (set on the class by
+    ``_timed_loops``, since ``run_landing`` builds the loop itself)."""
+
+    sink: _Sink | None = None
+
+    def tick(self, now: float, lateness_s: float = 0.0) -> TickRecord:
+        sink = self.sink
+        assert sink is not None
+        if self.done:
+            raise _MissionOverError
+        c0 = time.thread_time()
+        t0 = sink.clock()
+        rec = super().tick(now, lateness_s)
+        sink.seconds.append(sink.clock() - t0)
+        sink.cpu_seconds.append(time.thread_time() - c0)
+        sink.mpc_ticks += rec.applied != "none"
+        sink.on_tick()
+        if len(sink.seconds) >= sink.ticks:
+            raise _BlockFullError
+        return rec
+
+
+@contextmanager
+def _timed_loops(sink: _Sink) -> Any:
+    import sim.lockstep_landing as ll
+
+    original = ll.FlightLoop
+    TimedFlightLoop.sink = sink
+    ll.FlightLoop = TimedFlightLoop  # type: ignore[misc]
+    try:
+        yield
+    finally:
+        ll.FlightLoop = original  # type: ignore[misc]
+        TimedFlightLoop.sink = None
+
+
+def run_block(vehicle: Vehicle, ticks: int, seed: int, scenario: str,
+              clock: Callable[[], float] = time.perf_counter,
+              on_tick: Callable[[], None] = lambda: None) -> dict[str, Any]:
+    """``ticks`` timed mission ticks over back-to-back landings (seeds ``seed * 1000 + i``)."""
+    from sim.lockstep_landing import LandingRunConfig, run_landing
+    from sim.paths import make_path
+
+    sink = _Sink(ticks, clock, on_tick)
+    missions = landed = 0
+    path = make_path(scenario, None, 1.0)
+    with _timed_loops(sink):
+        while len(sink.seconds) < ticks:
+            cfg = LandingRunConfig(noise="seed", seed=seed * 1000 + missions)
+            missions += 1
+            before = len(sink.seconds)
+            try:
+                summary = run_landing(vehicle, path, FlightConfig(), cfg)
+                landed += bool(summary.get("landed"))
+            except _MissionOverError:
+                landed += 1  # the mission reached LANDED/STOPPED; its verdict is not needed
+            except _BlockFullError:
+                break
+            if len(sink.seconds) == before:
+                raise RuntimeError("a landing run ticked no mission ticks")
+    return {"seconds": sink.seconds, "cpu_seconds": sink.cpu_seconds, "missions": missions,
+            "landed_or_done": landed, "mpc_ticks": sink.mpc_ticks}
+
+
+def count_overruns(seconds: list[float] | np.ndarray, budget_s: float = 0.01) -> int:
+    """Ticks whose compute exceeded ``budget_s``."""
+    return int(np.sum(np.asarray(seconds, float) > budget_s))
+
+
+def peak_memory(vehicle: Vehicle, ticks: int = 1000) -> dict[str, float]:
+    """tracemalloc peak over one block of ``ticks`` (Python allocations, MB) and the process's
+    ru_maxrss (MB, whole run so far)."""
+    was = tracemalloc.is_tracing()
+    if not was:
+        tracemalloc.start()
+    tracemalloc.reset_peak()
+    with single_threaded_blas():
+        run_block(vehicle, ticks, seed=99, scenario="ellipse")
+    _, peak = tracemalloc.get_traced_memory()
+    if not was:
+        tracemalloc.stop()
+    rss_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return {"tracemalloc_peak_mb": peak / 2**20, "ru_maxrss_mb": rss_kb / 1024}
+
+
+def run(blocks: int = 10, ticks_per_block: int = 1000, budget_s: float = 0.01,
+        scenarios: tuple[str, ...] = ("line", "ellipse"),
+        clock: Callable[[], float] = time.perf_counter, memory: bool = True,
+        progress: bool = True, vehicle: Vehicle | None = None) -> dict[str, Any]:
+    """The loop benchmark: tick p50/p99/max over all blocks, overruns, per-block overruns and
+    peak memory."""
+    from tqdm import tqdm
+
+    vehicle = vehicle or load_vehicle()
+    bar = tqdm(total=blocks * ticks_per_block, desc="loop bench", unit="tick",
+               disable=not progress, leave=False, file=sys.stderr)
+    all_s: list[float] = []
+    all_cpu: list[float] = []
+    cpu_over = 0
+    per_block: list[int] = []
+    missions = landed = mpc_ticks = 0
+    with single_threaded_blas():
+        for b in range(blocks):
+            res = run_block(vehicle, ticks_per_block, seed=b,
+                            scenario=scenarios[b % len(scenarios)], clock=clock,
+                            on_tick=lambda: bar.update(1))
+            all_s.extend(res["seconds"])
+            all_cpu.extend(res["cpu_seconds"])
+            per_block.append(count_overruns(res["seconds"], budget_s))
+            cpu_over += count_overruns(res["cpu_seconds"], budget_s)
+            missions += res["missions"]
+            mpc_ticks += res["mpc_ticks"]
+            landed += res["landed_or_done"]
+    bar.close()
+    ms = np.asarray(all_s) * 1e3
+    overruns = int(sum(per_block))
+    ticks = len(all_s)
+    out: dict[str, Any] = {
+        "loop": {"p50_ms": float(np.percentile(ms, 50)), "p99_ms": float(np.percentile(ms, 99)),
+                 "max_ms": float(np.max(ms)), "budget_ms": budget_s * 1e3,
+                 "cpu_p50_ms": float(np.percentile(all_cpu, 50)) * 1e3,
+                 "cpu_p99_ms": float(np.percentile(all_cpu, 99)) * 1e3},
+        "overruns": overruns,
+        "ticks": ticks,
+        "overrun_percent": 100.0 * overruns / ticks if ticks else 0.0,
+        "paper_deadline_miss_percent": PAPER_DEADLINE_MISS_PERCENT,
+        "overruns_per_block": per_block,
+        "overruns_thread_cpu": cpu_over,
+        "missions": missions,
+        "missions_done": landed,
+        "mpc_ticks": mpc_ticks,
+    }
+    if memory:
+        out["peak_memory_mb"] = peak_memory(vehicle, min(ticks_per_block, 1000))
+    return out

@@ -1,0 +1,130 @@
+"""`flightctl mc`: the landing Monte Carlo's command line (see :mod:`flightctl.montecarlo`)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from typing import Any
+
+EXIT_OK = 0
+
+
+def _sweep(text: str) -> tuple[str, float, float, float]:
+    """'speed=LO:HI:STEP' -> ('speed', lo, hi, step)."""
+    name, _, rng = text.partition("=")
+    parts = rng.split(":")
+    try:
+        if name != "speed" or len(parts) != 3:
+            raise ValueError
+        lo, hi, step = (float(p) for p in parts)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected speed=LO:HI:STEP, got {text!r}") from exc
+    if not step > 0 or hi < lo or lo < 0:
+        raise argparse.ArgumentTypeError(f"expected 0 <= LO <= HI and STEP > 0, got {text!r}")
+    return name, lo, hi, step
+
+
+def register(sub: Any) -> None:
+    """Add ``mc`` to the ``flightctl`` subcommands."""
+    p = sub.add_parser("mc", help="Monte Carlo of landings in lock-step (success rate, CI)",
+                       description=__doc__)
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--scenario", default="line", help="line | ellipse | figure8")
+    where.add_argument("--path", help="platform path file: CSV t,x,y[,z] or GPX")
+    p.add_argument("--runs", type=int, default=100, help="runs (per speed with --sweep)")
+    p.add_argument("--speed", type=float, default=1.0, help="platform speed [m/s]")
+    p.add_argument("--noise", default="seed", choices=("none", "seed"))
+    p.add_argument("--latency-ms", type=float, default=0.0,
+                   help="telemetry delay, and the same again for setpoints [ms]")
+    p.add_argument("--loss", type=float, default=0.0,
+                   help="probability a telemetry sample, and independently a setpoint, is lost")
+    p.add_argument("--wind", type=float, default=0.0,
+                   help="steady wind [m/s] from a seeded direction, plus 30 %% gusts")
+    p.add_argument("--actuation", default="attitude", choices=("attitude", "motors"),
+                   help="attitude setpoints through the simulated firmware (default), or "
+                        "motor commands on the plant (the paper's setup)")
+    p.add_argument("--duration", type=float, default=30.0, help="max seconds per run")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--backend", default="local", choices=("local", "dask"))
+    p.add_argument("--address", help="dask scheduler tcp://HOST:PORT (default: a local "
+                                     "cluster of --workers processes)")
+    p.add_argument("--seed", type=int, default=0, help="base seed: run i uses seed + i")
+    p.add_argument("--sweep", type=_sweep, metavar="speed=LO:HI:STEP",
+                   help="success against platform speed")
+    p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--out", default="out/mc", help="results file, summaries and plots")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_mc)
+
+
+def cmd_mc(args: argparse.Namespace) -> int:
+    from flightctl.errors import ConfigError
+    from flightctl.montecarlo import MCSpec, run_mc, run_sweep, sweep_values
+
+    if args.address and args.backend != "dask":
+        raise ConfigError("--address needs --backend dask")
+    spec = MCSpec(scenario=args.scenario if not args.path else "file", path_file=args.path,
+                  speed_mps=args.speed, noise=args.noise, latency_s=args.latency_ms / 1e3,
+                  loss=args.loss, wind_mps=args.wind, seed=args.seed,
+                  actuation=args.actuation, duration_s=args.duration)
+    common = {"runs": args.runs, "workers": args.workers, "backend": args.backend,
+              "address": args.address, "out_dir": args.out, "progress": not args.json,
+              "plots": not args.no_plots}
+    if args.sweep:
+        name, lo, hi, step = args.sweep
+        result = run_sweep(spec, name, sweep_values(lo, hi, step), **common)
+        if args.json:
+            print(json.dumps(result))
+        else:
+            _print_sweep(result)
+        return EXIT_OK
+    result = run_mc(spec, **common)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        _print_mc(result)
+    return EXIT_OK
+
+
+def _fmt(v: float | None, unit: str = " s") -> str:
+    return "-" if v is None else f"{v:.2f}{unit}"
+
+
+def _print_mc(r: dict[str, Any]) -> None:
+    s = r["spec"]
+    lo, hi = r["ci95"]
+    where = s["path_file"] or s["scenario"]
+    print(f"{where} {s['speed_mps']:g} m/s, {s['actuation']}, noise {s['noise']}, "
+          f"latency {s['latency_s'] * 1e3:g} ms, loss {s['loss'] * 100:g} %, "
+          f"wind {s['wind_mps']:g} m/s, seeds {s['seed']}..{s['seed'] + r['runs'] - 1}")
+    print(f"  landed {r['landed']} / {r['runs']} ({100 * r['success_rate']:.1f} %, 95 % CI "
+          f"{100 * lo:.1f}-{100 * hi:.1f} %)")
+    t = r["time_to_land_s"]
+    print(f"  time to land p50 {_fmt(t['p50'])}, p95 {_fmt(t['p95'])}, max {_fmt(t['max'])}")
+    off = r["touchdown_offset_m"]
+    if off["dx"]["mean"] is not None:
+        print(f"  touchdown offset dx {100 * off['dx']['mean']:+.1f} +- "
+              f"{100 * off['dx']['std']:.1f} cm, dy {100 * off['dy']['mean']:+.1f} +- "
+              f"{100 * off['dy']['std']:.1f} cm; radial p95 "
+              f"{100 * (off['radial']['p95'] or 0):.1f} cm")
+    print(f"  failures: {r['failures'] or 'none'}")
+    print(f"  {r['computed']} runs computed, {r['resumed']} resumed, {r['wall_s']:.1f} s on "
+          f"{r['backend']} x {r['workers']}; results {r['results']}")
+    if r.get("plots"):
+        print(f"  plots: {', '.join(r['plots'])}")
+
+
+def _print_sweep(r: dict[str, Any]) -> None:
+    print("speed [m/s]  landed      success  95 % CI          time to land p50/p95 [s]  "
+          "failures")
+    for p in r["sweep"]:
+        lo, hi = p["ci95"]
+        t = p["time_to_land_s"]
+        print(f"{p['speed_mps']:>10.2f}  {p['landed']:>4}/{p['runs']:<5}  "
+              f"{100 * p['success_rate']:6.1f} %  {100 * lo:5.1f}-{100 * hi:5.1f} %    "
+              f"{_fmt(t['p50'], '')} / {_fmt(t['p95'], '')}               {p['failures']}")
+    print(f"highest speed with >= 90 % success: {r['max_speed_90_mps']} m/s (every speed up to "
+          f"it: {r['max_speed_90_contiguous_mps']} m/s)")
+    print(f"{r['computed']} runs computed in {r['wall_s']:.1f} s; results {r['results']}")
+    if r.get("plots"):
+        print(f"plot: {r['plots'][0]}")

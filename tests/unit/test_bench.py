@@ -1,0 +1,132 @@
+"""``flightctl bench`` as a library: the JSON schema, that the peers solve the same QPs we do, and
+that the overrun counter counts. No timing assertions (timing is the benchmark's output)."""
+
+from __future__ import annotations
+
+import itertools
+import json
+
+import numpy as np
+import pytest
+
+from flightctl.bench import loop as loop_bench
+from flightctl.bench import mpc as mpc_bench
+from flightctl.vehicle import load_vehicle
+
+V = load_vehicle()
+
+
+@pytest.fixture(scope="module")
+def default_seq() -> mpc_bench.QpSequence:
+    seq = mpc_bench.record_sequence(V, "default", 10, "ellipse", 60)
+    mpc_bench.reference_solutions(seq)
+    return seq
+
+
+def test_recording_keeps_every_qp_and_our_answer(default_seq):
+    seq = default_seq
+    assert len(seq.ticks) == 60
+    assert seq.P.shape[0] == seq.A.shape[1] == seq.n_free + 1  # du blocks and the floor slack
+    assert all(t.q.size == seq.P.shape[0] and t.l.size == seq.A.shape[0] for t in seq.ticks)
+    assert sum(t.x is not None for t in seq.ticks) >= 58
+
+
+def test_our_replay_reproduces_the_closed_loop_solutions(default_seq):
+    ours = mpc_bench.OursSolver(default_seq, V)
+    for k, tick in enumerate(default_seq.ticks):
+        out = ours.solve(k)
+        if tick.x is not None and out.x is not None:
+            np.testing.assert_allclose(out.x, tick.x, atol=1e-9)
+
+
+@pytest.mark.parametrize("peer", [p for p in mpc_bench.PEERS
+                                  if p in __import__("qpsolvers").available_solvers])
+def test_each_peer_solves_the_same_qp(default_seq, peer):
+    """Tight peer tolerances reach the tight reference (the QP really is the same problem), and
+    at the benchmark's tolerances the peer's du is within DU_TOLERANCE of ours."""
+    seq = default_seq
+    nU = seq.n_free
+    tight = {"daqp": {}, "proxqp": {"eps_abs": 1e-9, "eps_rel": 0.0},
+             "piqp": {"eps_abs": 1e-9, "eps_rel": 1e-9},
+             "clarabel": {"tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9, "tol_feas": 1e-9}}[peer]
+    exact = mpc_bench.QpsolversSolver(peer, seq)
+    exact.options = {**exact.options, **tight}
+    bench = mpc_bench.QpsolversSolver(peer, seq)
+    compared = 0
+    for k, tick in enumerate(seq.ticks):
+        xe, xb = exact.solve(k).x, bench.solve(k).x
+        assert xe is not None and xb is not None
+        if tick.ref is not None:
+            assert np.max(np.abs(xe[:nU] - tick.ref[:nU])) < 1e-3
+        if tick.x is not None:
+            assert np.max(np.abs(xb[:nU] - tick.x[:nU])) <= mpc_bench.DU_TOLERANCE
+            compared += 1
+    assert compared >= 58
+
+
+def test_the_comparison_flags_a_wrong_answer(default_seq):
+    class Wrong(mpc_bench.Solver):
+        name = "wrong"
+
+        def solve(self, k: int) -> mpc_bench.SolveOut:
+            x = default_seq.ticks[k].x
+            return mpc_bench.SolveOut(1e-6, None if x is None else x + 0.01, 1)
+
+    accs = {"wrong": mpc_bench._Acc()}
+    mpc_bench.compare(default_seq, [Wrong()], accs)
+    assert accs["wrong"].max_du_diff == pytest.approx(0.01)
+    assert accs["wrong"].max_du_diff > 0.5 * mpc_bench.DU_TOLERANCE
+
+
+def test_tiny_bench_run_has_the_json_schema():
+    mpc = mpc_bench.run(horizons=(5, 10), presets=("default", "paper"), scenarios=("line",),
+                        ticks=8, peers=("daqp",), codegen=False, progress=False, vehicle=V)
+    lp = loop_bench.run(blocks=1, ticks_per_block=5, memory=True, progress=False, vehicle=V)
+    r = json.loads(json.dumps({**mpc, **lp}))
+    assert set(r) >= {"mpc", "loop", "overruns", "ticks", "default"}
+    assert len(r["mpc"]) == 2 * 2 * 2  # presets x N x {osqp, daqp}
+    for row in r["mpc"]:
+        assert set(row) >= {"preset", "N", "solver", "p50_ms", "p99_ms", "max_ms", "iters_p50"}
+        assert row["preset"] in ("default", "paper") and row["N"] in (5, 10)
+        assert row["p50_ms"] <= row["p99_ms"] <= row["max_ms"]
+    assert {r_["solver"] for r_ in r["mpc"]} == {"osqp", "daqp"}
+    assert set(r["loop"]) >= {"p50_ms", "p99_ms"}
+    assert r["ticks"] == 5 and isinstance(r["overruns"], int)
+    assert r["default"]["N"] == 10 and r["default"]["solver"] == "osqp"
+    assert r["default"]["p99_ms"] > 0
+    assert r["peak_memory_mb"]["ru_maxrss_mb"] > 0
+    assert r["mpc"][0]["ratio_to_default"]["p99"] is not None
+
+
+def test_format_report_prints_the_tables():
+    mpc = mpc_bench.run(horizons=(10,), presets=("default",), scenarios=("line",), ticks=4,
+                        peers=(), codegen=False, progress=False, vehicle=V)
+    lp = loop_bench.run(blocks=1, ticks_per_block=3, memory=False, progress=False, vehicle=V)
+    text = mpc_bench.format_report({**mpc, **lp})
+    assert "| default | 10 | osqp |" in text and "0.71 %" in text
+
+
+def test_overrun_counter_counts_a_tick_over_budget():
+    # A fake clock: every call advances 1 ms, except that the 3rd tick's end reads +25 ms.
+    calls = itertools.count()
+
+    def clock() -> float:
+        n = next(calls)
+        return n * 1e-3 + (0.025 if n >= 5 else 0.0)  # call 5 = the end of tick 3
+
+    r = loop_bench.run(blocks=1, ticks_per_block=6, clock=clock, memory=False, progress=False,
+                       vehicle=V)
+    assert r["ticks"] == 6 and r["overruns"] == 1 and r["overruns_per_block"] == [1]
+    assert loop_bench.count_overruns([0.001, 0.0101, 0.0099], budget_s=0.01) == 1
+    assert loop_bench.count_overruns([0.003], budget_s=0.002) == 1
+
+
+def test_codegen_skip_is_reported_not_raised(monkeypatch, tmp_path):
+    def fail(seq, cache_dir):
+        raise RuntimeError("no compiler here")
+
+    monkeypatch.setattr(mpc_bench, "build_codegen", fail)
+    r = mpc_bench.run(horizons=(10,), presets=("default",), scenarios=("line",), ticks=3,
+                      peers=(), codegen=True, cache_dir=tmp_path, progress=False, vehicle=V)
+    assert "no compiler here" in r["skipped"]["osqp-codegen"]
+    assert {row["solver"] for row in r["mpc"]} == {"osqp"}

@@ -376,16 +376,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         from flightctl.bench import logs as log_bench
 
         r = log_bench.run(flight_s=args.seconds if args.seconds != 20.0 else 60.0)
-        if args.json:
-            print(json.dumps({"logs": r}))
-        else:
-            po = r["pandas_open_s"]
-            print(f"flight log of a {r['flight_s']:.1f} s SITL flight ({r['ticks']} ticks, "
-                  f"{r['log_mb']:.1f} MB MCAP):")
-            print(f"  load_dataframe (pandas): median {po['median']:.3f} s, max {po['max']:.3f} s "
-                  f"(target < 1 s)")
-            print(f"  CSV export: {r['csv_rows']} rows in {r['csv_export_s']:.3f} s; one row per "
-                  f"tick: {r['one_row_per_tick']}")
+        print(json.dumps({"logs": r}) if args.json else log_bench.format_report(r))
         return EXIT_OK
     from flightctl.bench import mpc as mpc_bench
 

@@ -51,3 +51,15 @@ def run(flight_s: float = 60.0, repeats: int = 5, out_dir: str | Path | None = N
     finally:
         if tmp is not None:
             tmp.cleanup()
+
+
+def format_report(r: dict[str, Any]) -> str:
+    """The human-readable result of :func:`run`."""
+    po = r["pandas_open_s"]
+    return "\n".join([
+        f"flight log of a {r['flight_s']:.1f} s SITL flight ({r['ticks']} ticks, "
+        f"{r['log_mb']:.1f} MB MCAP):",
+        f"  load_dataframe (pandas): median {po['median']:.3f} s, max {po['max']:.3f} s "
+        "(target < 1 s)",
+        f"  CSV export: {r['csv_rows']} rows in {r['csv_export_s']:.3f} s; one row per tick: "
+        f"{r['one_row_per_tick']}"])

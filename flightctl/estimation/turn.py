@@ -33,8 +33,12 @@ SUBSTEP_S = 0.02
 MIN_TURN_SPEED = 0.05         # m/s: below this the heading is undefined; no turning
 
 
-def turn_propagate(x: np.ndarray, dt: float) -> np.ndarray:
-    """The turn motion over ``dt`` (module docstring)."""
+def turn_propagate(x: np.ndarray, dt: float,
+                   prior: tuple[float, float] | None = None) -> np.ndarray:
+    """The turn motion over ``dt`` (module docstring). With ``prior`` = (w0, tau) the turn rate
+    relaxes to the prior mean instead of being extrapolated by its rate w_dot (kept in the
+    state, not used): w(t) = w0 + (w - w0) exp(-t / tau), the prediction the preview uses with
+    a turn-rate prior."""
     px, py, pz, vx, vy, vz, w, wd, at = (float(v) for v in x)
     V = math.hypot(vx, vy)
     if V < MIN_TURN_SPEED:
@@ -42,38 +46,17 @@ def turn_propagate(x: np.ndarray, dt: float) -> np.ndarray:
     h = math.atan2(vy, vx)
     n = max(1, math.ceil(abs(dt) / SUBSTEP_S))
     step = dt / n
+    if prior is not None:
+        w0, tau_s = prior
+        half, full = math.exp(-0.5 * step / tau_s), math.exp(-step / tau_s)
     for _ in range(n):
-        wm = w + 0.5 * wd * step
+        wm = w + 0.5 * wd * step if prior is None else w0 + (w - w0) * half
         hm = h + 0.5 * wm * step
         Vm = max(V + 0.5 * at * step, 0.0)
         px += Vm * math.cos(hm) * step
         py += Vm * math.sin(hm) * step
         h += wm * step
-        w += wd * step
-        V = max(V + at * step, 0.0)
-    return np.array([px, py, pz + vz * dt, V * math.cos(h), V * math.sin(h), vz, w, wd, at])
-
-
-def turn_propagate_prior(x: np.ndarray, dt: float, w0: float, tau_s: float) -> np.ndarray:
-    """The turn motion over ``dt`` with the turn rate relaxing to the prior mean ``w0``,
-    w(t) = w0 + (w - w0) exp(-t / tau), instead of extrapolating its rate w_dot (kept in the
-    state, not used): the prediction the preview uses with a turn-rate prior."""
-    px, py, pz, vx, vy, vz, w, wd, at = (float(v) for v in x)
-    V = math.hypot(vx, vy)
-    if V < MIN_TURN_SPEED:
-        return np.array([px + vx * dt, py + vy * dt, pz + vz * dt, vx, vy, vz, w, wd, at])
-    h = math.atan2(vy, vx)
-    n = max(1, math.ceil(abs(dt) / SUBSTEP_S))
-    step = dt / n
-    half, full = math.exp(-0.5 * step / tau_s), math.exp(-step / tau_s)
-    for _ in range(n):
-        wm = w0 + (w - w0) * half
-        hm = h + 0.5 * wm * step
-        Vm = max(V + 0.5 * at * step, 0.0)
-        px += Vm * math.cos(hm) * step
-        py += Vm * math.sin(hm) * step
-        h += wm * step
-        w = w0 + (w - w0) * full
+        w = w + wd * step if prior is None else w0 + (w - w0) * full
         V = max(V + at * step, 0.0)
     return np.array([px, py, pz + vz * dt, V * math.cos(h), V * math.sin(h), vz, w, wd, at])
 
@@ -190,7 +173,7 @@ class TurnPredictor:
         tau = self.cfg.turn_prior_tau_s
         if tau is None:
             return turn_propagate(x, dt)
-        return turn_propagate_prior(x, dt, self.turn_mean, tau)
+        return turn_propagate(x, dt, (self.turn_mean, tau))
 
     @property
     def turn_rate(self) -> float:

@@ -13,40 +13,19 @@ from __future__ import annotations
 import contextlib
 import math
 import random
-import signal
 import socket
 import struct
 import time
-from collections.abc import Iterator
 
 import numpy as np
-from hypothesis import HealthCheck, example, given, settings
+from hypothesis import example, given
 from hypothesis import strategies as st
 
 from sim.crazyflie import supervisor as sup
 from sim.crazyflie.crtp import MAX_PAYLOAD, Port
 from sim.crazyflie.firmware import Sensors, SimulatedCrazyflie
 from sim.crazyflie.tables import default_params
-
-EXAMPLES = 1000
-FUZZ = settings(max_examples=EXAMPLES, deadline=None, derandomize=True, database=None,
-                suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
-
-
-@contextlib.contextmanager
-def time_limit(seconds: float, what: str) -> Iterator[None]:
-    """A hang fails the example instead of blocking the run (SIGALRM, main thread)."""
-    def on_alarm(signum: int, frame: object) -> None:
-        raise AssertionError(f"{what} did not return within {seconds} s (hang)")
-
-    old = signal.signal(signal.SIGALRM, on_alarm)
-    signal.setitimer(signal.ITIMER_REAL, seconds)
-    try:
-        yield
-    finally:
-        signal.setitimer(signal.ITIMER_REAL, 0)
-        signal.signal(signal.SIGALRM, old)
-
+from tests.fuzz.support import FUZZ, time_limit
 
 # ---- strategies ---------------------------------------------------------------------------
 IMPLEMENTED = (Port.PARAM, Port.COMMANDER, Port.MEM, Port.LOG, Port.LOCALIZATION,

@@ -12,48 +12,31 @@ offending key or line; never another exception type, never a hang.
 from __future__ import annotations
 
 import atexit
-import contextlib
 import copy
 import math
 import re
 import shutil
-import signal
 import tempfile
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import yaml
-from hypothesis import HealthCheck, example, given, settings
+from hypothesis import example, given
 from hypothesis import strategies as st
 
 from flightctl.errors import ConfigError
 from flightctl.vehicle import load_vehicle
 from sim.paramfile import read_stored_params
 from sim.paths import make_path
+from tests.fuzz.support import FUZZ, time_limit
 
-EXAMPLES = 1000
-FUZZ = settings(max_examples=EXAMPLES, deadline=None, derandomize=True, database=None,
-                suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 REPO = Path(__file__).resolve().parents[2]
 WORK = Path(tempfile.mkdtemp(prefix="flightctl-fuzz-"))
 atexit.register(shutil.rmtree, WORK, ignore_errors=True)
 
 
-@contextlib.contextmanager
-def time_limit(seconds: float, what: str) -> Iterator[None]:
-    """A hang fails the example instead of blocking the run (SIGALRM, main thread)."""
-    def on_alarm(signum: int, frame: object) -> None:
-        raise AssertionError(f"{what} did not return within {seconds} s (hang)")
-
-    old = signal.signal(signal.SIGALRM, on_alarm)
-    signal.setitimer(signal.ITIMER_REAL, seconds)
-    try:
-        yield
-    finally:
-        signal.setitimer(signal.ITIMER_REAL, 0)
-        signal.signal(signal.SIGALRM, old)
 
 
 def check_loader(load: Callable[[Path], Any], name: str, content: bytes,

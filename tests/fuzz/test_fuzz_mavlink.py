@@ -16,42 +16,24 @@ frame after the junk is accepted.
 
 from __future__ import annotations
 
-import contextlib
-import signal
 import struct
 import time
-from collections.abc import Iterator
 from typing import Any
 
-from hypothesis import HealthCheck, example, given, settings
+from hypothesis import example, given
 from hypothesis import strategies as st
 from pymavlink.generator.mavcrc import x25crc
 
 from flightctl.beacon.bridge import BeaconBridge, BeaconFix, BridgeConfig
 from flightctl.beacon.geodesy import DEFAULT_ORIGIN
 from flightctl.beacon.mavlink import Encoder, mavlink2, signing_timestamp
+from tests.fuzz.support import FUZZ, time_limit
 
-EXAMPLES = 1000
-FUZZ = settings(max_examples=EXAMPLES, deadline=None, derandomize=True, database=None,
-                suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 KEY = bytes(range(32))
 SYSID, COMPID = 42, 220
 LAT0, LON0 = round(DEFAULT_ORIGIN.lat_deg * 1e7), round(DEFAULT_ORIGIN.lon_deg * 1e7)
 
 
-@contextlib.contextmanager
-def time_limit(seconds: float, what: str) -> Iterator[None]:
-    """A hang fails the example instead of blocking the run (SIGALRM, main thread)."""
-    def on_alarm(signum: int, frame: object) -> None:
-        raise AssertionError(f"{what} did not return within {seconds} s (hang)")
-
-    old = signal.signal(signal.SIGALRM, on_alarm)
-    signal.setitimer(signal.ITIMER_REAL, seconds)
-    try:
-        yield
-    finally:
-        signal.setitimer(signal.ITIMER_REAL, 0)
-        signal.signal(signal.SIGALRM, old)
 
 
 class Genuine:

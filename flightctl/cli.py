@@ -160,30 +160,30 @@ def cmd_sim_land(args: argparse.Namespace) -> int:
                                beacon_latency_s=args.beacon_latency_ms / 1e3
                                if args.beacon_rate else 0.0,
                                beacon_vel_noise_mps=args.beacon_vel_noise)
-    if args.through_firmware:
-        if args.log:
-            raise ConfigError("--log with --through-firmware is not supported yet; drop one")
-        summary = run_landing_firmware(vehicle, args.scenario, FlightConfig(), run_cfg,
-                                       args.speed, args.path)
-    else:
-        path = make_path(None if args.path else args.scenario, args.path, args.speed,
-                         args.path_scale)
-        recorder = None
-        if args.log:
-            from flightctl.flightlog.recorder import FlightRecorder, flight_attachments
+    # bad input fails before a log file exists
+    path = None if args.through_firmware else make_path(
+        None if args.path else args.scenario, args.path, args.speed, args.path_scale)
+    recorder = None
+    if args.log:
+        from flightctl.flightlog.recorder import FlightRecorder, flight_attachments
 
-            recorder = FlightRecorder(args.log, {
-                "mode": "lockstep", "scenario": path.name, "speed_mps": args.speed,
-                "seed": args.seed, "noise": args.noise, "vehicle": vehicle.source,
-                "run": run_cfg, "config": FlightConfig()},
-                flight_attachments(vehicle, FlightConfig()))
-        summary = {}
-        try:
+        recorder = FlightRecorder(args.log, {
+            "mode": "lockstep", "scenario": args.path or args.scenario, "speed_mps": args.speed,
+            "seed": args.seed, "noise": args.noise, "vehicle": vehicle.source,
+            "actuation": "attitude (simulated firmware)" if args.through_firmware
+            else "motors", "run": run_cfg, "config": FlightConfig()},
+            flight_attachments(vehicle, FlightConfig()))
+    summary: dict[str, Any] = {}
+    try:
+        if path is None:
+            summary = run_landing_firmware(vehicle, args.scenario, FlightConfig(), run_cfg,
+                                           args.speed, args.path, recorder=recorder)
+        else:
             summary = run_landing(vehicle, path, FlightConfig(), run_cfg, recorder=recorder)
-        finally:
-            if recorder is not None:
-                recorder.close(summary or None)
-                summary["log"] = str(args.log)
+    finally:
+        if recorder is not None:
+            recorder.close(summary or None)
+            summary["log"] = str(args.log)
     if args.json:
         print(json.dumps(summary))
     else:

@@ -438,11 +438,11 @@ class _FirmwareIO(_Link):
 
 def run_landing_firmware(vehicle: Vehicle, scenario: str, flight: FlightConfig,
                          cfg: LandingRunConfig, speed_mps: float = 1.0,
-                         path_file: str | None = None, plant_log: PlantLog | None = None
-                         ) -> dict[str, Any]:
+                         path_file: str | None = None, plant_log: PlantLog | None = None,
+                         recorder: Any | None = None) -> dict[str, Any]:
     """Lock-step landing through the simulated firmware (attitude setpoints, onboard PID at
     500 Hz, plant at 1 kHz), no sockets: the SITL flight without the radio. Impairments,
-    the early end and ``plant_log`` as in :func:`run_landing` (the plant is fed the
+    the early end, ``plant_log`` and ``recorder`` as in :func:`run_landing` (the plant is fed the
     firmware's motor outputs)."""
     flight = _lockstep_solver(flight, cfg)
     world = World(WorldConfig(port=0, scenario=scenario, path_file=path_file,
@@ -463,7 +463,8 @@ def run_landing_firmware(vehicle: Vehicle, scenario: str, flight: FlightConfig,
     loop = FlightLoop(vehicle, io, feed, flight.with_(
         actuation=Actuation.ATTITUDE, platform_model=model,
         platform_sigma_m=sp if cfg.beacon_noise_m is None else cfg.beacon_noise_m,
-        platform_sigma_mps=_vel_sigma(cfg, sv)))
+        platform_sigma_mps=_vel_sigma(cfg, sv)),
+        event=recorder.event if recorder is not None else None)
     steps = round(cfg.duration_s / loop.ts)
     phase = _sample_phase(cfg.latency_s, loop.ts)
     landed_at: float | None = None
@@ -478,7 +479,9 @@ def run_landing_firmware(vehicle: Vehicle, scenario: str, flight: FlightConfig,
             feed.advance(t)
             if phase is None:
                 io.sample(t)
-            loop.tick(t)
+            tick = loop.tick(t)
+            if recorder is not None:
+                recorder.record(tick, truth=(plant.state.pos, plant.state.vel))
             if wind.active:
                 wind.advance(loop.ts)
             for j in range(round(loop.ts * 1000)):

@@ -17,7 +17,7 @@ from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
-from flightctl.faults.scenarios import Scenario, by_name
+from flightctl.faults.scenarios import Scenario, by_name, log_intact
 
 
 def run_one(sc: Scenario, out: Path) -> dict[str, Any]:
@@ -28,6 +28,9 @@ def run_one(sc: Scenario, out: Path) -> dict[str, Any]:
         run = run_scenario(sc.name, out, sc.world_args, sc.actions, sc.compute, sc.settle_s,
                            sc.max_duration_s)
         ok, observed = sc.judge(run)
+        if run.returncode == 0:  # a station that ended normally must leave its whole log
+            log_ok, log_text = log_intact(run)
+            ok, observed = ok and log_ok, f"{observed}; {log_text if log_ok else 'NOT ' + log_text}"
         if run.result is None and run.returncode not in (0, -9):
             tail = run.stderr.strip().splitlines()[-1:] or [""]
             observed += f" [station: {tail[0][:200]}]"

@@ -179,7 +179,7 @@ def run_scenario(name: str, out_dir: Path, world_args: Sequence[str] = (),
         (out / stale).unlink(missing_ok=True)
     key = generate_key_file(out / "beacon.key", overwrite=True)
     bridge_port, control_port = free_udp_port(), free_udp_port()
-    log_path = out / "flight.log"
+    log_path = out / "flight.mcap"
     spec = {"name": name, "out_dir": str(out), "bridge_port": bridge_port, "key_file": str(key),
             "control": ["127.0.0.1", control_port], "actions": list(actions),
             "compute": compute, "log_path": str(log_path),

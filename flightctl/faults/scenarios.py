@@ -262,6 +262,22 @@ def ctrl_c(phase: str) -> Judge:
     return judge
 
 
+def log_intact(r: Run) -> Verdict:
+    """Every scenario the ground station survived: its flight log closed cleanly and holds one
+    row per tick the loop ran (no data lost to the fault)."""
+    from flightctl.flightlog.recorder import open_log
+
+    try:
+        log = open_log(r.log_path)
+    except Exception as exc:  # any failure to read is the finding
+        return False, f"log unreadable: {type(exc).__name__}: {exc}"
+    ticks = r.summary.get("ticks")
+    ok = log.complete and ticks is not None and len(log.rows) == int(ticks)
+    return ok, (f"log complete, {len(log.rows)} rows for {ticks} ticks" if ok else
+                f"log {'complete' if log.complete else 'cut short'}, {len(log.rows)} rows for "
+                f"{ticks} ticks")
+
+
 def kill9(r: Run) -> Verdict:
     from flightctl.flightlog.recorder import read_log
 

@@ -46,18 +46,30 @@ TOC_CACHE = Path.home() / ".cache" / "flightctl" / "cflib-toc"
 
 
 class _Interrupt:
-    """First SIGINT asks for the supervisor emergency stop (documented behaviour)."""
+    """Ctrl-C: the first press lands in place (stops, on the ground); the second cuts the
+    motors (supervisor emergency stop)."""
 
     def __init__(self) -> None:
-        self.requested = False
+        self.presses = 0
         self._old = signal.getsignal(signal.SIGINT)
+
+    @property
+    def land_requested(self) -> bool:
+        return self.presses >= 1
+
+    @property
+    def requested(self) -> bool:
+        return self.presses >= 2
 
     def __enter__(self) -> _Interrupt:
         signal.signal(signal.SIGINT, self._handler)
         return self
 
     def _handler(self, signum: int, frame: FrameType | None) -> None:
-        self.requested = True
+        self.presses += 1
+        msg = ("Ctrl-C: landing in place now; Ctrl-C again cuts the motors"
+               if self.presses == 1 else "Ctrl-C: emergency stop")
+        print(f"flightctl: {msg}", file=sys.stderr, flush=True)
 
     def __exit__(self, *exc: object) -> None:
         signal.signal(signal.SIGINT, self._old)
@@ -71,9 +83,10 @@ def fly_uri(uri: str, feed: PlatformFeed, clock: WallClock, cfg: FlightConfig,
             final_summary: Callable[[FlightLoop], dict[str, Any]] | None = None,
             on_loop: Callable[[FlightLoop], None] | None = None,
             ) -> tuple[FlightLoop, dict[str, Any]]:
-    """Fly one mission; return (loop, summary). ``operator_stop`` (or Ctrl-C) asks for the
-    supervisor emergency stop. With ``params_file`` the vehicle's firmware params are verified
-    against it before anything flies (``PreflightError``). ``final_summary`` (default: the
+    """Fly one mission; return (loop, summary). Ctrl-C lands in place (on the ground: stops),
+    a second Ctrl-C or ``operator_stop`` asks for the supervisor emergency stop. With
+    ``params_file`` the vehicle's firmware params are verified against it before anything
+    flies (``PreflightError``). ``final_summary`` (default: the
     loop's own, without ground truth) is called after the link is down, and what it returns
     is stored in the log and returned."""
     # cflib's threads and the feed share the GIL with the loop: a short switch interval keeps a
@@ -113,7 +126,8 @@ def fly_uri(uri: str, feed: PlatformFeed, clock: WallClock, cfg: FlightConfig,
             link.send_stop()
             time.sleep(0.01)
         with _Interrupt() as intr, single_threaded_blas():
-            loop.run(clock, should_stop=lambda: intr.requested or operator_stop())
+            loop.run(clock, should_stop=lambda: intr.requested or operator_stop(),
+                     should_land=lambda: intr.land_requested)
     finally:
         landed = link.shutdown()
         summary: dict[str, Any] | None = None

@@ -286,6 +286,7 @@ class FlightLoop:
             tumbled=bool(obs and obs.tumbled), crashed=bool(obs and obs.crashed),
             locked=bool(obs and obs.locked), vehicle_pos_m=pos,  # type: ignore[arg-type]
             solver_failures_in_row=self.mpc.failures_in_row, operator_stop=self._operator_stop,
+            operator_land=self._operator_land,
             airborne=airborne, link_ok=self.io.link_ok, params_verified=self.params_verified,
             position_std_m=std)
         action, events = self.monitor.update(sin)
@@ -352,6 +353,7 @@ class FlightLoop:
         return rec
 
     _operator_stop = False
+    _operator_land = False
 
     def _position_std(self, obs: VehicleObservation | None) -> float:
         """1-sigma position uncertainty: the vehicle filter's when it runs, else telemetry's."""
@@ -360,6 +362,10 @@ class FlightLoop:
         if self.kf is not None:
             return float(math.sqrt(max(self.kf.position_variance)))
         return obs.position_std_m
+
+    def request_operator_land(self) -> None:
+        """The first Ctrl-C: the safety monitor lands in place (or stops, on the ground)."""
+        self._operator_land = True
 
     def request_operator_stop(self) -> None:
         """Ctrl-C or the e-stop key: the safety monitor turns it into an emergency stop."""
@@ -508,7 +514,8 @@ class FlightLoop:
                        yaw_rate_rads=out.yaw_rate_rads, thrust_n=out.thrust_n)
 
     # ---- real time --------------------------------------------------------------------
-    def run(self, clock: Clock, should_stop: Callable[[], bool] = lambda: False) -> None:
+    def run(self, clock: Clock, should_stop: Callable[[], bool] = lambda: False,
+            should_land: Callable[[], bool] = lambda: False) -> None:
         """Tick at 1 / Ts on ``clock`` until LANDED/STOPPED or ``max_duration_s``.
 
         A stage that raises never ends the loop: the tick is logged, a level hover setpoint
@@ -521,6 +528,8 @@ class FlightLoop:
             now = clock.now()
             if should_stop():
                 self.request_operator_stop()
+            elif should_land():
+                self.request_operator_land()
             if now >= t_end:
                 self.event(now, "timeout", {"after_s": self.cfg.max_duration_s})
                 break

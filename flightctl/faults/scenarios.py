@@ -247,19 +247,36 @@ def stage_exception(r: Run) -> Verdict:
 
 
 def ctrl_c(phase: str) -> Judge:
+    """One Ctrl-C: land in place (airborne) or stop on the ground, never the e-stop."""
     def judge(r: Run) -> Verdict:
+        lands = [e for e in r.safety if e["reason"] == "operator_land"]
         estops = [e for e in r.safety if e["action"] == "EMERGENCY_STOP"]
-        checks = [_ended(r), (bool(estops), "operator_stop -> EMERGENCY_STOP" if estops
-                              else "no emergency stop"),
-                  (r.final_phase == "STOPPED", f"final {r.final_phase}"),
-                  (r.estop == "supervisor e-stop", f"firmware e-stop {r.estop}")]
+        checks = [_ended(r), (bool(lands), f"operator_land -> {lands[0]['action']}" if lands
+                              else "no operator_land"),
+                  (not estops and r.estop is None, "no e-stop" if not estops and r.estop is None
+                   else f"e-stop {r.estop}")]
         sent = [a for a in r.fired if a["type"] == "signal"]
         checks.append((bool(sent) and sent[0]["phase"] == phase,
                        f"Ctrl-C in {sent[0]['phase']}" if sent else "Ctrl-C never sent"))
         if phase == "PREFLIGHT":
             checks.append(("TAKEOFF" not in r.phases, "never took off"))
+            checks.append((r.final_phase == "STOPPED", f"final {r.final_phase}"))
+        else:
+            checks += [_landed(r), _not_locked(r)]
         return _all(*checks)
     return judge
+
+
+def ctrl_c_twice(r: Run) -> Verdict:
+    """Ctrl-C, then Ctrl-C again while landing in place: the supervisor emergency stop."""
+    estops = [e for e in r.safety if e["action"] == "EMERGENCY_STOP"]
+    sent = [a for a in r.fired if a["type"] == "signal"]
+    return _all(_ended(r), (len(sent) == 2, f"{len(sent)} Ctrl-C sent"),
+                ("LAND_IN_PLACE" in r.phases, "landing in place after the first"),
+                (bool(estops), "operator_stop -> EMERGENCY_STOP" if estops
+                 else "no emergency stop"),
+                (r.final_phase == "STOPPED", f"final {r.final_phase}"),
+                (r.estop == "supervisor e-stop", f"firmware e-stop {r.estop}"))
 
 
 def log_intact(r: Run) -> Verdict:
@@ -343,9 +360,13 @@ def _ctrl_c() -> list[Scenario]:
             ("LAND_IN_PLACE", 0.3, (), (sitl(A, "battery_sag", 0.3, 0.0, 3.1),))):
         out.append(Scenario(
             f"ctrl_c_{phase.lower()}", "operator",
-            "operator stop -> supervisor emergency stop, STOPPED (README: Ctrl-C sends the "
-            "e-stop in every phase)" + ("; never takes off" if phase == "PREFLIGHT" else ""),
+            "Ctrl-C -> stop on the ground, never takes off; no e-stop" if phase == "PREFLIGHT"
+            else "Ctrl-C -> land in place (README: the first Ctrl-C lands), lands; no e-stop",
             ctrl_c(phase), world_args=world, actions=(*pre, sig(phase, "SIGINT", delay))))
+    out.append(Scenario(
+        "ctrl_c_twice", "operator",
+        "Ctrl-C in APPROACH lands in place; Ctrl-C again -> supervisor emergency stop, STOPPED",
+        ctrl_c_twice, actions=(sig(A, "SIGINT", 0.5), sig("LAND_IN_PLACE", "SIGINT", 0.2))))
     return out
 
 

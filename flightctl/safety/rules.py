@@ -3,7 +3,8 @@
 Each rule that fires yields a :class:`Finding`: a stable snake_case reason code and the action
 it asks for. Codes of rules with two levels carry the threshold crossed, e.g.
 ``telemetry_stale_100ms`` (HOLD) and ``telemetry_stale_300ms`` (LAND_IN_PLACE); past the second
-threshold both are reported. Apart from ``operator_stop`` the rules only apply while airborne.
+threshold both are reported. Apart from ``operator_stop`` and ``operator_land`` the rules only apply
+while airborne.
 """
 
 from __future__ import annotations
@@ -68,6 +69,9 @@ class SafetyInputs:
     """The firmware parameters were read back and match (preflight)."""
     position_std_m: float
     """Estimator 1-sigma position uncertainty [m] (preflight)."""
+    operator_land: bool = False
+    """The operator asked to land now (the first Ctrl-C): land in place, or stop on the
+    ground."""
 
 
 class Finding(NamedTuple):
@@ -107,6 +111,7 @@ def findings(inputs: SafetyInputs, config: SafetyConfig, *,
 
     hold, land, stop = SafetyAction.HOLD, SafetyAction.LAND_IN_PLACE, SafetyAction.STOP
     rule(inputs.operator_stop, "operator_stop", SafetyAction.EMERGENCY_STOP)
+    rule(inputs.operator_land, "operator_land", land if inputs.airborne else stop)
     if inputs.airborne:
         rule(inputs.tumbled, "tumbled", stop)
         rule(inputs.crashed, "crashed", stop)

@@ -73,6 +73,9 @@ def _inputs(**changes):
     ({"crashed": True}, 0.0, A.STOP, ("crashed",)),
     ({"locked": True}, 0.0, A.STOP, ("locked",)),
     ({"operator_stop": True}, 0.0, A.EMERGENCY_STOP, ("operator_stop",)),
+    ({"operator_land": True}, 0.0, A.LAND_IN_PLACE, ("operator_land",)),
+    ({"operator_land": True, "operator_stop": True}, 0.0, A.EMERGENCY_STOP,
+     ("operator_stop", "operator_land")),
     ({"link_ok": False, "params_verified": False, "position_std_m": 1.0}, 0.0, A.NONE, ()),
 ])
 def test_each_rule_alone(changes, nonfinite_s, action, reasons):
@@ -85,10 +88,13 @@ def test_each_rule_alone(changes, nonfinite_s, action, reasons):
     {"vehicle_pos_m": (9.0, 9.0, 9.0)}, {"telemetry_finite": False},
     {"solver_failures_in_row": 50},
 ])
-def test_on_the_ground_only_the_operator_stop_counts(changes):
+def test_on_the_ground_only_the_operator_counts(changes):
     assert evaluate(_inputs(airborne=False, **changes), CFG) == (A.NONE, ())
     assert evaluate(_inputs(airborne=False, operator_stop=True, **changes), CFG) == (
         A.EMERGENCY_STOP, ("operator_stop",))
+    # the first Ctrl-C on the ground ends the mission without latching the e-stop
+    assert evaluate(_inputs(airborne=False, operator_land=True, **changes), CFG) == (
+        A.STOP, ("operator_land",))
 
 
 FAULTS = {  # one fault per severity level

@@ -26,6 +26,7 @@ import difflib
 import json
 import math
 import queue
+import signal
 import sys
 import threading
 import time
@@ -490,27 +491,39 @@ def _progress(enabled: bool, duration_s: float | None) -> Any:
                 bar_format=fmt, leave=False)
 
 
+@contextlib.contextmanager
+def _ctrl_c_flag() -> Iterator[threading.Event]:
+    """Ctrl-C sets the event instead of raising KeyboardInterrupt wherever the main thread is
+    (inside tqdm's or a queue's lock, it could leave the recorder stuck); outside the main
+    thread (no signal handlers there) the event is simply never set."""
+    flag = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield flag
+        return
+    old = signal.signal(signal.SIGINT, lambda signum, frame: flag.set())
+    try:
+        yield flag
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
 def _run_loop(session: _Session, writer: _Writer, duration_s: float | None,
               progress: bool) -> tuple[float, bool]:
     """Write packets until the duration, Ctrl-C or a lost link; (stop time, interrupted)."""
     t_begin = max(session.started_at.values())
-    interrupted = False
-    with _progress(progress, duration_s) as bar:
+    with _progress(progress, duration_s) as bar, _ctrl_c_flag() as interrupted:
         shown = 0.0
-        try:
-            while not session.lost.is_set():
-                now = time.monotonic()
-                if duration_s is not None and now - t_begin >= duration_s:
-                    break
-                writer.drain(session.packets, FLUSH_INTERVAL_S)
-                elapsed = min(time.monotonic() - t_begin, duration_s or math.inf)
-                bar.update(elapsed - shown)
-                shown = elapsed
-                bar.set_postfix_str(f"{writer.sink.rows} rows, {writer.dropped} dropped",
-                                    refresh=False)
-        except KeyboardInterrupt:
-            interrupted = True
-    return time.monotonic(), interrupted
+        while not session.lost.is_set() and not interrupted.is_set():
+            now = time.monotonic()
+            if duration_s is not None and now - t_begin >= duration_s:
+                break
+            writer.drain(session.packets, FLUSH_INTERVAL_S)
+            elapsed = min(time.monotonic() - t_begin, duration_s or math.inf)
+            bar.update(elapsed - shown)
+            shown = elapsed
+            bar.set_postfix_str(f"{writer.sink.rows} rows, {writer.dropped} dropped",
+                                refresh=False)
+        return time.monotonic(), interrupted.is_set()
 
 
 def _expected(window_s: float, period_ms: int) -> int:

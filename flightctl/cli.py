@@ -263,6 +263,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
         print(json.dumps(summary))
     else:
         _print_landing(summary)
+        print(f"  look closer: flightctl logs show {summary['log']}  |  flightctl logs plot "
+              f"{summary['log']}  |  open it in Foxglove or PlotJuggler (MCAP)")
     return EXIT_OK if summary["landed"] else EXIT_FAILED
 
 

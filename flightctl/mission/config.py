@@ -64,6 +64,10 @@ class MissionConfig:
     """Rate at which the reference height above the floor decreases in LAND_IN_PLACE [m/s]."""
     ground_height_m: float = 0.03
     """Height above the floor counted as down in LAND_IN_PLACE [m]."""
+    ground_speed_mps: float = 0.1
+    """...and the vertical speed below which the floor has stopped the vehicle [m/s]: a
+    latency-compensated estimate still sinking at the land-in-place rate is a prediction of
+    the floor, not contact (cutting the motors there dropped the SITL drone 4-7 cm)."""
     land_in_place_min_s: float = 0.5
     """LAND_IN_PLACE lasts at least this long before it may count as LANDED [s]."""
     preflight_timeout_s: float = 10.0

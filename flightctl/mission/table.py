@@ -183,14 +183,15 @@ def back_at_hover(state: MissionState, inputs: MissionInputs, config: MissionCon
 
 
 def on_ground(state: MissionState, inputs: MissionInputs, config: MissionConfig) -> bool:
-    """After land_in_place_min_s: below ground_height_m above the floor with the position
-    known (a finite position_std_m: not a prediction through stale telemetry), or not
-    airborne."""
+    """After land_in_place_min_s: below ground_height_m above the floor and no longer sinking
+    (|vz| < ground_speed_mps: the floor holds it) with the position known (a finite
+    position_std_m: not a prediction through stale telemetry), or not airborne."""
     if not elapsed(state.phase_since_s, inputs.t_s, config.land_in_place_min_s):
         return False
     known = math.isfinite(inputs.position_std_m)
-    return ((known and inputs.vehicle_pos_m[2] - inputs.floor_z_m < config.ground_height_m)
-            or not inputs.airborne)
+    down = (inputs.vehicle_pos_m[2] - inputs.floor_z_m < config.ground_height_m
+            and abs(inputs.vehicle_vel_mps[2]) < config.ground_speed_mps)
+    return (known and down) or not inputs.airborne
 
 
 TRANSITIONS: tuple[Row, ...] = (

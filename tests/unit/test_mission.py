@@ -322,6 +322,18 @@ def test_land_in_place_descends_at_its_rate_where_it_started():
     assert tr is not None and tr.condition == "on_ground" and g.mode is GuidanceMode.STOP
 
 
+def test_land_in_place_waits_for_the_floor_to_stop_the_vehicle():
+    # A latency-compensated estimate reaches the floor while the vehicle still sinks at the
+    # land-in-place rate: cutting the motors then drops it (seen on the SITL: 4-7 cm, 1 m/s).
+    state = _state(P.LAND_IN_PLACE, since=0.0, last_t_s=0.9, takeoff_xy_m=(0.0, 0.0),
+                   descent_z_m=0.0)
+    sinking = (0.0, 0.0, -CFG.land_in_place_speed_mps)
+    _, _, tr = step(state, _inputs(t=1.0, pos=(0.0, 0.0, 0.01), vel=sinking), CFG)
+    assert tr is None, "still sinking: not down yet"
+    _, _, tr = step(state, _inputs(t=1.0, pos=(0.0, 0.0, 0.01), vel=(0.0, 0.0, -0.02)), CFG)
+    assert tr is not None and tr.target is P.LANDED and tr.condition == "on_ground"
+
+
 @pytest.mark.parametrize("phase", [P.PREFLIGHT, P.LANDED, P.STOPPED])
 def test_ground_phases_are_idle(phase):
     _, g, _ = step(_state(phase), _inputs(ok=False), CFG)

@@ -298,6 +298,21 @@ def _impairments(cfg: LandingRunConfig, link: _Link) -> dict[str, Any]:
             **link.counts()}
 
 
+def _loop_tick(t: float, io: Any, feed: Any, loop: FlightLoop, sample_now: bool,
+               recorder: Any | None, plant: QuadrotorPlant, wind: _Wind) -> None:
+    """The ground station's part of one tick: deliver what has arrived by ``t``, tick the
+    loop, record it with the plant's truth, and move the gusts on by one tick."""
+    io.t = t
+    feed.advance(t)
+    if sample_now:
+        io.sample(t)
+    tick = loop.tick(t)
+    if recorder is not None:
+        recorder.record(tick, truth=(plant.state.pos, plant.state.vel))
+    if wind.active:
+        wind.advance(loop.ts)
+
+
 def run_landing(vehicle: Vehicle, path: PlatformPath, flight: FlightConfig,
                 cfg: LandingRunConfig, plant_log: PlantLog | None = None,
                 recorder: Any | None = None) -> dict[str, Any]:
@@ -358,15 +373,7 @@ def run_landing(vehicle: Vehicle, path: PlatformPath, flight: FlightConfig,
     with single_threaded_blas():
         for k in range(steps):
             t = k * ts
-            io.t = t
-            feed.advance(t)
-            if phase is None:
-                io.sample(t)
-            tick = loop.tick(t)
-            if recorder is not None:
-                recorder.record(tick, truth=(plant.state.pos, plant.state.vel))
-            if wind.active:
-                wind.advance(ts)
+            _loop_tick(t, io, feed, loop, phase is None, recorder, plant, wind)
             for j in range(10):
                 tj = t + j * 0.001
                 current["pose"] = platform.pose(tj)
@@ -475,15 +482,7 @@ def run_landing_firmware(vehicle: Vehicle, scenario: str, flight: FlightConfig,
     with single_threaded_blas():
         for _ in range(steps):
             t = k_ms * 0.001           # loop time is the world's time
-            io.t = t
-            feed.advance(t)
-            if phase is None:
-                io.sample(t)
-            tick = loop.tick(t)
-            if recorder is not None:
-                recorder.record(tick, truth=(plant.state.pos, plant.state.vel))
-            if wind.active:
-                wind.advance(loop.ts)
+            _loop_tick(t, io, feed, loop, phase is None, recorder, plant, wind)
             for j in range(round(loop.ts * 1000)):
                 if j == phase:
                     io.sample(k_ms * 0.001)

@@ -32,6 +32,7 @@ from flightctl.flightlog.recorder import (
 )
 from flightctl.link.crazyflie import CrazyflieLink, LinkError
 from flightctl.link.io import LinkVehicleIO
+from flightctl.link.options import TOC_CACHE_DIR
 from flightctl.loop import FlightLoop, PlatformFeed, WallClock
 from flightctl.realtime import single_threaded_blas
 from flightctl.sitl import Sitl
@@ -41,8 +42,6 @@ from flightctl.vehicle import Vehicle, load_vehicle
 FIRST_TELEMETRY_TIMEOUT_S = 2.0
 # The settings the stack flies with (a source checkout; pass --params for another file).
 DEFAULT_PARAMS = Path(__file__).resolve().parents[1] / "firmware_params" / "crazyflie2-sitl.yaml"
-# cflib caches a TOC by its CRC: the second connect to the same firmware skips the fetch.
-TOC_CACHE = Path.home() / ".cache" / "flightctl" / "cflib-toc"
 
 
 class _Interrupt:
@@ -92,8 +91,8 @@ def fly_uri(uri: str, feed: PlatformFeed, clock: WallClock, cfg: FlightConfig,
     # cflib's threads and the feed share the GIL with the loop: a short switch interval keeps a
     # tick from waiting up to the default 5 ms for one of them.
     sys.setswitchinterval(0.0005)
-    TOC_CACHE.mkdir(parents=True, exist_ok=True)
-    link = CrazyflieLink(uri, vehicle, cache_dir=str(TOC_CACHE))
+    TOC_CACHE_DIR.mkdir(parents=True, exist_ok=True)
+    link = CrazyflieLink(uri, vehicle, cache_dir=str(TOC_CACHE_DIR))
     link.connect()
     params_meta: dict[str, Any] = {"file": None, "verified": False}
     try:

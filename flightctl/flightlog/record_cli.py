@@ -11,15 +11,14 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:  # cflib is imported when the command runs, not when the CLI is built
     from flightctl.link.logrecord import RecordReport
 
+from flightctl.link.options import add_connection_options, cache_dir
+
 EXIT_OK, EXIT_LINK, EXIT_USAGE = 0, 1, 2
-DEFAULT_CACHE = Path.home() / ".cache" / "flightctl" / "cflib-toc"
-"""cflib's TOC cache, the one ``fly`` and ``params`` use."""
 
 
 def _var_list(text: str) -> list[str]:
@@ -44,11 +43,7 @@ def add_record_command(logs: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, metavar="FILE", help="output CSV file")
     p.add_argument("--no-progress", action="store_true", help="no progress display")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
-    p.add_argument("--timeout", type=float, default=15.0, metavar="S",
-                   help="connect deadline per attempt [s] (default 15)")
-    p.add_argument("--cache", default=str(DEFAULT_CACHE), metavar="DIR",
-                   help="cflib TOC cache directory (default %(default)s)")
-    p.add_argument("--no-cache", action="store_true", help="fetch the TOC, cache nothing")
+    add_connection_options(p)
     p.set_defaults(func=run_record)
 
 
@@ -70,7 +65,7 @@ def run_record(args: argparse.Namespace) -> int:
     from flightctl.link.crazyflie import LinkError
     from flightctl.link.logrecord import LogPlanError, record
 
-    cache = None if args.no_cache else args.cache
+    cache = cache_dir(args)
     try:
         report = record(args.uri, args.vars, args.hz, args.duration, args.out,
                         progress=not args.no_progress, cache_dir=cache, timeout_s=args.timeout)

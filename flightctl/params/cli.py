@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from flightctl.errors import ConfigError
+from flightctl.link.options import add_connection_options, cache_dir
 
 if TYPE_CHECKING:  # cflib is imported when an action runs, not when the CLI is built
     from cflib.crazyflie import Crazyflie
@@ -25,7 +26,6 @@ if TYPE_CHECKING:  # cflib is imported when an action runs, not when the CLI is 
 
 EXIT_OK, EXIT_MISMATCH, EXIT_LINK, EXIT_USAGE = 0, 1, 1, 2
 
-DEFAULT_CACHE = Path.home() / ".cache" / "flightctl" / "cflib-toc"
 """cflib's TOC cache, the one ``fly`` uses: a second connect to the same firmware is fast."""
 
 _HELP = {
@@ -48,11 +48,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]
         a = actions.add_parser(name, help=text, description=text)
         a.add_argument("--uri", required=True, help="radio://... or udp://HOST:PORT")
         a.add_argument("file", metavar="FILE", help="persistent_param_state YAML file")
-        a.add_argument("--timeout", type=float, default=15.0, metavar="S",
-                       help="connect deadline [s] (default 15)")
-        a.add_argument("--cache", default=str(DEFAULT_CACHE), metavar="DIR",
-                       help="cflib TOC cache directory (default %(default)s)")
-        a.add_argument("--no-cache", action="store_true", help="fetch the TOC, cache nothing")
+        add_connection_options(a)
         if name == "pull":
             a.add_argument("--stored-only", action="store_true",
                            help="write only the params stored on the vehicle")
@@ -71,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
     from flightctl.params.file import load_param_file
 
     action = _ACTIONS[args.params_action]
-    cache = None if args.no_cache else args.cache
+    cache = cache_dir(args)
     try:
         pf = None if args.params_action == "pull" else load_param_file(args.file)
         with open_crazyflie(args.uri, args.timeout, cache) as cf:

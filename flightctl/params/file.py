@@ -180,13 +180,7 @@ def parse_param_document(doc: object, source: str) -> ParamFile:
         got = "an empty file" if doc is None else _kind(doc)
         raise ParamFileError(f"{source}: expected a mapping with keys type, version, params at "
                              f"the top level, got {got}")
-    for key in doc:
-        if key not in TOP_KEYS:
-            raise ParamFileError(f"{source}: unknown top-level key {key!r} (expected "
-                                 f"{', '.join(TOP_KEYS)})")
-    for key in TOP_KEYS:
-        if key not in doc:
-            raise ParamFileError(f"{source}: missing top-level key {key!r}")
+    _check_keys(doc, TOP_KEYS, f"{source}:", "top-level key")
     if doc["type"] != FILE_TYPE:
         raise ParamFileError(f"{source}: type must be {FILE_TYPE!r}, got {_kind(doc['type'])}")
     if doc["version"] != FILE_VERSION:
@@ -203,6 +197,18 @@ def parse_param_document(doc: object, source: str) -> ParamFile:
     return ParamFile(source, entries)
 
 
+def _check_keys(mapping: dict[object, object], expected: tuple[str, ...], where: str,
+                what: str) -> None:
+    """An unknown key, then a missing one, is an error naming it and ``where``."""
+    for key in mapping:
+        if key not in expected:
+            raise ParamFileError(f"{where} unknown {what} {key!r} (expected "
+                                 f"{', '.join(expected)})")
+    for key in expected:
+        if key not in mapping:
+            raise ParamFileError(f"{where} missing {what} {key!r}")
+
+
 def _parse_entry(name: object, raw: object, source: str) -> ParamEntry:
     if not isinstance(name, str) or name.count(".") != 1 or "" in name.split("."):
         raise ParamFileError(f"{source}: params key {name!r} is not 'group.name'")
@@ -210,13 +216,7 @@ def _parse_entry(name: object, raw: object, source: str) -> ParamEntry:
     if not isinstance(raw, dict):
         raise ParamFileError(f"{where} must be a mapping with keys {', '.join(ENTRY_KEYS)}, got "
                              f"{_kind(raw)}")
-    for key in raw:
-        if key not in ENTRY_KEYS:
-            raise ParamFileError(f"{where}: unknown key {key!r} (expected "
-                                 f"{', '.join(ENTRY_KEYS)})")
-    for key in ENTRY_KEYS:
-        if key not in raw:
-            raise ParamFileError(f"{where}: missing key {key!r}")
+    _check_keys(raw, ENTRY_KEYS, f"{where}:", "key")
     is_stored = raw["is_stored"]
     if not isinstance(is_stored, bool):
         raise ParamFileError(f"{where}.is_stored must be true or false, got {_kind(is_stored)}")

@@ -7,8 +7,14 @@ Prediction over k = 0..N (the reference preview) with a coordinated-turn extrapo
 horizontal plane, from the filtered speed V, heading h, turn rate w = (v x a)_z / V^2, its rate
 w' = (v x j)_z / V^2 - 2 w (v . a) / V^2 and tangential acceleration a_t = (v . a) / V:
 
-    h(t) = h0 + w0 t + w' t^2 / 2,  V(t) = V0 + a_t t,  p'(t) = V(t) [cos h, sin h],
-    a(t) = a_t [cos h, sin h] + V(t) w(t) [-sin h, cos h],
+    w(t) = w0 + w' t + w'' t^2 / 2,  h(t) = h0 + int w,  V(t) = V0 + a_t t,
+    p'(t) = V(t) [cos h, sin h],  a(t) = a_t [cos h, sin h] + V(t) w(t) [-sin h, cos h].
+
+w'' is 0 unless the fixes are clean (or ``turn_rate_window`` is given): then w, w' and w''
+come from a Savitzky-Golay fit (degree 4) over the last ``turn_rate_window`` filtered turn
+rates, one per fix. A tight turn whose curvature peaks within the horizon (the paper's
+ellipse: w from 1 to 8 rad/s and back within 0.3 s, |w''| up to 1150 rad/s^3) is mispredicted
+by several m/s^2 at 0.1 s without the w'' term.
 
 and constant acceleration vertically. Below 5 cm/s the heading is meaningless and the whole
 prediction is constant-acceleration.
@@ -22,23 +28,42 @@ import numpy as np
 from filterpy.common import Q_discrete_white_noise
 from filterpy.kalman import KalmanFilter
 from scipy.linalg import block_diag
+from scipy.signal import savgol_coeffs
 
 from flightctl.estimation.gate import GlitchGate
 
 MIN_TURN_SPEED_MPS = 0.05
 MAX_TURN_RATE_RADPS = 12.0
+MAX_TURN_JERK_RADPS3 = 2000.0
+TURN_RATE_FIT_DEGREE = 4
+CLEAN_FIX_TURN_RATE_WINDOW = 10  # chosen by a sweep on the ellipse: 8-12 all converge by 1.6 s
 
 
 class PlatformPredictor:
     """Kalman filter on position/velocity fixes plus coordinated-turn prediction."""
 
     def __init__(self, ts: float, pos_sigma_m: float, vel_sigma_mps: float,
-                 snap_noise: float | None = None, max_turn_accel: float = 60.0) -> None:
+                 snap_noise: float | None = None, max_turn_accel: float = 60.0,
+                 turn_rate_window: int | None = None) -> None:
         self.ts = ts
         self.max_turn_accel = max_turn_accel
+        clean = vel_sigma_mps < 1e-3
         if snap_noise is None:
             # Clean fixes let the filter follow fast manoeuvres; noisy ones need smoothing.
-            snap_noise = 400.0 if vel_sigma_mps < 1e-3 else 0.5
+            snap_noise = 400.0 if clean else 0.5
+        if turn_rate_window is None:
+            # Differentiating the turn rate twice needs clean fixes: with noisy ones w'' is noise.
+            turn_rate_window = CLEAN_FIX_TURN_RATE_WINDOW if clean else 0
+        self._turn_fit: np.ndarray | None = None
+        if turn_rate_window:
+            if turn_rate_window <= TURN_RATE_FIT_DEGREE:
+                raise ValueError(f"turn_rate_window must exceed {TURN_RATE_FIT_DEGREE}, "
+                                 f"got {turn_rate_window}")
+            # Rows: w, w', w'' at the newest sample, as dot products with the window.
+            self._turn_fit = np.vstack([
+                savgol_coeffs(turn_rate_window, TURN_RATE_FIT_DEGREE, deriv=d, delta=ts,
+                              pos=turn_rate_window - 1, use="dot") for d in range(3)])
+        self._turn_rates: list[float] = []
         kf = KalmanFilter(dim_x=12, dim_z=6)
         self._snap = snap_noise
         self._models: dict[int, tuple[np.ndarray, np.ndarray]] = {}
@@ -82,13 +107,39 @@ class PlatformPredictor:
             verdict = gate.decide((z - self.kf.H @ self.kf.x)[:, 0],
                                   self.kf.H @ self.kf.P @ self.kf.H.T + self.kf.R)
             if verdict == "drop":
+                self._turn_rates.clear()
                 return False
             if verdict == "restart":
                 self.kf.P = self._P0.copy()
                 self._initialised = False
+                self._turn_rates.clear()
                 return self.update(pos, vel)
         self.kf.update(z)
+        self._record_turn_rate(dt)
         return True
+
+    def _record_turn_rate(self, dt: float | None) -> None:
+        """Append this fix's filtered turn rate to the fit window; the fit assumes samples one
+        tick apart at speed, so a gap, an uneven step or a slow deck starts the window over."""
+        if self._turn_fit is None:
+            return
+        _, v, a = self.state
+        speed2 = v[0] ** 2 + v[1] ** 2
+        if speed2 < MIN_TURN_SPEED_MPS ** 2:
+            self._turn_rates.clear()
+            return
+        if dt is not None and abs(dt - self.ts) > 0.1 * self.ts:
+            self._turn_rates.clear()
+        self._turn_rates.append(float((v[0] * a[1] - v[1] * a[0]) / speed2))
+        del self._turn_rates[:-self._turn_fit.shape[1]]
+
+    def turn_rate_derivatives(self) -> tuple[float, float, float] | None:
+        """(w, w', w'') at the newest fix from the fit window [rad/s, rad/s^2, rad/s^3], or
+        None while the window is not full (or the fit is off)."""
+        if self._turn_fit is None or len(self._turn_rates) < self._turn_fit.shape[1]:
+            return None
+        w, w1, w2 = self._turn_fit @ np.asarray(self._turn_rates)
+        return float(w), float(w1), float(w2)
 
     @property
     def state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -121,17 +172,23 @@ class PlatformPredictor:
                 acc[:, i] = a0[i]
             return pos, vel, acc
         heading = math.atan2(v0[1], v0[0])
-        j0 = self.jerk
-        v2 = speed ** 2
-        w = (v0[0] * a0[1] - v0[1] * a0[0]) / v2
-        w = max(-MAX_TURN_RATE_RADPS, min(MAX_TURN_RATE_RADPS, w))
         a_t = (v0[0] * a0[0] + v0[1] * a0[1]) / speed
-        w_dot = (v0[0] * j0[1] - v0[1] * j0[0]) / v2 - 2.0 * w * a_t / speed
+        fitted = self.turn_rate_derivatives()
+        if fitted is None:
+            j0 = self.jerk
+            v2 = speed ** 2
+            w = (v0[0] * a0[1] - v0[1] * a0[0]) / v2
+            w_dot = (v0[0] * j0[1] - v0[1] * j0[0]) / v2 - 2.0 * w * a_t / speed
+            w_ddot = 0.0
+        else:
+            w, w_dot, w_ddot = fitted
+        w = max(-MAX_TURN_RATE_RADPS, min(MAX_TURN_RATE_RADPS, w))
         w_dot = max(-self.max_turn_accel, min(self.max_turn_accel, w_dot))
+        w_ddot = max(-MAX_TURN_JERK_RADPS3, min(MAX_TURN_JERK_RADPS3, w_ddot))
         # The turn integrated with midpoint steps, in closed form over k (vectorised):
-        # w_m,k = w + w_dot (k + 1/2) dt, h_{k+1} = h_k + w_m,k dt, V_k = max(V + a_t k dt, 0).
+        # w_m,k = w(t_k + dt/2), h_{k+1} = h_k + w_m,k dt, V_k = max(V + a_t k dt, 0).
         k = np.arange(n)
-        wm = w + w_dot * (k + 0.5) * dt
+        wm = self._turn_rate_at((k + 0.5) * dt, w, w_dot, w_ddot)
         h = heading + np.concatenate([[0.0], np.cumsum(wm * dt)[:-1]])
         hm = h + 0.5 * wm * dt
         V = np.maximum(speed + a_t * k * dt, 0.0)
@@ -141,10 +198,16 @@ class PlatformPredictor:
         pos[:, 1] = p0[1] + np.concatenate([[0.0], np.cumsum(step_y)[:-1]])
         ch, sh = np.cos(h), np.sin(h)
         vel[:, 0], vel[:, 1] = V * ch, V * sh
-        wk = np.clip(w + w_dot * k * dt, -MAX_TURN_RATE_RADPS, MAX_TURN_RATE_RADPS)
+        wk = self._turn_rate_at(k * dt, w, w_dot, w_ddot)
         acc[:, 0] = a_t * ch - V * wk * sh
         acc[:, 1] = a_t * sh + V * wk * ch
         return pos, vel, acc
+
+    @staticmethod
+    def _turn_rate_at(t: np.ndarray, w: float, w_dot: float, w_ddot: float) -> np.ndarray:
+        """w(t) = w + w' t + w'' t^2 / 2, bounded to the turn rates a deck can have."""
+        return np.clip(w + w_dot * t + 0.5 * w_ddot * t * t,
+                       -MAX_TURN_RATE_RADPS, MAX_TURN_RATE_RADPS)
 
 
 MAX_FIX_GAP_S = 1.0

@@ -130,13 +130,19 @@ def test_ellipse_with_the_exact_preview_meets_issue_2():
     assert vel_err.max() < 0.1
 
 
-def test_ellipse_with_the_estimated_preview_tracks_closer():
-    """Bounding the torque share of the feedforward (it is the attitude differentiated twice)
-    and the lead: rms 1.47 -> about 1.2 cm on the no-noise ellipse, tilt below 50 deg."""
+def test_ellipse_with_the_estimated_preview_meets_issue_2():
+    """Issue 2's ellipse target from the controller's own prediction (no future of the path):
+    converged_s <= 3 s and rms <= 2 cm. Before the turn rate's second derivative (w'') entered
+    the prediction it converged only at 9.85 s: the preview's acceleration 0.1 s ahead was
+    up to 4.4 m/s^2 off where the curvature peaks, and the velocity error reached 0.14 m/s at
+    every end of the major axis. Tilt stays below 50 deg."""
     m, trace = _run("ellipse")
     a = trace.arrays()
+    assert m["converged_s"] is not None and m["converged_s"] <= 3.0, m["converged_s"]
+    assert not m["diverged"] and m["rms_error_m"] <= 0.01
+    vel_err = np.linalg.norm(a["vel"] - a["target_vel"], axis=1)[a["t"] >= 3.0]
+    assert vel_err.max() < 0.1
     tilt = np.degrees(np.arccos(np.cos(a["euler"][:, 0]) * np.cos(a["euler"][:, 1])))
-    assert not m["diverged"] and m["rms_error_m"] <= 0.013
     assert tilt.max() < 50.0
 
 

@@ -417,8 +417,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --beacon-rate: velocity sigma [m/s] (default: the noise, per s)")
     p.add_argument("--beacon-latency-ms", type=float, default=50.0,
                    help="with --beacon-rate: measurement-to-arrival latency")
-    p.add_argument("--platform-model", choices=("turn", "cv"), default="turn",
-                   help="with --beacon-rate: the platform estimator")
+    p.add_argument("--platform-model", choices=("route", "turn", "cv"), default="route",
+                   help="with --beacon-rate: the platform estimator (route: the learned "
+                   "periodic route in front of the turn UKF, which it falls back to)")
     p.set_defaults(func=cmd_sim)
 
     p = sub.add_parser("tune", help="Q1 x Q2 sweep of the paper preset (Figs. 2-3)")

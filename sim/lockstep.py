@@ -20,6 +20,7 @@ from flightctl.control.mpc import Applied, MpcController
 from flightctl.control.reference import PreviewSmoother, TargetPreview
 from flightctl.estimation.cv import ConstantVelocityPredictor
 from flightctl.estimation.platform import PlatformPredictor
+from flightctl.estimation.route import RoutePredictor
 from flightctl.estimation.turn import TurnFilterConfig, TurnPredictor
 from flightctl.estimation.vehicle_kf import VehicleKalmanFilter
 from flightctl.model.linear import hover_model
@@ -51,7 +52,7 @@ class LockstepConfig:
     seed: int = 0
     force_failures_at: tuple[int, ...] = ()
     beacon: BeaconConfig | None = None   # None: a fix every tick, with the noise profile
-    platform_model: str = "turn"         # with a beacon: turn | cv
+    platform_model: str = "route"        # with a beacon: route | turn | cv
     # Preview continuity across ticks and fixes (flightctl.control.reference.PreviewSmoother):
     # blend 1 = raw, only the acceleration bound. Measured on the 10 Hz ellipse: 0.3 kept one
     # seed of four from flipping with the old turn extrapolation; with the turn-rate prior
@@ -142,7 +143,8 @@ class LockstepRun:
         self.platform = PlatformPredictor(self.ts, sp, sv)
         self.beacon: DelayedFixFeed | None = None
         self._fix_seq = -1
-        self.beacon_platform: TurnPredictor | ConstantVelocityPredictor | None = None
+        self.beacon_platform: TurnPredictor | RoutePredictor | ConstantVelocityPredictor | None \
+            = None
         if cfg.beacon is not None:
             b = cfg.beacon
             self.beacon = DelayedFixFeed(b, self._platform_truth)
@@ -292,17 +294,18 @@ class LockstepRun:
 
 
 def make_beacon_predictor(model: str, b: BeaconConfig, turn_prior_tau_s: float | None = None
-                          ) -> TurnPredictor | ConstantVelocityPredictor:
+                          ) -> TurnPredictor | RoutePredictor | ConstantVelocityPredictor:
     """The platform estimator for beacon fixes with the beacon's noise."""
-    if model == "turn":
-        return TurnPredictor(TurnFilterConfig(pos_sigma_m=max(b.sigma_h_m, 1e-3),
+    if model in ("turn", "route"):
+        turn = TurnPredictor(TurnFilterConfig(pos_sigma_m=max(b.sigma_h_m, 1e-3),
                                               vel_sigma_mps=max(b.sigma_vel_mps, 1e-3),
                                               vertical_sigma_m=max(b.sigma_v_m, 1e-3),
                                               turn_prior_tau_s=turn_prior_tau_s))
+        return turn if model == "turn" else RoutePredictor(turn)
     if model == "cv":
         return ConstantVelocityPredictor(max(b.sigma_h_m, 1e-3), max(b.sigma_vel_mps, 1e-3),
                                          vertical_sigma_m=max(b.sigma_v_m, 1e-3))
-    raise ValueError(f"unknown platform model {model!r} (turn | cv)")
+    raise ValueError(f"unknown platform model {model!r} (route | turn | cv)")
 
 
 def write_trace_csv(a: dict[str, np.ndarray], path: Path, metrics: dict[str, Any]) -> Path:

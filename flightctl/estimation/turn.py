@@ -67,6 +67,11 @@ class TurnFilterConfig:
     vel_sigma_mps: float = 0.02
     vertical_sigma_m: float | None = None   # None: as horizontal (GPS: typically 2x)
     accel_sigma_mps2: float = 0.5      # white acceleration on p, v (unmodelled motion)
+    # Vertical white acceleration (None: accel_sigma_mps2). A deck on wheels or a hull moves
+    # up and down far more gently than it turns; with the beacon's 4 cm vertical noise at
+    # 10 Hz the horizontal 0.5 m/s^2 left 1.4 cm of vertical error on the flat ellipse
+    # (1.0 cm with 0.1; the rest is the first seconds' short average).
+    vertical_accel_sigma_mps2: float | None = 0.1
     turn_jerk_sigma: float = 60.0      # rad/s^3, random walk on w_dot
     tangential_jerk_sigma: float = 3.0  # m/s^3, random walk on a_t
     gate_chi2: float = GATE_CHI2_6DOF
@@ -115,8 +120,10 @@ class TurnPredictor:
         walks on [w, w_dot] and on a_t."""
         c = self.cfg
         q = np.zeros((NX, NX))
-        sa = c.accel_sigma_mps2 ** 2
         for i in range(3):
+            a = c.accel_sigma_mps2 if i < 2 or c.vertical_accel_sigma_mps2 is None \
+                else c.vertical_accel_sigma_mps2
+            sa = a ** 2
             q[i, i] = sa * dt ** 3 / 3
             q[i, i + 3] = q[i + 3, i] = sa * dt ** 2 / 2
             q[i + 3, i + 3] = sa * dt

@@ -146,15 +146,34 @@ def test_ellipse_with_the_estimated_preview_meets_issue_2():
     assert tilt.max() < 50.0
 
 
-def test_ellipse_through_a_10hz_beacon_no_longer_flips():
-    """Issue 5's setup (10 Hz, 2 cm, 2 cm/s, 50 ms): with the turn model's w_dot extrapolation
-    the preview's acceleration was wrong by 3.3 m/s^2 rms (no better than zero) and the
-    vehicle flipped within 0.5-3 s on every seed tried; with the turn-rate prior it stays up.
-    The issue's 3 cm is still not met (about 15 cm): see notes/tracking.md."""
+@pytest.mark.parametrize("seed", [0, 2])
+def test_ellipse_through_a_10hz_beacon_tracks_within_3cm_with_the_route_model(seed):
+    """Issue 5's setup (10 Hz, 2 cm, 2 cm/s, 50 ms), default preset: the learned route
+    (flightctl.estimation.route) predicts the turns no local model sees. Measured over seeds
+    0-5: 1.1-2.0 cm rms (last 3 s); with the turn UKF alone 14.7-16.9 cm, and it flipped the
+    vehicle before the turn-rate prior."""
     from sim.beacon import BeaconConfig
 
     run = LockstepRun(V, make_path("ellipse", None, 1.0), preset("default"),
-                      LockstepConfig(duration_s=8.0, beacon=BeaconConfig(seed=7)))
+                      LockstepConfig(duration_s=10.0, seed=seed,
+                                     beacon=BeaconConfig(seed=seed + 7)))
+    m, trace = run.run()
+    a = trace.arrays()
+    tilt = np.degrees(np.arccos(np.cos(a["euler"][:, 0]) * np.cos(a["euler"][:, 1])))
+    assert not m["diverged"] and tilt.max() < 70.0
+    assert m["rms_error_m"] <= 0.03, m["rms_error_m"]
+    assert m["platform"]["model"] == "route" and m["platform"]["ahead_50ms_rms_m"] <= 0.02
+    assert run.beacon_platform.model is not None  # the route was learned and trusted
+
+
+def test_ellipse_through_a_10hz_beacon_with_the_turn_model_alone_stays_up():
+    """The fallback on its own: no flip (it flipped on every seed before the turn-rate
+    prior), but about 15 cm of tracking error."""
+    from sim.beacon import BeaconConfig
+
+    run = LockstepRun(V, make_path("ellipse", None, 1.0), preset("default"),
+                      LockstepConfig(duration_s=8.0, beacon=BeaconConfig(seed=7),
+                                     platform_model="turn"))
     m, trace = run.run()
     a = trace.arrays()
     tilt = np.degrees(np.arccos(np.cos(a["euler"][:, 0]) * np.cos(a["euler"][:, 1])))

@@ -1,0 +1,259 @@
+"""Platform predictor for a deck that repeats its route: a periodic model learned from its own
+past fixes, in front of a local predictor (the turn UKF) that it falls back to.
+
+A deck going round a closed course (a rover on a test loop, a boat circling, the paper's
+ellipse) comes back to where it was one lap period P earlier. No local model can see a tight
+turn 0.1-0.2 s ahead at 10 Hz (the ellipse turns 0.8 rad between fixes); the previous laps can.
+
+Period. Over the newest ``match_window_s`` of fixes, the mismatch with the history shifted by
+a lag L,
+
+    J(L) = mean_i |p_i - p(t_i - L)|^2 + tau^2 |v_i - v(t_i - L)|^2   (tau = 0.1 s, horizontal),
+
+is evaluated on a grid of lags (history linearly interpolated) and refined by a parabola
+through the best grid point and its neighbours; P is then refined within +-``refine_s`` by
+minimising the Fourier fit's residual (bounded Brent, scipy): a period 0.1 % off slips the
+phase by 8 mm over three laps of the ellipse.
+
+Model. Each horizontal axis over the last ``fit_laps`` laps is a Fourier series in time with
+frequency W = 2 pi / P, fitted by least squares to the fixes' positions and velocities together,
+
+    p(t) = c_0 + sum_{k=1..H} a_k cos(k W t) + b_k sin(k W t),   v(t) = p'(t),
+
+with a small ridge weight growing with k^4 (acceleration amplifies harmonic k by (k W)^2).
+Position, velocity and acceleration over the horizon are the series and its derivatives. The
+vertical stays with the local predictor: a first harmonic fitted to 4 cm vertical noise over
+three laps has about 1 cm of amplitude by itself, against 0.3 cm from the filter's slow
+vertical model.
+
+Trust. The model is used only while the fit's horizontal position residual (rms) is below
+``max_residual_ratio`` times the fixes' own noise, sqrt(2) sigma_h, and the newest
+fix lies horizontally within max(``gate_m``, 5 sigma_h) of the model; a fix outside the gate
+(the deck left its route) drops the model at once, and the local predictor carries on until a
+new fit passes, which also needs the newest ``match_window_s`` of fixes inside the gate and
+the deck moving (mean speed over them >= ``min_speed_mps``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import minimize_scalar
+
+from flightctl.estimation.turn import TurnPredictor
+
+VELOCITY_WEIGHT_S = 0.1
+
+
+@dataclass(frozen=True)
+class RouteConfig:
+    min_period_s: float = 1.0
+    max_period_s: float = 20.0
+    history_s: float = 40.0
+    laps_needed: float = 2.0       # history must cover this many periods before a fit
+    fit_laps: float = 3.0          # the fit uses at most this many of the newest laps
+    harmonics: int = 8             # ellipse, 2 cm fixes: 8 fits acc to 0.8 m/s^2, 14 to 1.5
+    ridge: float = 1e-6
+    match_window_s: float = 1.0
+    lag_step_s: float = 0.01
+    refine_s: float = 0.02
+    refit_every_s: float = 0.5
+    max_residual_ratio: float = 1.5  # fit rms over the fixes' noise above this: no route
+    min_residual_m: float = 0.01     # floor of the allowed fit rms (clean fixes)
+    gate_m: float = 0.10             # newest fix this far from the model: the route changed
+    # A deck standing (nearly) still matches itself at every lag; the local model knows it
+    # better (the car track's stops: 5 cm vs 1.5 cm at 0.3 s ahead with the route model on).
+    min_speed_mps: float = 0.2
+
+    def __post_init__(self) -> None:
+        if not 0 < self.min_period_s < self.max_period_s:
+            raise ValueError("RouteConfig: need 0 < min_period_s < max_period_s, got "
+                             f"{self.min_period_s}, {self.max_period_s}")
+        if self.harmonics < 1 or self.laps_needed < 1.0 or self.fit_laps < self.laps_needed:
+            raise ValueError("RouteConfig: need harmonics >= 1 and 1 <= laps_needed <= "
+                             f"fit_laps, got {self.harmonics}, {self.laps_needed}, "
+                             f"{self.fit_laps}")
+
+
+@dataclass(frozen=True)
+class RouteModel:
+    """A fitted lap: Fourier coefficients per horizontal axis (2, 2H + 1) at ``omega``."""
+
+    period_s: float
+    coeffs: np.ndarray
+    residual_m: float
+    fitted_at_s: float
+
+    @property
+    def omega(self) -> float:
+        return 2.0 * math.pi / self.period_s
+
+    def evaluate(self, t: np.ndarray, derivative: int) -> np.ndarray:
+        """Horizontal position (0), velocity (1) or acceleration (2) at times ``t``, shape
+        (len(t), 2)."""
+        return _basis(np.asarray(t, float), self.omega, (self.coeffs.shape[1] - 1) // 2,
+                      derivative) @ self.coeffs.T
+
+
+def _basis(t: np.ndarray, omega: float, harmonics: int, derivative: int) -> np.ndarray:
+    """Rows [1, cos(k W t).., sin(k W t)..] differentiated ``derivative`` times in t."""
+    k = np.arange(1, harmonics + 1)
+    kw = k * omega
+    ang = np.outer(t, kw)
+    c, s = np.cos(ang), np.sin(ang)
+    const = np.ones((len(t), 1)) if derivative == 0 else np.zeros((len(t), 1))
+    if derivative == 0:
+        return np.hstack([const, c, s])
+    if derivative == 1:
+        return np.hstack([const, -s * kw, c * kw])
+    return np.hstack([const, -c * kw ** 2, -s * kw ** 2])
+
+
+class RoutePredictor:
+    """The periodic route model in front of ``base`` (same update/predict interface)."""
+
+    def __init__(self, base: TurnPredictor, cfg: RouteConfig = RouteConfig()) -> None:
+        self.base = base
+        self.cfg = cfg
+        sh = base.cfg.pos_sigma_m
+        self.max_residual_m = max(cfg.min_residual_m,
+                                  cfg.max_residual_ratio * math.sqrt(2.0) * sh)
+        self.gate_m = max(cfg.gate_m, 5.0 * sh)
+        self._t: list[float] = []
+        self._p: list[np.ndarray] = []
+        self._v: list[np.ndarray] = []
+        self.model: RouteModel | None = None
+        self._last_fit_s = -math.inf
+        self.fits = 0
+        self.dropped = 0            # models dropped because a fix left the gate
+
+    # the interface the loops use ------------------------------------------------------------
+    @property
+    def t_fix(self) -> float | None:
+        return self.base.t_fix
+
+    @property
+    def accepted(self) -> int:
+        return self.base.accepted
+
+    @property
+    def rejected(self) -> int:
+        return self.base.rejected
+
+    @property
+    def resets(self) -> int:
+        return self.base.resets
+
+    @property
+    def turn_rate(self) -> float:
+        return self.base.turn_rate
+
+    def update(self, t_s: float, pos: np.ndarray, vel: np.ndarray) -> bool:
+        """Fuse a fix into the local predictor; an accepted fix also joins the history, is
+        checked against the route model, and may trigger a refit."""
+        if not self.base.update(t_s, pos, vel):
+            return False
+        pos, vel = np.asarray(pos, float), np.asarray(vel, float)
+        if self.model is not None:
+            off = float(np.linalg.norm(pos[:2] - self.model.evaluate(np.array([t_s]), 0)[0]))
+            if off > self.gate_m:
+                self.model = None
+                self.dropped += 1
+        self._t.append(t_s)
+        self._p.append(pos)
+        self._v.append(vel)
+        while self._t and self._t[0] < t_s - self.cfg.history_s:
+            del self._t[0], self._p[0], self._v[0]
+        if t_s - self._last_fit_s >= self.cfg.refit_every_s:
+            self._last_fit_s = t_s
+            self._refit()
+        return True
+
+    def predict(self, t0_s: float, steps: int, ts: float
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Position, velocity, acceleration at t0 + k ts, k = 0..steps (each (steps+1, 3)):
+        horizontally from the route model while it is trusted, else (and vertically) from the
+        local predictor."""
+        pos, vel, acc = self.base.predict(t0_s, steps, ts)
+        if self.model is not None:
+            t = t0_s + ts * np.arange(steps + 1)
+            pos[:, :2] = self.model.evaluate(t, 0)
+            vel[:, :2] = self.model.evaluate(t, 1)
+            acc[:, :2] = self.model.evaluate(t, 2)
+        return pos, vel, acc
+
+    # learning the route -----------------------------------------------------------------------
+    def _refit(self) -> None:
+        cfg = self.cfg
+        t = np.asarray(self._t)
+        span = t[-1] - t[0] if t.size else 0.0
+        if span < cfg.laps_needed * cfg.min_period_s:
+            return
+        p, v = np.asarray(self._p), np.asarray(self._v)
+        recent = t >= t[-1] - cfg.match_window_s
+        if float(np.mean(np.linalg.norm(v[recent, :2], axis=1))) < cfg.min_speed_mps:
+            self.model = None
+            return
+        period = self._period(t, p, v, min(cfg.max_period_s, span / cfg.laps_needed))
+        if period is None:
+            return
+        if cfg.refine_s > 0:
+            period = float(minimize_scalar(
+                lambda per: self._fit(t, p, v, per).residual_m,
+                bounds=(period - cfg.refine_s, period + cfg.refine_s), method="bounded",
+                options={"xatol": 1e-4}).x)
+        model = self._fit(t, p, v, period)
+        off = np.linalg.norm(p[recent, :2] - model.evaluate(t[recent], 0), axis=1)
+        if model.residual_m <= self.max_residual_m and float(off.max()) <= self.gate_m:
+            self.model = model
+            self.fits += 1
+        elif self.model is not None and t[-1] - self.model.fitted_at_s > cfg.history_s / 4:
+            self.model = None  # fits keep failing: the route is not repeating any more
+
+    def _period(self, t: np.ndarray, p: np.ndarray, v: np.ndarray, max_lag: float
+                ) -> float | None:
+        """argmin over lags of J(L) (module docstring), or None without a clear minimum."""
+        cfg = self.cfg
+        if max_lag <= cfg.min_period_s:
+            return None
+        recent = t >= t[-1] - cfg.match_window_s
+        tr = t[recent]
+        lags = np.arange(cfg.min_period_s, max_lag, cfg.lag_step_s)
+        lags = lags[tr[0] - lags >= t[0]]  # the shifted window must lie inside the history
+        if lags.size < 3:
+            return None
+        shifted = tr[None, :] - lags[:, None]          # (lags, window)
+        cost = np.zeros(lags.size)
+        for axis in range(2):
+            dp = p[recent, axis][None, :] - np.interp(shifted, t, p[:, axis])
+            dv = v[recent, axis][None, :] - np.interp(shifted, t, v[:, axis])
+            cost += np.mean(dp ** 2 + (VELOCITY_WEIGHT_S ** 2) * dv ** 2, axis=1)
+        # Two laps match as well as one: take the shortest lag whose local minimum is within
+        # twice the best (the noise floor), not the global minimum.
+        interior = np.flatnonzero((cost[1:-1] <= cost[:-2]) & (cost[1:-1] <= cost[2:])) + 1
+        good = interior[cost[interior] <= 2.0 * cost.min()]
+        if good.size == 0:
+            return None
+        i = int(good[0])
+        c0, c1, c2 = cost[i - 1], cost[i], cost[i + 1]
+        curv = c0 - 2.0 * c1 + c2
+        shift = 0.5 * (c0 - c2) / curv if curv > 0 else 0.0
+        return float(lags[i] + shift * cfg.lag_step_s)
+
+    def _fit(self, t: np.ndarray, p: np.ndarray, v: np.ndarray, period: float) -> RouteModel:
+        """Least-squares Fourier fit of positions and velocities (module docstring)."""
+        cfg = self.cfg
+        use = t >= t[-1] - cfg.fit_laps * period
+        tu, pu, vu = t[use], p[use], v[use]
+        omega = 2.0 * math.pi / period
+        h = cfg.harmonics
+        a = np.vstack([_basis(tu, omega, h, 0), VELOCITY_WEIGHT_S * _basis(tu, omega, h, 1)])
+        k = np.arange(1, h + 1, dtype=float)
+        penalty = np.sqrt(cfg.ridge * len(tu)) * np.r_[0.0, k ** 2, k ** 2]
+        rhs = np.vstack([pu[:, :2], VELOCITY_WEIGHT_S * vu[:, :2], np.zeros((2 * h + 1, 2))])
+        coeffs = np.linalg.lstsq(np.vstack([a, np.diag(penalty)]), rhs, rcond=None)[0].T
+        resid = pu[:, :2] - _basis(tu, omega, h, 0) @ coeffs.T
+        rms = float(np.sqrt(np.mean(np.sum(resid ** 2, axis=1))))
+        return RouteModel(period, coeffs, rms, float(t[-1]))

@@ -38,6 +38,9 @@ class PlatformModel(enum.Enum):
     """Unscented KF on a turn model with varying turn rate and speed: for a beacon (10 Hz)."""
     JERK = "jerk"
     """Constant-jerk KF with coordinated-turn prediction: for a fix every control tick."""
+    ROUTE = "route"
+    """The learned periodic route (flightctl.estimation.route) in front of the turn UKF: for a
+    beacon on a deck that repeats its course; falls back to the UKF whenever it does not."""
 
 
 @dataclass(frozen=True)
@@ -59,7 +62,7 @@ class FlightConfig:
     attitude_lookahead: int = 2
     telemetry_sigma_m: float = 0.0        # vehicle KF measurement noise (0: use telemetry raw)
     telemetry_sigma_mps: float = 0.0
-    platform_model: PlatformModel = PlatformModel.TURN
+    platform_model: PlatformModel = PlatformModel.ROUTE
     platform_sigma_m: float = 0.02        # platform fix noise the predictor assumes
     platform_sigma_mps: float = 0.02
     command_delay_s: float = 0.0          # extra prediction for the uplink (added to telemetry age)

@@ -173,7 +173,7 @@ def demo(scenario: str = "ellipse", speed_mps: float = 1.0, out_dir: str | Path 
     out.mkdir(parents=True, exist_ok=True)
     vehicle = load_vehicle()
     cfg = cfg or FlightConfig()
-    cfg = cfg.with_(platform_model=PlatformModel.JERK if beacon_hz >= 99 else PlatformModel.TURN,
+    cfg = cfg.with_(platform_model=PlatformModel.JERK if beacon_hz >= 99 else PlatformModel.ROUTE,
                     platform_sigma_m=beacon_noise_m,
                     platform_sigma_mps=max(beacon_vel_noise_mps, beacon_noise_m))
     clock = WallClock()

@@ -22,6 +22,7 @@ from flightctl.control.attitude_mpc import AttitudeMpc
 from flightctl.control.mpc import Applied, MpcController, MpcResult
 from flightctl.control.reference import TargetPreview
 from flightctl.estimation.platform import JerkPredictor
+from flightctl.estimation.route import RoutePredictor
 from flightctl.estimation.turn import TurnFilterConfig, TurnPredictor
 from flightctl.estimation.vehicle_kf import VehicleKalmanFilter
 from flightctl.faults.inject import ComputeFaults
@@ -155,11 +156,13 @@ class FlightLoop:
         self.kf = (VehicleKalmanFilter(vehicle, self.ts, cfg.telemetry_sigma_m,
                                        cfg.telemetry_sigma_mps)
                    if cfg.telemetry_sigma_m > 0 else None)
-        self.platform: TurnPredictor | JerkPredictor
-        if cfg.platform_model == PlatformModel.TURN:
-            self.platform = TurnPredictor(TurnFilterConfig(
+        self.platform: TurnPredictor | RoutePredictor | JerkPredictor
+        if cfg.platform_model in (PlatformModel.TURN, PlatformModel.ROUTE):
+            turn = TurnPredictor(TurnFilterConfig(
                 pos_sigma_m=max(cfg.platform_sigma_m, 1e-3),
                 vel_sigma_mps=max(cfg.platform_sigma_mps, 1e-3)))
+            self.platform = turn if cfg.platform_model == PlatformModel.TURN \
+                else RoutePredictor(turn)
         else:
             self.platform = JerkPredictor(self.ts, cfg.platform_sigma_m, cfg.platform_sigma_mps)
         self.monitor = SafetyMonitor(cfg.safety)

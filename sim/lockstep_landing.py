@@ -466,7 +466,8 @@ def run_landing_firmware(vehicle: Vehicle, scenario: str, flight: FlightConfig,
     if cfg.beacon_noise_m is not None or cfg.beacon_latency_s > 0:
         feed = _beacon(cfg, world.platform.motion, sp)
     model = PlatformModel.JERK if cfg.fix_hz >= 1.0 / flight.mpc.ts_s - 1e-9 \
-        else PlatformModel.TURN
+        else PlatformModel.TURN if flight.platform_model == PlatformModel.JERK \
+        else flight.platform_model
     loop = FlightLoop(vehicle, io, feed, flight.with_(
         actuation=Actuation.ATTITUDE, platform_model=model,
         platform_sigma_m=sp if cfg.beacon_noise_m is None else cfg.beacon_noise_m,

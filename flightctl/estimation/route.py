@@ -11,9 +11,9 @@ a lag L,
     J(L) = mean_i |p_i - p(t_i - L)|^2 + tau^2 |v_i - v(t_i - L)|^2   (tau = 0.1 s, horizontal),
 
 is evaluated on a grid of lags (history linearly interpolated) and refined by a parabola
-through the best grid point and its neighbours; P is then refined within +-``refine_s`` by
-minimising the Fourier fit's residual (bounded Brent, scipy): a period 0.1 % off slips the
-phase by 8 mm over three laps of the ellipse.
+through the best grid point and its neighbours; P is then refined by the parabola through the
+Fourier fit's residuals at P and P +- ``refine_s``: a period 0.1 % off slips the phase by 8 mm
+over three laps of the ellipse.
 
 Model. Each horizontal axis over the last ``fit_laps`` laps is a Fourier series in time with
 frequency W = 2 pi / P, fitted by least squares to the fixes' positions and velocities together,
@@ -40,7 +40,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import minimize_scalar
 
 from flightctl.estimation.turn import TurnPredictor
 
@@ -199,12 +198,9 @@ class RoutePredictor:
         period = self._period(t, p, v, min(cfg.max_period_s, span / cfg.laps_needed))
         if period is None:
             return
-        if cfg.refine_s > 0:
-            period = float(minimize_scalar(
-                lambda per: self._fit(t, p, v, per).residual_m,
-                bounds=(period - cfg.refine_s, period + cfg.refine_s), method="bounded",
-                options={"xatol": 1e-4}).x)
         model = self._fit(t, p, v, period)
+        if cfg.refine_s > 0:
+            model = self._refine(t, p, v, model)
         off = np.linalg.norm(p[recent, :2] - model.evaluate(t[recent], 0), axis=1)
         if model.residual_m <= self.max_residual_m and float(off.max()) <= self.gate_m:
             self.model = model
@@ -241,6 +237,22 @@ class RoutePredictor:
         curv = c0 - 2.0 * c1 + c2
         shift = 0.5 * (c0 - c2) / curv if curv > 0 else 0.0
         return float(lags[i] + shift * cfg.lag_step_s)
+
+    def _refine(self, t: np.ndarray, p: np.ndarray, v: np.ndarray, model: RouteModel
+                ) -> RouteModel:
+        """The period at the minimum of the parabola through the fit residuals at P - d, P,
+        P + d (d = ``refine_s``), kept only if its fit is better: three least-squares fits
+        instead of a line search, so a refit stays about 1 ms inside the control tick."""
+        d = self.cfg.refine_s
+        lo = self._fit(t, p, v, model.period_s - d).residual_m
+        hi = self._fit(t, p, v, model.period_s + d).residual_m
+        mid = model.residual_m
+        curv = lo - 2.0 * mid + hi
+        if curv <= 0:
+            return model
+        shift = max(-1.0, min(1.0, 0.5 * (lo - hi) / curv)) * d
+        better = self._fit(t, p, v, model.period_s + shift)
+        return better if better.residual_m < model.residual_m else model
 
     def _fit(self, t: np.ndarray, p: np.ndarray, v: np.ndarray, period: float) -> RouteModel:
         """Least-squares Fourier fit of positions and velocities (module docstring)."""

@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from flightctl.flightconfig import FlightConfig
+from flightctl.flightconfig import FlightConfig, PlatformModel
 from flightctl.flightlog.recorder import read_log
 from flightctl.fly import demo
 from flightctl.vehicle import load_vehicle
@@ -51,6 +51,30 @@ def test_attitude_setpoints_through_the_simulated_firmware_land(scenario):
                                  LandingRunConfig(noise="seed", seed=seed))
         assert s["landed"], (seed, s["final_phase"], s["landing_checks"], s["phases"])
         assert s["tilt_deg"] <= 20.0 and s["rel_speed_mps"][1] <= 0.5
+
+
+BEACON_10HZ = dict(noise="seed", fix_hz=10.0, beacon_noise_m=0.02, beacon_latency_s=0.05,
+                   beacon_vel_noise_mps=0.02)
+
+
+@pytest.mark.parametrize("seed", [3, 7])
+def test_ellipse_landing_through_a_10hz_beacon_with_the_route_model(seed):
+    """Issue 5's beacon (10 Hz, 2 cm, 2 cm/s, 50 ms) on the radio path without the radio: the
+    learned route lets the drone land on the ellipse (seeds 0-9: 9 landed; the tenth touched
+    down gently on the deck without the mission declaring it)."""
+    s = run_landing_firmware(VEHICLE, "ellipse", FlightConfig(),
+                             LandingRunConfig(seed=seed, duration_s=25.0, **BEACON_10HZ))
+    assert s["landed"], (seed, s["final_phase"], s["landing_checks"], s["phases"])
+    assert _deck_inside(s["touchdown_offset_m"]) and s["rel_speed_mps"][1] <= 0.5
+
+
+def test_the_turn_model_alone_never_descends_through_a_10hz_beacon():
+    """Without the route the drone trails the ellipse's turns and the descent gates never
+    open: it keeps tracking above the deck (safe) instead of landing."""
+    s = run_landing_firmware(VEHICLE, "ellipse",
+                             FlightConfig().with_(platform_model=PlatformModel.TURN),
+                             LandingRunConfig(seed=3, duration_s=15.0, **BEACON_10HZ))
+    assert not s["landed"] and s["final_phase"] == "APPROACH" and not s["touchdowns"]
 
 
 def test_full_landing_over_udp_through_cflib(tmp_path):

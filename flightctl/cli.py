@@ -255,9 +255,10 @@ def cmd_tune(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     from flightctl.fly import demo
 
+    cfg = _flight_config(args.config)
     print(f"flightctl demo: SITL dry run, {args.scenario} at {args.speed} m/s, through cflib "
           "over udp://127.0.0.1", file=sys.stderr)
-    summary = demo(args.scenario, args.speed, args.out, args.seed,
+    summary = demo(args.scenario, args.speed, args.out, args.seed, cfg=cfg,
                    plots=not args.no_plots)
     if args.json:
         print(json.dumps(summary))
@@ -271,12 +272,12 @@ def cmd_demo(args: argparse.Namespace) -> int:
 def cmd_fly(args: argparse.Namespace) -> int:
     from flightctl.beacon.bridge import BeaconBridge
     from flightctl.errors import PreflightError
-    from flightctl.flightconfig import FlightConfig
     from flightctl.fly import DEFAULT_PARAMS, fly_uri
     from flightctl.link.crazyflie import LinkError
     from flightctl.loop import WallClock
     from flightctl.vehicle import load_vehicle
 
+    cfg = _flight_config(args.config)
     params = None
     if args.no_params_check:
         print("flightctl fly: WARNING: --no-params-check: the firmware params are not verified",
@@ -290,7 +291,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
     bridge = BeaconBridge(_bridge_config(args, args.beacon), lambda m: m - clock.t0)
     try:
         with bridge:
-            _, summary = fly_uri(args.uri, bridge, clock, FlightConfig(),
+            _, summary = fly_uri(args.uri, bridge, clock, cfg,
                                  load_vehicle(args.vehicle), args.log,
                                  {"mode": "fly", "beacon": args.beacon,
                                   "beacon_insecure": args.insecure}, params_file=params)
@@ -302,6 +303,15 @@ def cmd_fly(args: argparse.Namespace) -> int:
     else:
         _print_landing(summary)
     return EXIT_OK if summary["landed"] else EXIT_FAILED
+
+
+def _flight_config(path: str | None) -> Any:
+    """The flight config: the defaults, or a file's overrides (bad files fail here, before
+    any link or log exists)."""
+    from flightctl.flightconfig import FlightConfig
+    from flightctl.flightconfig_file import load_flight_config
+
+    return FlightConfig() if path is None else load_flight_config(path)
 
 
 def _bridge_config(args: argparse.Namespace, listen: str) -> Any:
@@ -441,6 +451,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="out/demo", help="where the log and plots go")
     p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--config", help="flight config TOML: overrides of the defaults "
+                   "(flightctl/flightconfig_file.py)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_demo)
 
@@ -455,6 +467,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-params-check", action="store_true",
                    help="skip the firmware params preflight (warns)")
     p.add_argument("--vehicle", help="vehicle TOML file")
+    p.add_argument("--config", help="flight config TOML: overrides of the defaults "
+                   "(flightctl/flightconfig_file.py)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_fly)
 

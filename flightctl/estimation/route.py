@@ -51,6 +51,9 @@ class RouteConfig:
     min_period_s: float = 1.0
     max_period_s: float = 20.0
     history_s: float = 40.0
+    # At most one fix per this interval joins the history, so a 100 Hz beacon costs the
+    # refit (inside the control tick) no more than a 20 Hz one.
+    history_dt_s: float = 0.05
     laps_needed: float = 2.0       # history must cover this many periods before a fit
     fit_laps: float = 3.0          # the fit uses at most this many of the newest laps
     harmonics: int = 8             # ellipse, 2 cm fixes: 8 fits acc to 0.8 m/s^2, 14 to 1.5
@@ -141,14 +144,6 @@ class RoutePredictor:
     def rejected(self) -> int:
         return self.base.rejected
 
-    @property
-    def resets(self) -> int:
-        return self.base.resets
-
-    @property
-    def turn_rate(self) -> float:
-        return self.base.turn_rate
-
     def update(self, t_s: float, pos: np.ndarray, vel: np.ndarray) -> bool:
         """Fuse a fix into the local predictor; an accepted fix also joins the history, is
         checked against the route model, and may trigger a refit."""
@@ -160,6 +155,8 @@ class RoutePredictor:
             if off > self.gate_m:
                 self.model = None
                 self.dropped += 1
+        if self._t and t_s - self._t[-1] < self.cfg.history_dt_s - 1e-9:
+            return True
         self._t.append(t_s)
         self._p.append(pos)
         self._v.append(vel)

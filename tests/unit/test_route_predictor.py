@@ -122,3 +122,20 @@ def test_a_deck_standing_still_is_left_to_the_turn_model():
     for m in _fixes(path, 8.0):
         route.update(m.t_s, m.pos, m.vel)
     assert route.model is None and route.fits == 0
+
+
+def test_a_100hz_beacon_is_thinned_to_20hz_in_the_history_and_still_learned():
+    """The refit runs inside the control tick: its work must not grow with the beacon rate."""
+    import dataclasses
+
+    path = make_path("ellipse", None, 1.0)
+    fast = dataclasses.replace(BEACON, rate_hz=100.0)
+    feed = DelayedFixFeed(fast, lambda t: (path.sample(t).pos, path.sample(t).vel))
+    feed.advance(8.0)
+    route = RoutePredictor(_turn())
+    for m in feed.delivered:
+        route.update(m.t_s, m.pos, m.vel)
+    assert len(feed.delivered) > 700
+    assert len(route._t) <= 8.0 / 0.05 + 1 and np.min(np.diff(route._t)) >= 0.05 - 1e-9
+    assert route.model is not None
+    assert route.model.period_s == pytest.approx(path.length, rel=2e-3)

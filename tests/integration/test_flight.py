@@ -61,7 +61,7 @@ BEACON_10HZ = dict(noise="seed", fix_hz=10.0, beacon_noise_m=0.02, beacon_latenc
 def test_ellipse_landing_through_a_10hz_beacon_with_the_route_model(seed):
     """Issue 5's beacon (10 Hz, 2 cm, 2 cm/s, 50 ms) on the radio path without the radio: the
     learned route lets the drone land on the ellipse (seeds 0-9: 9 landed; the tenth touched
-    down gently on the deck without the mission declaring it)."""
+    the deck in DESCEND, before the TOUCHDOWN gate opened, and did not stay on it)."""
     s = run_landing_firmware(VEHICLE, "ellipse", FlightConfig(),
                              LandingRunConfig(seed=seed, duration_s=25.0, **BEACON_10HZ))
     assert s["landed"], (seed, s["final_phase"], s["landing_checks"], s["phases"])

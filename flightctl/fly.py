@@ -167,8 +167,9 @@ def demo(scenario: str = "ellipse", speed_mps: float = 1.0, out_dir: str | Path 
          operator_stop: Callable[[], bool] = lambda: False) -> dict[str, Any]:
     """A full SITL dry run: world up, fly, land, world down; summary with ground truth.
     The platform is seen only through the world's signed beacon and the bridge: by default
-    100 Hz, 5 mm position noise (vertical 1 cm), exact velocity, 20 ms latency (the landing
-    needs that rate; see the README's known gaps for 10 Hz / 2 cm)."""
+    100 Hz, 5 mm position noise (vertical 1 cm), exact velocity, 20 ms latency; below 100 Hz
+    the route model predicts the deck (a 10 Hz / 2 cm / 50 ms beacon lands too, after the
+    route has been learned over two laps)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     vehicle = load_vehicle()

@@ -1,7 +1,11 @@
 """Land N times on the SITL through cflib (seeds 0..N-1) and report the success rate.
 
     .venv/bin/python tools/sitl_landings.py --scenario ellipse --seeds 10 \
-        [--latency-ms 10 --loss 0.02] [--json]
+        [--latency-ms 10 --loss 0.02] [--beacon-rate 10 [--beacon-noise 0.02 \
+        --beacon-vel-noise 0.02 --beacon-latency-ms 50]] [--json]
+
+The beacon defaults to the demo's (100 Hz FOLLOW_TARGET, 5 mm, exact velocity, 20 ms);
+below 100 Hz the loop predicts the deck with the route model.
 
 Each run is a full `flightctl demo`-style SITL flight (world process, real cflib over UDP),
 with the SITL's link impairments applied both ways.
@@ -25,6 +29,10 @@ def main() -> int:
     p.add_argument("--first-seed", type=int, default=0)
     p.add_argument("--latency-ms", type=float, default=0.0)
     p.add_argument("--loss", type=float, default=0.0)
+    p.add_argument("--beacon-rate", type=float, default=100.0)
+    p.add_argument("--beacon-noise", type=float, default=0.005, help="horizontal sigma [m]")
+    p.add_argument("--beacon-vel-noise", type=float, default=0.0, help="[m/s]")
+    p.add_argument("--beacon-latency-ms", type=float, default=20.0)
     p.add_argument("--out", default="out/sitl_landings")
     p.add_argument("--json", action="store_true")
     a = p.parse_args()
@@ -32,7 +40,10 @@ def main() -> int:
     rows = []
     for seed in range(a.first_seed, a.first_seed + a.seeds):
         t0 = time.monotonic()
-        s = demo(a.scenario, a.speed, f"{a.out}/{a.scenario}-{seed}", seed, extra, plots=False)
+        s = demo(a.scenario, a.speed, f"{a.out}/{a.scenario}-{seed}", seed, extra, plots=False,
+                 beacon_hz=a.beacon_rate, beacon_noise_m=a.beacon_noise,
+                 beacon_latency_ms=a.beacon_latency_ms,
+                 beacon_vel_noise_mps=a.beacon_vel_noise)
         row = {"seed": seed, "landed": s["landed"], "final_phase": s["final_phase"],
                "offset_m": s["touchdown_offset_m"], "rel_speed_mps": s["rel_speed_mps"],
                "tilt_deg": s["tilt_deg"], "time_to_land_s": s["time_to_land_s"],
@@ -43,7 +54,7 @@ def main() -> int:
     landed = sum(r["landed"] for r in rows)
     p99 = max(r["tick_ms"]["p99"] for r in rows)
     out = {"scenario": a.scenario, "speed_mps": a.speed, "latency_ms": a.latency_ms,
-           "loss": a.loss, "runs": len(rows), "landed": landed,
+           "loss": a.loss, "beacon_rate_hz": a.beacon_rate, "runs": len(rows), "landed": landed,
            "worst_tick_p99_ms": p99, "overruns": sum(r["overruns"] for r in rows),
            "runs_detail": rows}
     if a.json:

@@ -77,6 +77,16 @@ def test_the_turn_model_alone_never_descends_through_a_10hz_beacon():
     assert not s["landed"] and s["final_phase"] == "APPROACH" and not s["touchdowns"]
 
 
+def test_sitl_ellipse_landing_through_a_signed_10hz_beacon(tmp_path):
+    """The real path at issue 5's beacon (10 Hz, 2 cm, 2 cm/s, 50 ms, signed, through the
+    bridge): cflib over UDP, the route model learned in flight (seeds 0-9: 9 landed, the
+    tenth bounced once and came to rest on the deck on its second contact)."""
+    s = demo("ellipse", 1.0, tmp_path, seed=0, plots=False, beacon_hz=10.0,
+             beacon_noise_m=0.02, beacon_latency_ms=50.0, beacon_vel_noise_mps=0.02)
+    assert s["landed"], (s["final_phase"], s["landing_checks"], s["phases"])
+    assert _deck_inside(s["touchdown_offset_m"]) and s["rel_speed_mps"][1] <= 0.5
+
+
 def test_full_landing_over_udp_through_cflib(tmp_path):
     s = demo("line", 1.0, tmp_path, seed=0, plots=True)
     assert s["landed"], (s["final_phase"], s["landing_checks"], s["phases"])

@@ -51,7 +51,7 @@ class MpcConfig:
     # Soft bound on |roll| and |pitch| over the horizon, with its own slack (None: none; e.g.
     # 0.8 leaves the feedback 6 deg above the feedforward's clip ff_max_tilt_rad). Off by
     # default: it holds in the plan, but with N = 30 the ellipse diverged with it (no failed
-    # solve) and through a 10 Hz beacon it did not stop the flips (notes/tracking.md).
+    # solve) and through a 10 Hz beacon it did not stop the flips (the turn-rate prior did).
     max_tilt_rad: float | None = None
     tilt_soft_weights: tuple[float, float] = (1e4, 1e2)
     ff_max_tilt_rad: float = 0.7

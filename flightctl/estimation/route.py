@@ -13,7 +13,7 @@ a lag L,
 is evaluated on a grid of lags (history linearly interpolated) and refined by a parabola
 through the best grid point and its neighbours; P is then refined by the parabola through the
 Fourier fit's residuals at P and P +- ``refine_s``: a period 0.1 % off slips the phase by 8 mm
-over three laps of the ellipse.
+over three laps of the ellipse. A refit runs every ``refit_every_s``, one stage per fix.
 
 Model. Each horizontal axis over the last ``fit_laps`` laps is a Fourier series in time with
 frequency W = 2 pi / P, fitted by least squares to the fixes' positions and velocities together,
@@ -37,6 +37,7 @@ the deck moving (mean speed over them >= ``min_speed_mps``).
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,6 +45,7 @@ import numpy as np
 from flightctl.estimation.turn import TurnPredictor
 
 VELOCITY_WEIGHT_S = 0.1
+_DONE = object()
 
 
 @dataclass(frozen=True)
@@ -128,6 +130,7 @@ class RoutePredictor:
         self._v: list[np.ndarray] = []
         self.model: RouteModel | None = None
         self._last_fit_s = -math.inf
+        self._refit: Iterator[None] | None = None   # the refit in progress, a stage per fix
         self.fits = 0
         self.dropped = 0            # models dropped because a fix left the gate
 
@@ -145,8 +148,9 @@ class RoutePredictor:
         return self.base.rejected
 
     def update(self, t_s: float, pos: np.ndarray, vel: np.ndarray) -> bool:
-        """Fuse a fix into the local predictor; an accepted fix also joins the history, is
-        checked against the route model, and may trigger a refit."""
+        """Fuse a fix into the local predictor; an accepted fix is checked against the route
+        model, joins the history (at most one per ``history_dt_s``), may start a refit, and
+        advances the refit in progress by one stage."""
         if not self.base.update(t_s, pos, vel):
             return False
         pos, vel = np.asarray(pos, float), np.asarray(vel, float)
@@ -155,16 +159,17 @@ class RoutePredictor:
             if off > self.gate_m:
                 self.model = None
                 self.dropped += 1
-        if self._t and t_s - self._t[-1] < self.cfg.history_dt_s - 1e-9:
-            return True
-        self._t.append(t_s)
-        self._p.append(pos)
-        self._v.append(vel)
-        while self._t and self._t[0] < t_s - self.cfg.history_s:
-            del self._t[0], self._p[0], self._v[0]
-        if t_s - self._last_fit_s >= self.cfg.refit_every_s:
-            self._last_fit_s = t_s
-            self._refit()
+        if not self._t or t_s - self._t[-1] >= self.cfg.history_dt_s - 1e-9:
+            self._t.append(t_s)
+            self._p.append(pos)
+            self._v.append(vel)
+            while self._t[0] < t_s - self.cfg.history_s:
+                del self._t[0], self._p[0], self._v[0]
+            if self._refit is None and t_s - self._last_fit_s >= self.cfg.refit_every_s:
+                self._last_fit_s = t_s
+                self._refit = self._refit_stages()
+        if self._refit is not None and next(self._refit, _DONE) is _DONE:
+            self._refit = None
         return True
 
     def predict(self, t0_s: float, steps: int, ts: float
@@ -181,7 +186,11 @@ class RoutePredictor:
         return pos, vel, acc
 
     # learning the route -----------------------------------------------------------------------
-    def _refit(self) -> None:
+    def _refit_stages(self) -> Iterator[None]:
+        """One refit, a stage per fix: the period search, the fit at P, the fits at P -+ d,
+        the fit at the refined period, then the verdict. Each stage is 0.2-0.5 ms, so no
+        control tick carries the whole refit (1.4 ms p50; with it in one tick the SITL loop
+        overran its 10 ms six times in ten flights)."""
         cfg = self.cfg
         t = np.asarray(self._t)
         span = t[-1] - t[0] if t.size else 0.0
@@ -195,14 +204,30 @@ class RoutePredictor:
         period = self._period(t, p, v, min(cfg.max_period_s, span / cfg.laps_needed))
         if period is None:
             return
+        yield
         model = self._fit(t, p, v, period)
         if cfg.refine_s > 0:
-            model = self._refine(t, p, v, model)
-        off = np.linalg.norm(p[recent, :2] - model.evaluate(t[recent], 0), axis=1)
+            # The period at the minimum of the parabola through the fit residuals at P - d,
+            # P, P + d, kept only if its fit is better.
+            d = cfg.refine_s
+            yield
+            lo = self._fit(t, p, v, period - d).residual_m
+            yield
+            hi = self._fit(t, p, v, period + d).residual_m
+            curv = lo - 2.0 * model.residual_m + hi
+            if curv > 0:
+                yield
+                shift = max(-1.0, min(1.0, 0.5 * (lo - hi) / curv)) * d
+                better = self._fit(t, p, v, period + shift)
+                model = better if better.residual_m < model.residual_m else model
+        # The verdict on the fixes as they are now (the refit took a few fixes).
+        tn = np.asarray(self._t)
+        now = tn >= tn[-1] - cfg.match_window_s
+        off = np.linalg.norm(np.asarray(self._p)[now, :2] - model.evaluate(tn[now], 0), axis=1)
         if model.residual_m <= self.max_residual_m and float(off.max()) <= self.gate_m:
             self.model = model
             self.fits += 1
-        elif self.model is not None and t[-1] - self.model.fitted_at_s > cfg.history_s / 4:
+        elif self.model is not None and tn[-1] - self.model.fitted_at_s > cfg.history_s / 4:
             self.model = None  # fits keep failing: the route is not repeating any more
 
     def _period(self, t: np.ndarray, p: np.ndarray, v: np.ndarray, max_lag: float
@@ -234,22 +259,6 @@ class RoutePredictor:
         curv = c0 - 2.0 * c1 + c2
         shift = 0.5 * (c0 - c2) / curv if curv > 0 else 0.0
         return float(lags[i] + shift * cfg.lag_step_s)
-
-    def _refine(self, t: np.ndarray, p: np.ndarray, v: np.ndarray, model: RouteModel
-                ) -> RouteModel:
-        """The period at the minimum of the parabola through the fit residuals at P - d, P,
-        P + d (d = ``refine_s``), kept only if its fit is better: three least-squares fits
-        instead of a line search, so a refit stays about 1 ms inside the control tick."""
-        d = self.cfg.refine_s
-        lo = self._fit(t, p, v, model.period_s - d).residual_m
-        hi = self._fit(t, p, v, model.period_s + d).residual_m
-        mid = model.residual_m
-        curv = lo - 2.0 * mid + hi
-        if curv <= 0:
-            return model
-        shift = max(-1.0, min(1.0, 0.5 * (lo - hi) / curv)) * d
-        better = self._fit(t, p, v, model.period_s + shift)
-        return better if better.residual_m < model.residual_m else model
 
     def _fit(self, t: np.ndarray, p: np.ndarray, v: np.ndarray, period: float) -> RouteModel:
         """Least-squares Fourier fit of positions and velocities (module docstring)."""

@@ -13,7 +13,7 @@ naming the file and the dotted key. Example::
     wait_height_m = 0.08
 
     [safety]
-    battery_min_v = 3.4
+    battery_land_v = 3.3
 """
 
 from __future__ import annotations

@@ -92,6 +92,15 @@ toml_values = st.one_of(
 )
 
 
+def _cut_or_spliced(draw: st.DrawFn, data: bytes, how: str, max_insert: int) -> bytes:
+    """``data`` cut at a drawn point ("truncate"), else with 1..``max_insert`` drawn bytes
+    spliced in at a drawn point."""
+    if how == "truncate":
+        return data[:draw(st.integers(0, len(data) - 1))]
+    at = draw(st.integers(0, len(data)))
+    return data[:at] + draw(st.binary(min_size=1, max_size=max_insert)) + data[at:]
+
+
 @st.composite
 def vehicle_mutation(draw: st.DrawFn) -> tuple[bytes, tuple[str, ...]]:
     """A mutated vehicle file and the names its error may cite."""
@@ -129,11 +138,7 @@ def vehicle_mutation(draw: st.DrawFn) -> tuple[bytes, tuple[str, ...]]:
         lines[i] = f"{key} = {opener * depth}1{closer * depth}"
         return ("\n".join(lines) + "\n").encode(), (f"{section}.{key}", "nested too deeply",
                                                      *line_hint)
-    data = VEHICLE.encode()
-    if how == "truncate":
-        return data[:draw(st.integers(0, len(data) - 1))], ()
-    at = draw(st.integers(0, len(data)))
-    return data[:at] + draw(st.binary(min_size=1, max_size=20)) + data[at:], ()
+    return _cut_or_spliced(draw, VEHICLE.encode(), how, 20), ()
 
 
 @FUZZ
@@ -207,11 +212,7 @@ def params_mutation(draw: st.DrawFn) -> tuple[bytes, tuple[str, ...]]:
                                             "default_value: " + "[" * depth + "]" * depth, 1)
         return text.encode(), ("params.", "line ", "nested too deeply")
     if how in ("truncate", "splice"):
-        data = PARAMS_TEXT
-        if how == "truncate":
-            return data[:draw(st.integers(0, len(data) - 1))], ()
-        at = draw(st.integers(0, len(data)))
-        return data[:at] + draw(st.binary(min_size=1, max_size=20)) + data[at:], ()
+        return _cut_or_spliced(draw, PARAMS_TEXT, how, 20), ()
     return yaml.dump(doc, Dumper=DUMPER, allow_unicode=True).encode(), names
 
 
@@ -282,11 +283,8 @@ def csv_mutation(draw: st.DrawFn) -> tuple[bytes, tuple[str, ...]]:
         lines[i][0] = '"' + "1" * draw(st.integers(131_000, 140_000)) + '"'
     text = "\n".join(",".join(c for c in ln) for ln in lines) + "\n"
     data = text.encode("utf-8", "surrogatepass")
-    if how == "truncate":
-        data = data[:draw(st.integers(0, len(data) - 1))]
-    elif how == "splice":
-        at = draw(st.integers(0, len(data)))
-        data = data[:at] + draw(st.binary(min_size=1, max_size=12)) + data[at:]
+    if how in ("truncate", "splice"):
+        data = _cut_or_spliced(draw, data, how, 12)
     return data, LINE_NAMES
 
 
@@ -361,11 +359,8 @@ def gpx_mutation(draw: st.DrawFn) -> tuple[bytes, tuple[str, ...]]:
         text = text.replace("?><gpx", "?>" + bomb + "<gpx").replace("<name>t</name>",
                                                                      "<name>&i;</name>")
     data = text.encode("utf-8", "surrogatepass")
-    if how == "truncate":
-        data = data[:draw(st.integers(0, len(data) - 1))]
-    elif how == "splice":
-        at = draw(st.integers(0, len(data)))
-        data = data[:at] + draw(st.binary(min_size=1, max_size=12)) + data[at:]
+    if how in ("truncate", "splice"):
+        data = _cut_or_spliced(draw, data, how, 12)
     return data, ()
 
 

@@ -288,7 +288,10 @@ class LockstepRun:
             return float(np.sqrt(np.mean(np.sum(e ** 2, axis=1)))) if e.size else math.nan
 
         return {"model": self.cfg.platform_model, "fixes": len(self.beacon.delivered),
-                "estimate_rms_m": rms(post), "ahead_50ms_rms_m": rms(ahead),
+                "estimate_rms_m": rms(post),
+                "estimate_horizontal_rms_m": rms(np.c_[np.asarray(post).reshape(-1, 3)[:, :2],
+                                                       np.zeros(len(post))]),
+                "ahead_50ms_rms_m": rms(ahead),
                 "now_rms_m": rms(now_err),
                 "now_horizontal_rms_m": rms(np.c_[now_err[:, :2], np.zeros(len(now_err))])}
 

@@ -177,12 +177,19 @@ class RoutePredictor:
         """Position, velocity, acceleration at t0 + k ts, k = 0..steps (each (steps+1, 3)):
         horizontally from the route model while it is trusted, else (and vertically) from the
         local predictor."""
-        pos, vel, acc = self.base.predict(t0_s, steps, ts)
-        if self.model is not None:
-            t = t0_s + ts * np.arange(steps + 1)
-            pos[:, :2] = self.model.evaluate(t, 0)
-            vel[:, :2] = self.model.evaluate(t, 1)
-            acc[:, :2] = self.model.evaluate(t, 2)
+        if self.model is None or self.base.t_fix is None:
+            return self.base.predict(t0_s, steps, ts)
+        t = t0_s + ts * np.arange(steps + 1)
+        # Vertically the UKF's own model, constant vertical velocity from its last fused fix
+        # (propagating the whole turn state over the horizon would be thrown away here).
+        x = self.base.ukf.x
+        n = steps + 1
+        pos, vel = np.empty((n, 3)), np.empty((n, 3))
+        pos[:, :2], vel[:, :2] = self.model.evaluate(t, 0), self.model.evaluate(t, 1)
+        pos[:, 2] = x[2] + x[5] * (t - self.base.t_fix)
+        vel[:, 2] = x[5]
+        acc = np.zeros((n, 3))
+        acc[:, :2] = self.model.evaluate(t, 2)
         return pos, vel, acc
 
     # learning the route -----------------------------------------------------------------------

@@ -20,6 +20,10 @@ frequency W = 2 pi / P, fitted by least squares to the fixes' positions and velo
 
     p(t) = c_0 + sum_{k=1..H} a_k cos(k W t) + b_k sin(k W t),   v(t) = p'(t),
 
+each row weighted by its fix noise: min sum |p_i - p(t_i)|^2 + (sigma_h / sigma_v)^2
+|v_i - v(t_i)|^2 (weighting velocities by 0.1 s instead of sigma_h / sigma_v = 1 s left 0.9-1.4
+cm of horizontal estimate error on the ellipse at 10 Hz, against 0.7-1.2),
+
 with a small ridge weight growing with k^4 (acceleration amplifies harmonic k by (k W)^2).
 Position, velocity and acceleration over the horizon are the series and its derivatives. The
 vertical stays with the local predictor: a first harmonic fitted to 4 cm vertical noise over
@@ -44,7 +48,7 @@ import numpy as np
 
 from flightctl.estimation.turn import TurnPredictor
 
-VELOCITY_WEIGHT_S = 0.1
+VELOCITY_WEIGHT_S = 0.1       # the period search's velocity weight tau [s]
 _DONE = object()
 
 
@@ -125,6 +129,7 @@ class RoutePredictor:
         self.max_residual_m = max(cfg.min_residual_m,
                                   cfg.max_residual_ratio * math.sqrt(2.0) * sh)
         self.gate_m = max(cfg.gate_m, 5.0 * sh)
+        self.velocity_weight_s = sh / base.cfg.vel_sigma_mps
         self._t: list[float] = []
         self._p: list[np.ndarray] = []
         self._v: list[np.ndarray] = []
@@ -180,14 +185,10 @@ class RoutePredictor:
         if self.model is None or self.base.t_fix is None:
             return self.base.predict(t0_s, steps, ts)
         t = t0_s + ts * np.arange(steps + 1)
-        # Vertically the UKF's own model, constant vertical velocity from its last fused fix
-        # (propagating the whole turn state over the horizon would be thrown away here).
-        x = self.base.ukf.x
         n = steps + 1
         pos, vel = np.empty((n, 3)), np.empty((n, 3))
         pos[:, :2], vel[:, :2] = self.model.evaluate(t, 0), self.model.evaluate(t, 1)
-        pos[:, 2] = x[2] + x[5] * (t - self.base.t_fix)
-        vel[:, 2] = x[5]
+        pos[:, 2], vel[:, 2] = self.base.height(t)
         acc = np.zeros((n, 3))
         acc[:, :2] = self.model.evaluate(t, 2)
         return pos, vel, acc
@@ -274,10 +275,11 @@ class RoutePredictor:
         tu, pu, vu = t[use], p[use], v[use]
         omega = 2.0 * math.pi / period
         h = cfg.harmonics
-        a = np.vstack([_basis(tu, omega, h, 0), VELOCITY_WEIGHT_S * _basis(tu, omega, h, 1)])
+        wv = self.velocity_weight_s
+        a = np.vstack([_basis(tu, omega, h, 0), wv * _basis(tu, omega, h, 1)])
         k = np.arange(1, h + 1, dtype=float)
         penalty = np.sqrt(cfg.ridge * len(tu)) * np.r_[0.0, k ** 2, k ** 2]
-        rhs = np.vstack([pu[:, :2], VELOCITY_WEIGHT_S * vu[:, :2], np.zeros((2 * h + 1, 2))])
+        rhs = np.vstack([pu[:, :2], wv * vu[:, :2], np.zeros((2 * h + 1, 2))])
         coeffs = np.linalg.lstsq(np.vstack([a, np.diag(penalty)]), rhs, rcond=None)[0].T
         resid = pu[:, :2] - _basis(tu, omega, h, 0) @ coeffs.T
         rms = float(np.sqrt(np.mean(np.sum(resid ** 2, axis=1))))

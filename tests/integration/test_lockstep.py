@@ -150,8 +150,9 @@ def test_ellipse_with_the_estimated_preview_meets_issue_2():
 def test_ellipse_through_a_10hz_beacon_tracks_within_3cm_with_the_route_model(seed):
     """Issue 5's setup (10 Hz, 2 cm, 2 cm/s, 50 ms), default preset: the learned route
     (flightctl.estimation.route) predicts the turns no local model sees. Measured over seeds
-    0-5: 1.1-2.0 cm rms (last 3 s); with the turn UKF alone 14.7-16.9 cm, and it flipped the
-    vehicle before the turn-rate prior."""
+    0-9: 0.7-1.2 cm rms (last 3 s), the deck estimate 0.8-1.3 cm in 3D (seed 2 is the worst
+    horizontally); with the turn UKF alone 14.7-16.9 cm, and it flipped the vehicle before the
+    turn-rate prior."""
     from sim.beacon import BeaconConfig
 
     run = LockstepRun(V, make_path("ellipse", None, 1.0), preset("default"),
@@ -163,6 +164,7 @@ def test_ellipse_through_a_10hz_beacon_tracks_within_3cm_with_the_route_model(se
     assert not m["diverged"] and tilt.max() < 70.0
     assert m["rms_error_m"] <= 0.03, m["rms_error_m"]
     assert m["platform"]["model"] == "route" and m["platform"]["ahead_50ms_rms_m"] <= 0.02
+    assert m["platform"]["estimate_rms_m"] <= 0.015, m["platform"]
     assert run.beacon_platform.model is not None  # the route was learned and trusted
 
 

@@ -72,6 +72,9 @@ class FlightConfig:
     touchdown_thrust_fraction: float = 1.0   # TOUCHDOWN thrust cap start, x hover thrust
     max_duration_s: float = 40.0
     max_target_acc_mps2: float = 6.0          # cap on the platform acceleration fed forward
+    # The loop thread's SCHED_FIFO priority in real time (flightctl.realtime; None: the
+    # normal policy). Refused without CAP_SYS_NICE; the flight goes on and the log says so.
+    realtime_priority: int | None = 10
 
     def with_(self, **changes: object) -> FlightConfig:
         return replace(self, **changes)  # type: ignore[arg-type]

@@ -47,7 +47,8 @@ def main() -> int:
         row = {"seed": seed, "landed": s["landed"], "final_phase": s["final_phase"],
                "offset_m": s["touchdown_offset_m"], "rel_speed_mps": s["rel_speed_mps"],
                "tilt_deg": s["tilt_deg"], "time_to_land_s": s["time_to_land_s"],
-               "aborts": s["aborts"], "tick_ms": s["tick_ms"], "overruns": s["overruns"],
+               "aborts": s["aborts"], "tick_ms": s["tick_ms"], "tick_cpu_ms": s["tick_cpu_ms"],
+               "overruns": s["overruns"],
                "late_ticks": s["late_ticks"], "wall_s": round(time.monotonic() - t0, 1)}
         rows.append(row)
         print(json.dumps(row), file=sys.stderr, flush=True)

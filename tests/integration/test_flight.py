@@ -95,6 +95,9 @@ def test_full_landing_over_udp_through_cflib(tmp_path):
                                              "PRE_FLIGHT_CHECKS_PASSED", "READY_TO_FLY"), \
         "shutdown must leave the drone out of the watchdog trap"
     assert s["sitl"]["estop"] is None
+    prio = s["realtime_priority"]
+    assert prio["priority"] == FlightConfig().realtime_priority
+    assert prio["applied"] or prio["reason"], "a refused SCHED_FIFO must say why"
     meta, cols = read_log(s["log"])
     assert meta["schema_version"] == 2 and meta["mode"] == "sitl"
     assert meta["firmware_params"]["verified"] is True

@@ -26,6 +26,5 @@ def test_none_asks_for_nothing():
 
 @pytest.mark.parametrize("bad", [0, 100, -5])
 def test_an_out_of_range_priority_is_an_error_naming_it(bad):
-    with pytest.raises(ValueError, match=str(bad)):
-        with realtime_priority(bad):
-            pass
+    with pytest.raises(ValueError, match=str(bad)), realtime_priority(bad):
+        pass

@@ -115,7 +115,8 @@ class Vehicle:
         command range (a thrust below f(0) maps to 0)."""
         disc = np.maximum(self.k2_n ** 2 - 4.0 * self.k1_n * (self.k3_n - np.asarray(f)), 0.0)
         u = (-self.k2_n + np.sqrt(disc)) / (2.0 * self.k1_n)
-        return np.clip(u, self.command_min, self.command_max)
+        # minimum/maximum: np.clip costs 3 us a call, four times these two (the loop's tick)
+        return np.minimum(np.maximum(u, self.command_min), self.command_max)
 
     @property
     def max_total_thrust_n(self) -> float:

@@ -109,21 +109,30 @@ class AttitudeMpc:
         self.u_prev = np.zeros(NW)
         self.failures_in_row = 0
         self.failed_solves = 0
+        self._no_upper = np.full((self.N, 1), np.inf)
 
     def reset(self) -> None:
         self.u_prev = np.zeros(NW)
 
     def reference(self, target: TargetPreview) -> tuple[np.ndarray, np.ndarray]:
-        """x_r (N+1, 8) and w_ff (N+1, 3) from the preview (module docstring)."""
+        """x_r (N+1, 8) and w_ff (N+1, 3) from the preview (module docstring); the angle rates
+        are central differences (one-sided at the ends)."""
         phi, theta, _ = flat_attitude(target.acc, self.g, self.cfg.max_tilt_rad)
         n = target.pos.shape[0]
-        ts = self.cfg.ts_s
-        dphi = np.gradient(phi, ts) if n >= 3 else np.zeros(n)
-        dtheta = np.gradient(theta, ts) if n >= 3 else np.zeros(n)
-        xr = np.column_stack([target.pos, target.vel, phi, theta])
-        tau = self.loop.tau_s
-        w_ff = np.column_stack([phi + tau * dphi, theta + tau * dtheta, target.acc[:, 2]])
-        w_ff[:, :2] = np.clip(w_ff[:, :2], -self.cfg.max_tilt_rad, self.cfg.max_tilt_rad)
+        xr = np.empty((n, NXA))
+        xr[:, POS], xr[:, VEL] = target.pos, target.vel
+        xr[:, 6], xr[:, 7] = phi, theta
+        ang = xr[:, 6:8]
+        rate = np.zeros((n, 2))
+        if n >= 3:
+            ts = self.cfg.ts_s
+            rate[1:-1] = (ang[2:] - ang[:-2]) / (2.0 * ts)
+            rate[0] = (ang[1] - ang[0]) / ts
+            rate[-1] = (ang[-1] - ang[-2]) / ts
+        w_ff = np.empty((n, NW))
+        m = self.cfg.max_tilt_rad
+        np.minimum(np.maximum(ang + self.loop.tau_s * rate, -m), m, out=w_ff[:, :2])
+        w_ff[:, 2] = target.acc[:, 2]
         return xr, w_ff
 
     def step(self, x: np.ndarray, target: TargetPreview, force_failure: bool = False
@@ -131,21 +140,21 @@ class AttitudeMpc:
         if target.steps != self.N:
             raise ValueError(f"preview has {target.steps} steps, the MPC horizon is {self.N}")
         xr, w_ff = self.reference(target)
-        xa = np.r_[x[0:6], x[6], x[7]]
+        xa = np.array(x[:NXA], float)   # [p, v, phi, theta] of the 12-state
         err = xa[POS] - xr[0, POS]
         dist = float(np.linalg.norm(err))
         if dist > self.cfg.max_position_error_m:  # reference governor, as in the motor MPC
             xr = xr.copy()
             xr[:, POS] += err * (1.0 - self.cfg.max_position_error_m / dist)
-        Z0 = np.r_[xa - xr[0], self.u_prev - w_ff[0]]
-        dw_ff = np.diff(w_ff[:-1], axis=0, prepend=w_ff[:1])
-        C = np.hstack([-dw_ff @ self.Bd.T, -dw_ff]).ravel()
+        Z0 = np.concatenate([xa - xr[0], self.u_prev - w_ff[0]])
+        # The error state moves by -Ba dw_ff,k when the feedforward steps (CondensedQP's D).
+        D = -np.diff(w_ff[:-1], axis=0, prepend=w_ff[:1]).ravel()
         lo = (target.floor_z[1:] - xr[1:, IZ]).reshape(self.N, 1)
-        sol = self.qp.solve(Z0, C, self.u_prev, lo, np.full((self.N, 1), np.inf))
+        sol = self.qp.solve(Z0, D, self.u_prev, lo, self._no_upper)
         ok = sol.ok and not force_failure
         if ok:
             du = sol.U[:NW].copy()
-            Z = self.qp.predict(Z0, C, sol.U)
+            Z = self.qp.predict(Z0, D, sol.U)
             pred8 = np.vstack([xa, Z[:, :NXA] + xr[1:]])
             applied = Applied.MPC
             self.failures_in_row = 0
@@ -161,12 +170,12 @@ class AttitudeMpc:
                 applied = Applied.HOLD
             pred8 = np.vstack([xa] * (self.N + 1))
             planned = np.zeros((self.N, NW))
-        du = np.clip(du, -self.du_max, self.du_max)
-        u = np.clip(self.u_prev + du, self.u_min, self.u_max)
+        du = np.minimum(np.maximum(du, -self.du_max), self.du_max)
+        u = np.minimum(np.maximum(self.u_prev + du, self.u_min), self.u_max)
         du = u - self.u_prev
         self.u_prev = u
         pred = np.zeros((self.N + 1, 12))
-        pred[:, 0:8] = pred8
+        pred[:, 0:NXA] = pred8
         return MpcResult(applied=applied, solver_status=sol.status if not force_failure
                          else "forced_failure", u=u.copy(), du=du, planned_du=planned,
                          predicted_x=pred, iterations=sol.iterations,

@@ -1,10 +1,14 @@
 """A condensed linear MPC: the QP in the input increments U = [du_0 .. du_{N-1}] (and slacks).
 
-Augmented dynamics with a known affine drift c_k (reference preview, feedforward changes):
+Augmented dynamics with a known drift that enters through the inputs (the feedforward's
+changes: the error state moves by Ba d_k when the reference input steps by -d_k):
 
-    Z_{k+1} = Aa Z_k + Ba du_k + c_k,       k = 0 .. N-1
+    Z_{k+1} = Aa Z_k + Ba (du_k + d_k),       k = 0 .. N-1
 
-stacked as Z = Phi Z_0 + Gam U + Gc C with Z = [Z_1 .. Z_N] and C = [c_0 .. c_{N-1}].
+stacked as Z = Phi Z_0 + Gam U + Gd D with Z = [Z_1 .. Z_N], D = [d_0 .. d_{N-1}] and
+Gd = Gc (I_N kron Ba), Gc the stacked drift map of a general c_k. Keeping the drift in input
+space makes every per-tick product N nu wide instead of N nz (3.7x fewer flops for the
+attitude MPC).
 Cost (OSQP form, 1/2 x' P x + q' x with x = [U, s]):
 
     J = sum_{k=1}^{N-1} Z_k' Qa Z_k + Z_N' P_N Z_N + sum_k du_k' R du_k + w2 s^2 + w1 s
@@ -125,8 +129,9 @@ class CondensedQP:
         H = GamB.T @ Qbar @ GamB + Mb.T @ Rbar @ Mb
         H = 0.5 * (H + H.T)
         GtQ = GamB.T @ Qbar
+        self.Gd = self.Gc @ np.kron(np.eye(N), Ba)
         self._F_phi = 2.0 * GtQ @ self.Phi
-        self._F_c = 2.0 * GtQ @ self.Gc
+        self._F_d = 2.0 * GtQ @ self.Gd
         self.du_max = np.asarray(du_max, float)
         self.u_min = np.asarray(u_min, float)
         self.u_max = np.asarray(u_max, float)
@@ -174,7 +179,7 @@ class CondensedQP:
                         slack_col[i::nc, g] = 1.0
             row_blocks.append(np.hstack([A_state, slack_col]))
             self._S_Phi = S_big @ self.Phi
-            self._S_Gc = S_big @ self.Gc
+            self._S_Gd = S_big @ self.Gd
         if self.has_slack:
             row_blocks.append(np.hstack([np.zeros((self.n_slack, nU)), np.eye(self.n_slack)]))
         A = np.vstack(row_blocks)
@@ -199,27 +204,28 @@ class CondensedQP:
         """Per-step increments U = Mb W (N*nu) from the per-block solution W."""
         return self.Mb @ W
 
-    def predict(self, Z0: np.ndarray, C: np.ndarray, U: np.ndarray) -> np.ndarray:
-        """Z = Phi Z0 + Gam U + Gc C as an (N, nz) array of Z_1..Z_N (U per step)."""
-        return (self.Phi @ Z0 + self.Gam @ U + self.Gc @ C).reshape(self.N, self.nz)
+    def predict(self, Z0: np.ndarray, D: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """Z = Phi Z0 + Gam U + Gd D as an (N, nz) array of Z_1..Z_N (U per step)."""
+        return (self.Phi @ Z0 + self.Gam @ U + self.Gd @ D).reshape(self.N, self.nz)
 
-    def solve(self, Z0: np.ndarray, C: np.ndarray, u_prev: np.ndarray,
+    def solve(self, Z0: np.ndarray, D: np.ndarray, u_prev: np.ndarray,
               row_lo: np.ndarray | None = None, row_hi: np.ndarray | None = None
               ) -> QpSolution:
-        """Update the vectors for this tick and solve. ``row_lo``/``row_hi`` are (N, nc), one
-        row per step k = 1..N; only the block ends are imposed. Returns U per step."""
+        """Update the vectors for this tick and solve. ``D`` (N nu) is the drift in input
+        space (module docstring); ``row_lo``/``row_hi`` are (N, nc), one row per step
+        k = 1..N; only the block ends are imposed. Returns U per step."""
         nu = self.nu
         nb = len(self.blocks)
         nU = self.n_free
         q = np.empty(self.n_var)
-        q[:nU] = (self._F_phi @ Z0 + self._F_c @ C) * self.cost_scale
+        q[:nU] = (self._F_phi @ Z0 + self._F_d @ D) * self.cost_scale
         if self.has_slack:
             q[nU:] = self._q_slack
         lo, hi = self._l, self._u
         lo[nU:2 * nU] = np.tile(self.u_min - u_prev, nb)
         hi[nU:2 * nU] = np.tile(self.u_max - u_prev, nb)
         if self._S_big is not None:
-            free = self._S_Phi @ Z0 + self._S_Gc @ C
+            free = self._S_Phi @ Z0 + self._S_Gd @ D
             n_state = free.size
             sl = slice(2 * nU, 2 * nU + n_state)
             steps = self._row_steps

@@ -113,8 +113,8 @@ class ErrorStateModel:
     def stage(self, x: np.ndarray, u_prev: np.ndarray, xr: np.ndarray, u_ff: np.ndarray,
               floor_z: np.ndarray
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Z0, C (N*16), the floor rows' bounds (N, 1) and the (governed) reference used."""
-        B = self.model.Bd
+        """Z0, D (N*4: the drift in input space, CondensedQP), the floor rows' bounds (N, 1)
+        and the (governed) reference used."""
         N = xr.shape[0] - 1
         # Reference governor: a far target is brought to within max_error of the vehicle by a
         # constant shift of the whole preview. The model is translation invariant, so the
@@ -126,14 +126,14 @@ class ErrorStateModel:
             xr = xr.copy()
             xr[:, POS] += err * (1.0 - self.max_error / dist)
         Z0 = np.concatenate([x - xr[0], u_prev - u_ff[0]])
-        du_ff = np.diff(u_ff[:-1], axis=0, prepend=u_ff[:1])
-        C = np.hstack([-du_ff @ B.T, -du_ff]).ravel()
+        # The error state moves by -Ba du_ff,k when the feedforward steps.
+        D = -np.diff(u_ff[:-1], axis=0, prepend=u_ff[:1]).ravel()
         lo = (floor_z[1:] - xr[1:, IZ]).reshape(N, 1)
         if self.max_tilt is not None:
             m = self.max_tilt
             phi, theta = xr[1:, IPHI], xr[1:, ITHETA]
             lo = np.column_stack([lo, -m - phi, -m + phi, -m - theta, -m + theta])
-        return Z0, C, lo, np.full(lo.shape, np.inf), xr
+        return Z0, D, lo, np.full(lo.shape, np.inf), xr
 
     def states(self, Z: np.ndarray, xr: np.ndarray, x0: np.ndarray) -> np.ndarray:
         return np.vstack([x0, Z[:, :NX] + xr[1:]])
@@ -195,10 +195,10 @@ class PaperModel:
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, None]:
         Z0 = np.concatenate([x - x_prev, x[POS] - ref_pos, x[VEL] - ref_vel, x[POS], x[VEL],
                              u_prev])
-        C = np.zeros(N * self.nz)
+        D = np.zeros(N * NU)
         lo = np.tile(np.array([-1.0, -1.0, -1.0, 0.0]), (N, 1))
         hi = np.tile(np.array([1.0, 1.0, 1.0, np.inf]), (N, 1))
-        return Z0, C, lo, hi, None
+        return Z0, D, lo, hi, None
 
     def states(self, Z: np.ndarray, x0: np.ndarray) -> np.ndarray:
         return np.vstack([x0, x0 + np.cumsum(Z[:, self.IDX_DX], axis=0)])
@@ -242,8 +242,8 @@ class MpcController:
         self.fallback_ticks = 0
 
     def _clip(self, du: np.ndarray) -> np.ndarray:
-        du = np.clip(du, -self.du_max, self.du_max)
-        return np.clip(self.u_prev + du, self.u_min, self.u_max) - self.u_prev
+        du = np.minimum(np.maximum(du, -self.du_max), self.du_max)
+        return np.minimum(np.maximum(self.u_prev + du, self.u_min), self.u_max) - self.u_prev
 
     def step(self, x: np.ndarray, target: TargetPreview, force_failure: bool = False
              ) -> MpcResult:
@@ -254,17 +254,17 @@ class MpcController:
         x_prev = x if self._x_prev is None else self._x_prev
         self._x_prev = x.copy()
         if isinstance(self.form, PaperModel):
-            Z0, C, lo, hi, _ = self.form.stage(x, x_prev, self.u_prev, target.pos[0],
+            Z0, D, lo, hi, _ = self.form.stage(x, x_prev, self.u_prev, target.pos[0],
                                                target.vel[0], self.N)
         else:
-            Z0, C, lo, hi, xr = self.form.stage(x, self.u_prev, xr, u_ff, target.floor_z)
-        sol = self.qp.solve(Z0, C, self.u_prev, lo, hi)
+            Z0, D, lo, hi, xr = self.form.stage(x, self.u_prev, xr, u_ff, target.floor_z)
+        sol = self.qp.solve(Z0, D, self.u_prev, lo, hi)
         ok = sol.ok and not force_failure
         if ok:
             U = sol.U
             planned = U.reshape(self.N, NU)
             du = U[:NU].copy()
-            Z = self.qp.predict(Z0, C, U)
+            Z = self.qp.predict(Z0, D, U)
             if isinstance(self.form, PaperModel):
                 pred = self.form.states(Z, x)
             else:

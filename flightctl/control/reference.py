@@ -60,7 +60,7 @@ def flat_attitude(acc: np.ndarray, g: float, max_tilt_rad: float, yaw_rad: float
     c, s = np.cos(yaw_rad), np.sin(yaw_rad)
     bx = c * b[:, 0] + s * b[:, 1]
     by = -s * b[:, 0] + c * b[:, 1]
-    return -np.arcsin(np.clip(by, -1.0, 1.0)), np.arctan2(bx, b[:, 2]), norm
+    return -np.arcsin(np.minimum(np.maximum(by, -1.0), 1.0)), np.arctan2(bx, b[:, 2]), norm
 
 
 def allocation_matrix(vehicle: Vehicle) -> np.ndarray:

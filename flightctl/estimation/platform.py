@@ -206,8 +206,8 @@ class PlatformPredictor:
     @staticmethod
     def _turn_rate_at(t: np.ndarray, w: float, w_dot: float, w_ddot: float) -> np.ndarray:
         """w(t) = w + w' t + w'' t^2 / 2, bounded to the turn rates a deck can have."""
-        return np.clip(w + w_dot * t + 0.5 * w_ddot * t * t,
-                       -MAX_TURN_RATE_RADPS, MAX_TURN_RATE_RADPS)
+        return np.minimum(np.maximum(w + w_dot * t + 0.5 * w_ddot * t * t,
+                                     -MAX_TURN_RATE_RADPS), MAX_TURN_RATE_RADPS)
 
 
 MAX_FIX_GAP_S = 1.0

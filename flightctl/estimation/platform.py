@@ -104,8 +104,8 @@ class PlatformPredictor:
         F, Q = self._model(self.ts if dt is None else dt)
         self.kf.predict(F=F, Q=Q)
         if gate is not None:
-            verdict = gate.decide((z - self.kf.H @ self.kf.x)[:, 0],
-                                  self.kf.H @ self.kf.P @ self.kf.H.T + self.kf.R)
+            # H = [I 0]: the innovation and its covariance are the state's first six rows.
+            verdict = gate.decide(z[:, 0] - self.kf.x[:6, 0], self.kf.P[:6, :6] + self.kf.R)
             if verdict == "drop":
                 self._turn_rates.clear()
                 return False

@@ -38,7 +38,7 @@ from flightctl.mission import (
     initial_state,
 )
 from flightctl.mission import step as mission_step
-from flightctl.model.dynamics import rotation_zyx
+from flightctl.model.dynamics import thrust_axis
 from flightctl.model.linear import hover_model
 from flightctl.safety import (
     SafetyAction,
@@ -224,8 +224,9 @@ class FlightLoop:
             return x
         v = self.vehicle
         thrust = float(np.sum(v.thrust_n(self._u_applied)))
-        acc = rotation_zyx(*x[6:9])[:, 2] * thrust / v.mass_kg
-        acc[2] -= v.gravity_mps2
+        bx, by, bz = thrust_axis(float(x[6]), float(x[7]), float(x[8]))
+        k = thrust / v.mass_kg
+        acc = np.array([bx * k, by * k, bz * k - v.gravity_mps2])
         out = x.copy()
         out[0:3] += x[3:6] * dt + 0.5 * acc * dt * dt
         out[3:6] += acc * dt

@@ -25,9 +25,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from filterpy.common import Q_discrete_white_noise
 from filterpy.kalman import KalmanFilter
-from scipy.linalg import block_diag
 from scipy.signal import savgol_coeffs
 
 from flightctl.estimation.gate import GlitchGate
@@ -76,19 +74,23 @@ class PlatformPredictor:
         self._initialised = False
 
     def _model(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        """(F, Q) of the constant-jerk model over dt (cached per 0.1 ms)."""
+        """(F, Q) of the constant-jerk model over dt (cached per 0.1 ms). Per axis
+        F4 = [[1, dt, dt^2/2, dt^3/6], [0, 1, dt, dt^2/2], [0, 0, 1, dt], [0, 0, 0, 1]] and the
+        discrete white-snap noise Q4 = s^2 g g' with g = [dt^3/6, dt^2/2, dt, 1] (filterpy's
+        Q_discrete_white_noise, dim 4); the state order [p_xyz, v_xyz, a_xyz, j_xyz] makes
+        F = F4 kron I3, Q = Q4 kron I3. Built directly (15 us): fixes over the radio come at
+        jittered intervals, and the block-diagonal-and-permute build cost 0.1 ms a new dt."""
         key = round(dt * 1e4)
-        if key not in self._models:
+        model = self._models.get(key)
+        if model is None:
             t2, t3 = dt * dt / 2.0, dt ** 3 / 6.0
             per_axis_F = np.array([[1.0, dt, t2, t3], [0.0, 1.0, dt, t2], [0.0, 0.0, 1.0, dt],
                                    [0.0, 0.0, 0.0, 1.0]])
-            q = Q_discrete_white_noise(dim=4, dt=dt, var=self._snap ** 2)
-            # State order [p_xyz, v_xyz, a_xyz, j_xyz]; build per axis and permute.
-            order = [0, 4, 8, 1, 5, 9, 2, 6, 10, 3, 7, 11]
-            F = block_diag(per_axis_F, per_axis_F, per_axis_F)
-            Q = block_diag(q, q, q)
-            self._models[key] = (F[np.ix_(order, order)], Q[np.ix_(order, order)])
-        return self._models[key]
+            g = np.array([t3, t2, dt, 1.0])
+            eye = np.eye(3)
+            model = (np.kron(per_axis_F, eye), np.kron(self._snap ** 2 * np.outer(g, g), eye))
+            self._models[key] = model
+        return model
 
     def update(self, pos: np.ndarray, vel: np.ndarray, dt: float | None = None,
                gate: GlitchGate | None = None) -> bool:

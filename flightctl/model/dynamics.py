@@ -19,6 +19,8 @@ Torques from motor positions (x_i, y_i) in the body frame and spin signs s_i:
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from flightctl.model.layout import NX
@@ -35,6 +37,15 @@ def rotation_zyx(phi: float, theta: float, psi: float) -> np.ndarray:
         [ct * sp, sp * st * sf + cp * cf, sp * st * cf - cp * sf],
         [-st, ct * sf, ct * cf],
     ])
+
+
+def thrust_axis(phi: float, theta: float, psi: float) -> tuple[float, float, float]:
+    """R e3, the body z axis in world ENU (the third column of :func:`rotation_zyx`), in
+    scalar arithmetic: the flight loop needs it every tick and np.cos on a scalar costs 1 us."""
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(theta), math.sin(theta)
+    cp, sp = math.cos(psi), math.sin(psi)
+    return cp * st * cf + sp * sf, sp * st * cf - cp * sf, ct * cf
 
 
 def euler_rate_matrix(phi: float, theta: float) -> np.ndarray:

@@ -64,3 +64,12 @@ def test_zoh_matches_integration_of_the_linear_model():
     x0 = np.zeros(12)
     sol = solve_ivp(lambda t, x: m.A @ x + m.B @ du, (0, 0.01), x0, rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(sol.y[:, -1], m.Bd @ du, rtol=1e-6, atol=1e-12)
+
+
+def test_thrust_axis_is_the_third_column_of_the_rotation():
+    from flightctl.model.dynamics import rotation_zyx, thrust_axis
+
+    rng = np.random.default_rng(3)
+    for phi, theta, psi in rng.uniform(-1.5, 1.5, (20, 3)):
+        np.testing.assert_allclose(thrust_axis(phi, theta, psi),
+                                   rotation_zyx(phi, theta, psi)[:, 2], atol=1e-15)

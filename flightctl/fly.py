@@ -34,7 +34,7 @@ from flightctl.link.crazyflie import CrazyflieLink, LinkError
 from flightctl.link.io import LinkVehicleIO
 from flightctl.link.options import TOC_CACHE_DIR
 from flightctl.loop import FlightLoop, PlatformFeed, WallClock
-from flightctl.realtime import PriorityOutcome, realtime_priority, single_threaded_blas
+from flightctl.realtime import realtime_priority, single_threaded_blas
 from flightctl.sitl import Sitl
 from flightctl.summary import summarise
 from flightctl.vehicle import Vehicle, load_vehicle
@@ -115,7 +115,6 @@ def fly_uri(uri: str, feed: PlatformFeed, clock: WallClock, cfg: FlightConfig,
                       params_verified=params_meta["verified"] or params_file is None)
     if on_loop is not None:  # a hook for the fault scenarios (flightctl faults)
         on_loop(loop)
-    priority = PriorityOutcome(False, cfg.realtime_priority, "the loop did not start")
     try:
         link.unlock_thrust()
         deadline = time.monotonic() + FIRST_TELEMETRY_TIMEOUT_S
@@ -127,9 +126,9 @@ def fly_uri(uri: str, feed: PlatformFeed, clock: WallClock, cfg: FlightConfig,
             time.sleep(0.01)
         with _Interrupt() as intr, single_threaded_blas(), \
                 realtime_priority(cfg.realtime_priority) as prio:
-            priority = prio
-            loop.event(clock.now(), "realtime_priority", {
-                "applied": prio.applied, "priority": prio.priority, "reason": prio.reason})
+            loop.realtime_priority = {"applied": prio.applied, "priority": prio.priority,
+                                      "reason": prio.reason}
+            loop.event(clock.now(), "realtime_priority", loop.realtime_priority)
             loop.run(clock, should_stop=lambda: intr.requested or operator_stop(),
                      should_land=lambda: intr.land_requested)
     finally:
@@ -137,9 +136,6 @@ def fly_uri(uri: str, feed: PlatformFeed, clock: WallClock, cfg: FlightConfig,
         summary: dict[str, Any] | None = None
         try:
             summary = (final_summary or (lambda lp: summarise(lp, [])))(loop)
-            summary["realtime_priority"] = {"applied": priority.applied,
-                                            "priority": priority.priority,
-                                            "reason": priority.reason}
         finally:  # the summary must never cost the log its clean close
             if recorder is not None:
                 recorder.event(clock.now(), "shutdown", {"supervisor_landed": landed})

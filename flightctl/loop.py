@@ -553,6 +553,8 @@ class FlightLoop:
 
     stage_failures = 0
     _overrun_streak = 0
+    realtime_priority: dict[str, Any] | None = None
+    """What the real-time run got (flightctl.realtime): applied, priority, reason."""
     faults: ComputeFaults | None = None
     """Injected compute faults (:mod:`flightctl.faults.inject`); None except under test."""
 

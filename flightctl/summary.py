@@ -71,6 +71,8 @@ def summarise(loop: FlightLoop, touchdowns: list[dict[str, Any]]) -> dict[str, A
         "mpc_failed_solves": loop.mpc.failed_solves,
         "touchdowns": touchdowns,
     }
+    if loop.realtime_priority is not None:
+        out["realtime_priority"] = loop.realtime_priority
     if math.isnan(out["tick_ms"]["p50"]):
         out["tick_ms"] = {"p50": 0.0, "p99": 0.0, "max": 0.0}
     return out

@@ -60,6 +60,9 @@ class BeaconConfig:
     jitter_s: float = 0.0
     dropout: float = 0.0
     glitches: tuple[tuple[float, float], ...] = ()
+    # A constant offset of every fix [m], world ENU (GNSS heights are often biased by
+    # centimetres; lock-step only, the wire beacon sends what it measures).
+    bias_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     origin: GeoOrigin = DEFAULT_ORIGIN
     sysid: int = 42
     compid: int = MAV_COMP_ID_GPS
@@ -109,7 +112,8 @@ class BeaconMeasurer:
             c = self.cfg
             pos, vel = self.truth(t)
             noise = self.rng.normal(0.0, 1.0, 6)
-            pos = np.asarray(pos, float) + noise[:3] * [c.sigma_h_m, c.sigma_h_m, c.sigma_v_m]
+            pos = np.asarray(pos, float) + noise[:3] * [c.sigma_h_m, c.sigma_h_m, c.sigma_v_m] \
+                + np.asarray(c.bias_m, float)
             vel = np.asarray(vel, float) + noise[3:] * c.sigma_vel_mps
             lost = self.rng.random() < c.dropout
             glitch = False

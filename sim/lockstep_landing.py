@@ -62,6 +62,7 @@ class LandingRunConfig:
     beacon_latency_s: float = 0.0      # measurement to arrival (the loop assumes the same)
     beacon_vel_noise_mps: float | None = None  # None: as beacon_noise_m, per second
     beacon_glitches: tuple[tuple[float, float], ...] = ()  # (at_s, metres east)
+    beacon_bias_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # every fix offset, ENU
     deck: DeckGeometry = field(default_factory=DeckGeometry)
     duration_s: float = 30.0
     latency_s: float = 0.0             # telemetry delay, and the same again for setpoints
@@ -230,7 +231,7 @@ def _beacon(cfg: LandingRunConfig, truth: Any, sigma: float) -> DelayedFixFeed:
     return DelayedFixFeed(BeaconConfig(rate_hz=cfg.fix_hz, sigma_h_m=n, sigma_v_m=2 * n,
                                        sigma_vel_mps=nv, latency_s=cfg.beacon_latency_s,
                                        glitches=cfg.beacon_glitches,
-                                       seed=cfg.seed + 11), truth)
+                                       bias_m=cfg.beacon_bias_m, seed=cfg.seed + 11), truth)
 
 
 def _vel_sigma(cfg: LandingRunConfig, profile_sigma: float) -> float:
@@ -350,7 +351,8 @@ def run_landing(vehicle: Vehicle, path: PlatformPath, flight: FlightConfig,
     io = _PlantIO(plant, rng, (sp, sv), cfg)
     wind = _Wind(cfg)
     feed: _Feed | DelayedFixFeed = _Feed(platform, rng, sp, cfg.fix_hz)
-    if cfg.beacon_noise_m is not None or cfg.beacon_latency_s > 0 or cfg.beacon_glitches:
+    if cfg.beacon_noise_m is not None or cfg.beacon_latency_s > 0 or cfg.beacon_glitches \
+            or any(cfg.beacon_bias_m):
         feed = _beacon(cfg, platform.motion, sp)
     if cfg.fix_hz >= 1.0 / flight.mpc.ts_s - 1e-9:
         flight = flight.with_(platform_model=PlatformModel.JERK)
@@ -463,7 +465,7 @@ def run_landing_firmware(vehicle: Vehicle, scenario: str, flight: FlightConfig,
     plant = world.plant
     rng = np.random.default_rng(cfg.seed)
     feed: _Feed | DelayedFixFeed = _Feed(world.platform, rng, sp, cfg.fix_hz)
-    if cfg.beacon_noise_m is not None or cfg.beacon_latency_s > 0:
+    if cfg.beacon_noise_m is not None or cfg.beacon_latency_s > 0 or any(cfg.beacon_bias_m):
         feed = _beacon(cfg, world.platform.motion, sp)
     model = PlatformModel.JERK if cfg.fix_hz >= 1.0 / flight.mpc.ts_s - 1e-9 \
         else PlatformModel.TURN if flight.platform_model == PlatformModel.JERK \

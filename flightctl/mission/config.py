@@ -56,6 +56,17 @@ class MissionConfig:
     """Below the wait height only within this horizontal distance of the deck centre [m]."""
     wait_height_m: float = 0.06
     """Height above the deck where DESCEND waits for a calm deck [m]."""
+    contact_height_m: float = 0.05
+    """In the final descent (reference below wait_height_m and below the vehicle), a vehicle
+    within this height of the deck estimate that has stopped moving vertically relative to
+    the deck rests on it, though higher than touchdown_height_m above the estimate (a low deck
+    estimate: a biased GNSS height, 4 cm of RTK noise at 10 Hz) [m]."""
+    contact_speed_mps: float = 0.05
+    """...'not moving vertically': |vz - vz_deck| below this (the final descent sinks at
+    final_descend_speed_mps) [m/s]."""
+    contact_hold_s: float = 0.1
+    """...for this long, then TOUCHDOWN: flying on against a deck it already stands on makes
+    it skid and bounce [s]."""
     touchdown_idle_s: float = 0.3
     """Motors at idle this long in TOUCHDOWN, then stop and LANDED [s]."""
     max_aborts: int = 2
@@ -88,6 +99,8 @@ class MissionConfig:
                 bound = ">= 0" if f.name in _MAY_BE_ZERO else "> 0"
                 raise ConfigError(f"MissionConfig.{f.name} must be {bound}, got {value!r}")
         _order(self, "touchdown_height_m", "hover_height_m")
+        _order(self, "touchdown_height_m", "contact_height_m")
+        _order(self, "contact_speed_mps", "final_descend_speed_mps")
         _order(self, "gate_horizontal_m", "abort_horizontal_m")
         _order(self, "gate_rel_speed_mps", "abort_rel_speed_mps")
 

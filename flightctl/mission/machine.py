@@ -20,6 +20,7 @@ from flightctl.mission.table import (
     final_descent_clear,
     first_match,
     gates_ok,
+    resting_on_deck,
 )
 
 _ZERO: Vec3 = (0.0, 0.0, 0.0)
@@ -70,15 +71,19 @@ def _advance(state: MissionState, inputs: MissionInputs, config: MissionConfig) 
             and gates_ok(inputs, config)):
         gates_since = t if state.gates_ok_since_s is None else state.gates_ok_since_s
     deck_z = state.last_deck_z_m if inputs.platform_pos_m is None else inputs.platform_pos_m[2]
-    return replace(state, descent_z_m=descent, gates_ok_since_s=gates_since,
-                   last_deck_z_m=deck_z)
+    advanced = replace(state, descent_z_m=descent, gates_ok_since_s=gates_since,
+                       last_deck_z_m=deck_z)
+    contact_since = None
+    if resting_on_deck(advanced, inputs, config):
+        contact_since = t if state.contact_since_s is None else state.contact_since_s
+    return replace(advanced, contact_since_s=contact_since)
 
 
 def _enter(state: MissionState, target: Phase, inputs: MissionInputs) -> MissionState:
     """The state on entering ``target`` at ``inputs.t_s``: timers reset, entry actions done."""
     x, y, z = inputs.vehicle_pos_m
     new = replace(state, phase=target, phase_since_s=inputs.t_s, gates_ok_since_s=None,
-                  hold_point_m=None, descent_z_m=None)
+                  hold_point_m=None, descent_z_m=None, contact_since_s=None)
     if target is Phase.TAKEOFF:
         return replace(new, takeoff_xy_m=(x, y))
     if target is Phase.DESCEND:

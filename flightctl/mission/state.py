@@ -65,6 +65,9 @@ class MissionState:
     """Deck surface height at the last valid platform sample [m], world ENU."""
     last_t_s: float | None = None
     """Loop time of the previous step [s] (None before the first)."""
+    contact_since_s: float | None = None
+    """DESCEND: loop time since which the vehicle has rested on the deck (see
+    MissionConfig.contact_height_m), None while it does not [s]."""
 
 
 @dataclass(frozen=True)

@@ -164,6 +164,27 @@ def deck_calm(inputs: MissionInputs, config: MissionConfig) -> bool:
     return acc is None or acc <= config.touchdown_max_deck_acc_mps2
 
 
+def resting_on_deck(state: MissionState, inputs: MissionInputs, config: MissionConfig) -> bool:
+    """In the final descent (reference below the wait height), the vehicle within
+    contact_height_m above the deck estimate, its reference below it (pulled down) and yet
+    |vz - vz_deck| < contact_speed_mps: something holds it up, the deck. It stands on it now.
+    (Following the reference down it sinks at final_descend_speed_mps.)"""
+    if (state.phase is not Phase.DESCEND or state.descent_z_m is None
+            or state.descent_z_m >= config.wait_height_m
+            or inputs.platform_pos_m is None or inputs.platform_vel_mps is None):
+        return False
+    height = inputs.vehicle_pos_m[2] - inputs.platform_pos_m[2]
+    sink = inputs.vehicle_vel_mps[2] - inputs.platform_vel_mps[2]
+    return (state.descent_z_m < height < config.contact_height_m
+            and abs(sink) < config.contact_speed_mps)
+
+
+def contact_held(state: MissionState, inputs: MissionInputs, config: MissionConfig) -> bool:
+    """The vehicle has rested on the deck for contact_hold_s (a touchdown the height gate
+    missed because the deck estimate is low)."""
+    return elapsed(state.contact_since_s, inputs.t_s, config.contact_hold_s)
+
+
 def idle_elapsed(state: MissionState, inputs: MissionInputs, config: MissionConfig) -> bool:
     """TOUCHDOWN has lasted touchdown_idle_s."""
     return elapsed(state.phase_since_s, inputs.t_s, config.touchdown_idle_s)
@@ -207,6 +228,7 @@ TRANSITIONS: tuple[Row, ...] = (
     Row(Phase.DESCEND, "abort_horizontal", horizontal_exceeded, Phase.ABORT),
     Row(Phase.DESCEND, "abort_rel_speed", rel_speed_exceeded, Phase.ABORT),
     Row(Phase.DESCEND, "touchdown_height", below_touchdown_height, Phase.TOUCHDOWN),
+    Row(Phase.DESCEND, "deck_contact", contact_held, Phase.TOUCHDOWN),
     Row(Phase.TOUCHDOWN, "idle_elapsed", idle_elapsed, Phase.LANDED),
     Row(Phase.ABORT, "aborts_exhausted", aborts_exhausted, Phase.LAND_IN_PLACE),
     Row(Phase.ABORT, "back_at_hover", back_at_hover, Phase.APPROACH),

@@ -53,6 +53,23 @@ def test_attitude_setpoints_through_the_simulated_firmware_land(scenario):
         assert s["tilt_deg"] <= 20.0 and s["rel_speed_mps"][1] <= 0.5
 
 
+def test_a_deck_estimate_3cm_low_still_lands_through_the_contact_detector():
+    """A beacon whose heights read 3 cm low (a biased GNSS height): the drone stands on the
+    deck 3 cm above the estimate, above the 1.5 cm TOUCHDOWN height, with the reference pulling
+    it down. The mission's deck_contact row sees it resting and idles the motors; without the
+    row it stayed in DESCEND, flying against the deck, and never landed."""
+    from flightctl.mission import TRANSITIONS
+
+    assert any(row.condition == "deck_contact" for row in TRANSITIONS)
+    s = run_landing_firmware(VEHICLE, "line", FlightConfig(),
+                             LandingRunConfig(noise="seed", seed=1, beacon_bias_m=(0.0, 0.0, -0.03),
+                                              beacon_noise_m=0.005, beacon_vel_noise_mps=0.0,
+                                              duration_s=20.0))
+    assert s["landed"], (s["final_phase"], s["landing_checks"], s["phases"])
+    assert s["rel_speed_mps"][1] <= 0.5 and _deck_inside(s["touchdown_offset_m"])
+    assert [p["name"] for p in s["phases"]][-3:] == ["DESCEND", "TOUCHDOWN", "LANDED"]
+
+
 BEACON_10HZ = dict(noise="seed", fix_hz=10.0, beacon_noise_m=0.02, beacon_latency_s=0.05,
                    beacon_vel_noise_mps=0.02)
 
@@ -60,8 +77,8 @@ BEACON_10HZ = dict(noise="seed", fix_hz=10.0, beacon_noise_m=0.02, beacon_latenc
 @pytest.mark.parametrize("seed", [3, 7])
 def test_ellipse_landing_through_a_10hz_beacon_with_the_route_model(seed):
     """Issue 5's beacon (10 Hz, 2 cm, 2 cm/s, 50 ms) on the radio path without the radio: the
-    learned route lets the drone land on the ellipse (seeds 0-9: 9 landed; the tenth touched
-    the deck in DESCEND, before the TOUCHDOWN gate opened, and did not stay on it)."""
+    learned route lets the drone land on the ellipse (seeds 0-9: 10 landed since the deck-height
+    IMM; before it one touched the deck in DESCEND, before the TOUCHDOWN gate opened)."""
     s = run_landing_firmware(VEHICLE, "ellipse", FlightConfig(),
                              LandingRunConfig(seed=seed, duration_s=25.0, **BEACON_10HZ))
     assert s["landed"], (seed, s["final_phase"], s["landing_checks"], s["phases"])

@@ -64,6 +64,7 @@ OFF_CENTRE = (DECK[0] + 0.045, DECK[1], HOVER_Z)  # between the gate (3 cm) and 
 FAR_OFF = (DECK[0], DECK[1] + 0.15, HOVER_Z)  # beyond the abort gate at any height
 LOW = (DECK[0], DECK[1], DECK[2] + 0.02)
 ON_FLOOR = (DECK[0] + 1.0, DECK[1], 0.01)
+RESTING = (DECK[0], DECK[1], DECK[2] + 0.04)
 
 CASES = {
     "nominal": ({}, {}, NOMINAL),
@@ -107,6 +108,25 @@ CASES = {
         P.PREFLIGHT: (P.TAKEOFF, "preflight_ok"),
         P.DESCEND: (P.TOUCHDOWN, "touchdown_height"),
     }),
+    # Resting on the deck 4 cm above a low deck estimate (above the 3 cm touchdown height)
+    # with the reference pulling it down: TOUCHDOWN after contact_hold_s.
+    "deck_contact": ({"descent_z_m": 0.0, "contact_since_s": T0 - 0.1}, {"pos": RESTING}, {
+        P.PREFLIGHT: (P.TAKEOFF, "preflight_ok"),
+        P.DESCEND: (P.TOUCHDOWN, "deck_contact"),
+    }),
+    "deck_contact_too_brief": ({"descent_z_m": 0.0, "contact_since_s": T0 + 0.05},
+                               {"pos": RESTING}, {P.PREFLIGHT: (P.TAKEOFF, "preflight_ok")}),
+    "deck_contact_but_still_sinking": (
+        {"descent_z_m": 0.0, "contact_since_s": T0 - 0.1},
+        {"pos": RESTING, "vel": (DECK_V[0], 0.0, -CFG.final_descend_speed_mps)},
+        {P.PREFLIGHT: (P.TAKEOFF, "preflight_ok")}),
+    # (last_t_s = now: the reference does not move on this step)
+    "deck_contact_but_waiting_above": ({"descent_z_m": CFG.wait_height_m, "last_t_s": T0 + 0.1,
+                                        "contact_since_s": T0 - 0.1}, {"pos": RESTING},
+                                       {P.PREFLIGHT: (P.TAKEOFF, "preflight_ok")}),
+    "deck_contact_but_reference_above": ({"descent_z_m": 0.045, "last_t_s": T0 + 0.1,
+                                          "contact_since_s": T0 - 0.1}, {"pos": RESTING},
+                                         {P.PREFLIGHT: (P.TAKEOFF, "preflight_ok")}),
     "timers_elapsed": ({}, {"t": T0 + 20}, {
         **NOMINAL, P.TOUCHDOWN: (P.LANDED, "idle_elapsed"),
     }),

@@ -61,9 +61,10 @@ class MissionConfig:
     within this height of the deck estimate that has stopped moving vertically relative to
     the deck rests on it, though higher than touchdown_height_m above the estimate (a low deck
     estimate: a biased GNSS height, 4 cm of RTK noise at 10 Hz) [m]."""
-    contact_speed_mps: float = 0.05
+    contact_speed_mps: float = 0.1
     """...'not moving vertically': |vz - vz_deck| below this (the final descent sinks at
-    final_descend_speed_mps) [m/s]."""
+    final_descend_speed_mps; resting, the latency-compensated estimate reads 5-8 cm/s of sink
+    from the reduced thrust it propagates) [m/s]."""
     contact_hold_s: float = 0.1
     """...for this long, then TOUCHDOWN: flying on against a deck it already stands on makes
     it skid and bounce [s]."""

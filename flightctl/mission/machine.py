@@ -58,7 +58,10 @@ def _advance(state: MissionState, inputs: MissionInputs, config: MissionConfig) 
     descent = state.descent_z_m
     if descent is not None and not holding(state, inputs):
         if state.phase is Phase.DESCEND:
-            if final_descent_clear(inputs, config) or descent > config.wait_height_m:
+            # Standing on the deck already, climbing back would lift it off: keep the
+            # reference going down while the contact timer runs.
+            if final_descent_clear(inputs, config) or descent > config.wait_height_m \
+                    or resting_on_deck(state, inputs, config):
                 descent = max(0.0, descent - descent_speed(descent, config) * dt)
             else:
                 # No touchdown window: do not loiter low over a deck about to turn; climb

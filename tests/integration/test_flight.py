@@ -53,15 +53,17 @@ def test_attitude_setpoints_through_the_simulated_firmware_land(scenario):
         assert s["tilt_deg"] <= 20.0 and s["rel_speed_mps"][1] <= 0.5
 
 
-def test_a_deck_estimate_3cm_low_still_lands_through_the_contact_detector():
+@pytest.mark.parametrize("scenario", ["line", "ellipse"])
+def test_a_deck_estimate_3cm_low_still_lands_through_the_contact_detector(scenario):
     """A beacon whose heights read 3 cm low (a biased GNSS height): the drone stands on the
     deck 3 cm above the estimate, above the 1.5 cm TOUCHDOWN height, with the reference pulling
     it down. The mission's deck_contact row sees it resting and idles the motors; without the
-    row it stayed in DESCEND, flying against the deck, and never landed."""
+    row it stayed in DESCEND, flying against the deck, and never landed (on the ellipse the
+    calm-deck climb-back also lifted it off the deck it stood on)."""
     from flightctl.mission import TRANSITIONS
 
     assert any(row.condition == "deck_contact" for row in TRANSITIONS)
-    s = run_landing_firmware(VEHICLE, "line", FlightConfig(),
+    s = run_landing_firmware(VEHICLE, scenario, FlightConfig(),
                              LandingRunConfig(noise="seed", seed=1, beacon_bias_m=(0.0, 0.0, -0.03),
                                               beacon_noise_m=0.005, beacon_vel_noise_mps=0.0,
                                               duration_s=20.0))

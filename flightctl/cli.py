@@ -139,6 +139,10 @@ def _print_landing(s: dict[str, Any]) -> None:
     t = s["tick_ms"]
     print(f"  loop tick p50 {t['p50']:.2f} ms, p99 {t['p99']:.2f} ms, max {t['max']:.1f} ms; "
           f"overruns {s['overruns']}")
+    prio = s.get("realtime_priority")
+    if prio:
+        print("  loop thread: " + (f"SCHED_FIFO priority {prio['priority']}" if prio["applied"]
+                                   else f"normal scheduling ({prio['reason']})"))
     for key in ("log", "truth_log"):
         if s.get(key):
             print(f"  {key.replace('_', ' ')}: {s[key]}")

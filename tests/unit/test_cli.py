@@ -65,3 +65,19 @@ def test_tune_sweeps_and_resumes(tmp_path, capsys):
     second = json.loads(capsys.readouterr().out)
     assert second["computed"] == 0 and second["resumed"] == 4
     assert second["best"] == first["best"]
+
+
+def test_the_landing_summary_says_how_the_loop_thread_was_scheduled(capsys):
+    from flightctl.cli import _print_landing
+
+    base = {"landed": True, "final_phase": "LANDED", "touchdown_offset_m": None,
+            "landing_checks": None, "time_to_land_s": None, "phases": [], "aborts": 0,
+            "safety_events": [], "tick_ms": {"p50": 1.0, "p99": 2.0, "max": 3.0},
+            "overruns": 0}
+    _print_landing({**base, "realtime_priority": {"applied": True, "priority": 10,
+                                                  "reason": ""}})
+    assert "loop thread: SCHED_FIFO priority 10" in capsys.readouterr().out
+    _print_landing({**base, "realtime_priority": {
+        "applied": False, "priority": 10, "reason": "SCHED_FIFO refused: Operation not permitted"}})
+    assert "normal scheduling (SCHED_FIFO refused: Operation not permitted)" in \
+        capsys.readouterr().out

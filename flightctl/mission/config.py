@@ -101,6 +101,8 @@ class MissionConfig:
                 raise ConfigError(f"MissionConfig.{f.name} must be {bound}, got {value!r}")
         _order(self, "touchdown_height_m", "hover_height_m")
         _order(self, "touchdown_height_m", "contact_height_m")
+        # A drone waiting at the wait height is still: contact must be looked for below it.
+        _order(self, "contact_height_m", "wait_height_m")
         _order(self, "contact_speed_mps", "final_descend_speed_mps")
         _order(self, "gate_horizontal_m", "abort_horizontal_m")
         _order(self, "gate_rel_speed_mps", "abort_rel_speed_mps")

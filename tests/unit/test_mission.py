@@ -482,6 +482,8 @@ def test_config_error_names_the_field(field, value):
 
 @pytest.mark.parametrize(("changes", "lower", "upper"), [
     ({"touchdown_height_m": 0.5}, "touchdown_height_m", "hover_height_m"),
+    ({"contact_height_m": 0.07}, "contact_height_m", "wait_height_m"),
+    ({"contact_speed_mps": 0.4}, "contact_speed_mps", "final_descend_speed_mps"),
     ({"gate_horizontal_m": 0.06}, "gate_horizontal_m", "abort_horizontal_m"),
     ({"abort_rel_speed_mps": 0.1}, "gate_rel_speed_mps", "abort_rel_speed_mps"),
 ])

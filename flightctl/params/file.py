@@ -107,8 +107,26 @@ _FLOAT_MAX = 1.7976931348623157e308
 
 
 # ---- reading ------------------------------------------------------------------------------
+MAX_YAML_DEPTH = 32  # a param file nests 4 deep; deeper is not a param file
+
+
 class _UniqueKeyLoader(yaml.SafeLoader):
-    """A SafeLoader that refuses a key given twice in one mapping (PyYAML keeps the last)."""
+    """A SafeLoader that refuses a key given twice in one mapping (PyYAML keeps the last) and a
+    document nested deeper than ``MAX_YAML_DEPTH`` (PyYAML would recurse until Python's limit,
+    which takes seconds for a few kilobytes of ``[``)."""
+
+    _depth = 0
+
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        self._depth += 1
+        try:
+            if self._depth > MAX_YAML_DEPTH:
+                raise yaml.composer.ComposerError(
+                    None, None, f"nested too deeply (more than {MAX_YAML_DEPTH} levels)",
+                    self.peek_event().start_mark)
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
 
 
 def _construct_unique_mapping(loader: _UniqueKeyLoader, node: yaml.MappingNode) -> dict[Any, Any]:

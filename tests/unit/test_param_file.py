@@ -126,6 +126,11 @@ CORRUPT = [
      "not valid YAML: line 5: duplicate key 'pid_rate.roll_kp'"),
     ("bad YAML", HEAD + "params:\n  pid_rate.roll_kp: {is_stored: true\n",
      "not valid YAML: line"),
+    ("nested 40 deep in flow style", HEAD + "params: " + "[" * 40 + "]" * 40 + "\n",
+     "not valid YAML: line 3: nested too deeply (more than 32 levels)"),
+    ("nested 40 deep by indentation", HEAD + "params:\n" + "".join(
+        " " * i + "k:\n" for i in range(1, 41)),
+     "not valid YAML: line 34: nested too deeply (more than 32 levels)"),
     ("empty file", "", "expected a mapping with keys type, version, params at the top level, "
      "got an empty file"),
 ]

@@ -56,56 +56,69 @@ class LinePath(PlatformPath):
                           np.array([self.speed, 0.0, 0.0]), np.zeros(3))
 
 
-class ArcLengthCurve(PlatformPath):
-    """A closed plane curve r(theta) travelled at constant speed (see the module docstring)."""
+CurvePoint = Callable[[float], tuple[float, float, float, float, float, float]]
 
-    def __init__(self, r: Callable[[np.ndarray], np.ndarray],
-                 dr: Callable[[np.ndarray], np.ndarray],
-                 ddr: Callable[[np.ndarray], np.ndarray], speed_mps: float,
-                 samples: int = 20001) -> None:
-        self.r, self.dr, self.ddr, self.speed = r, dr, ddr, speed_mps
+
+class ArcLengthCurve(PlatformPath):
+    """A closed plane curve r(theta) travelled at constant speed (see the module docstring).
+
+    ``point(theta)`` gives (x, y, x', y', x'', y'') at one theta in scalar arithmetic (the world
+    samples the deck at 1 kHz, where numpy's small-array overhead dominated its step);
+    ``dr`` is the same first derivative on an array of theta, for the arc-length table."""
+
+    def __init__(self, point: CurvePoint, dr: Callable[[np.ndarray], np.ndarray],
+                 speed_mps: float, samples: int = 20001) -> None:
+        self.point, self.speed = point, speed_mps
         theta = np.linspace(0.0, 2.0 * np.pi, samples)
         ds = np.linalg.norm(dr(theta), axis=0)
         s = np.concatenate([[0.0], np.cumsum(0.5 * (ds[1:] + ds[:-1]) * np.diff(theta))])
         self.length = float(s[-1])
         self._s, self._theta = s, theta
-        self.origin = r(np.array([0.0]))[:, 0]
+        self.origin = point(0.0)[0:2]
 
     def sample(self, t: float) -> PathSample:
         s = (self.speed * t) % self.length
-        th = np.array([float(np.interp(s, self._s, self._theta))])
-        r1 = self.dr(th)[:, 0]
-        r2 = self.ddr(th)[:, 0]
-        n2 = float(r1 @ r1)
+        th = float(np.interp(s, self._s, self._theta))
+        x, y, dx, dy, ddx, ddy = self.point(th)
+        n2 = dx * dx + dy * dy
         dth = 1.0 / math.sqrt(n2)
-        ddth = -float(r1 @ r2) / n2 ** 2
-        pos = self.r(th)[:, 0] - self.origin
-        vel = r1 * dth * self.speed
-        acc = (r2 * dth ** 2 + r1 * ddth) * self.speed ** 2
-        return PathSample(np.r_[pos, 0.0], np.r_[vel, 0.0], np.r_[acc, 0.0])
+        ddth = -(dx * ddx + dy * ddy) / (n2 * n2)
+        v2 = self.speed * self.speed
+        return PathSample(
+            np.array([x - self.origin[0], y - self.origin[1], 0.0]),
+            np.array([dx * dth * self.speed, dy * dth * self.speed, 0.0]),
+            np.array([(ddx * dth * dth + dx * ddth) * v2, (ddy * dth * dth + dy * ddth) * v2,
+                      0.0]))
 
 
 def ellipse_path(speed_mps: float, major_m: float = 1.0, minor_m: float = 0.5) -> ArcLengthCurve:
     """The paper's ellipse: axes 1 m by 0.5 m (semi-axes a = 0.5, b = 0.25), counter-clockwise,
-    starting at the end of the major axis (moved to the origin)."""
+    starting at the end of the major axis (moved to the origin):
+    r = (a cos th, b sin th), r' = (-a sin th, b cos th), r'' = (-a cos th, -b sin th)."""
     a, b = major_m / 2.0, minor_m / 2.0
-    c = ArcLengthCurve(
-        lambda th: np.vstack([a * np.cos(th), b * np.sin(th)]),
-        lambda th: np.vstack([-a * np.sin(th), b * np.cos(th)]),
-        lambda th: np.vstack([-a * np.cos(th), -b * np.sin(th)]),
-        speed_mps)
+
+    def point(th: float) -> tuple[float, float, float, float, float, float]:
+        c, s = math.cos(th), math.sin(th)
+        return a * c, b * s, -a * s, b * c, -a * c, -b * s
+
+    c = ArcLengthCurve(point, lambda th: np.vstack([-a * np.sin(th), b * np.cos(th)]),
+                       speed_mps)
     c.name = "ellipse"
     return c
 
 
 def figure8_path(speed_mps: float, width_m: float = 2.0) -> ArcLengthCurve:
-    """Lemniscate of Gerono x = A sin(theta), y = A sin(theta) cos(theta), A = width/2."""
+    """Lemniscate of Gerono x = A sin(theta), y = A sin(theta) cos(theta), A = width/2:
+    r' = (A cos th, A cos 2th), r'' = (-A sin th, -2 A sin 2th)."""
     A = width_m / 2.0
-    c = ArcLengthCurve(
-        lambda th: np.vstack([A * np.sin(th), A * np.sin(th) * np.cos(th)]),
-        lambda th: np.vstack([A * np.cos(th), A * np.cos(2 * th)]),
-        lambda th: np.vstack([-A * np.sin(th), -2 * A * np.sin(2 * th)]),
-        speed_mps)
+
+    def point(th: float) -> tuple[float, float, float, float, float, float]:
+        s, c = math.sin(th), math.cos(th)
+        s2, c2 = math.sin(2 * th), math.cos(2 * th)
+        return A * s, A * s * c, A * c, A * c2, -A * s, -2 * A * s2
+
+    c = ArcLengthCurve(point, lambda th: np.vstack([A * np.cos(th), A * np.cos(2 * th)]),
+                       speed_mps)
     c.name = "figure8"
     return c
 

@@ -179,6 +179,7 @@ class FlightLoop:
         self._frozen_since: float | None = None
         self._last_values: tuple[float, ...] | None = None
         self._values_since = 0.0
+        self._airborne_since: float | None = None
         self._x_est: np.ndarray | None = None
         self._ahead = 0.0
         self._fix: PlatformFix | None = None
@@ -280,6 +281,15 @@ class FlightLoop:
         pos = tuple(float(v) for v in x[0:3]) if x is not None else (math.nan,) * 3
         vel = tuple(float(v) for v in x[3:6]) if x is not None else (math.nan,) * 3
         airborne = self.mission.phase in AIRBORNE_PHASES or bool(obs and obs.flying)
+        if not airborne:
+            self._airborne_since = None
+        else:
+            if self._airborne_since is None:
+                self._airborne_since = now
+            # A drone resting on the floor before the flight may send bit-identical telemetry
+            # (a simulated estimate has no noise): frozen counts from when the flight began,
+            # so a stuck estimator is still caught within frozen_telemetry_s of takeoff.
+            frozen = min(frozen, now - self._airborne_since)
         # Telemetry older than the hold limit: the position is a prediction, not known.
         std = self._position_std(obs) if tel_age <= self.cfg.safety.telemetry_hold_s \
             else math.inf

@@ -163,3 +163,46 @@ def test_a_raising_stage_never_ends_the_loop_and_degrades_to_hold_then_stop():
     assert loop.stage_failures >= 99 and events.count("stage_exception") == loop.stage_failures
     assert io.sent[0].kind == CommandKind.ATTITUDE and io.sent[0].thrust_n > 0   # level hold
     assert io.sent[-1].kind == CommandKind.STOP                               # then stop
+
+
+class _StillFeed:
+    """A deck standing still 1 m ahead, one fresh fix per call from ``from_s`` on (until then
+    nothing: PREFLIGHT waits for the feed)."""
+
+    def __init__(self, clock: _StepClock, from_s: float) -> None:
+        self.clock, self.seq, self.from_s = clock, 0, from_s
+
+    def latest(self) -> PlatformFix | None:
+        if self.clock.t < self.from_s:
+            return None
+        self.seq += 1
+        return PlatformFix(self.seq, self.clock.t, (1.0, 0.0, 0.1), (0.0, 0.0, 0.0))
+
+
+class _RestingVehicle(_StillVehicle):
+    """Fresh samples with bit-identical values: a drone on the floor, or a stuck estimator."""
+
+    def __init__(self, clock: _StepClock) -> None:
+        super().__init__()
+        self.clock = clock
+
+    def observe(self) -> VehicleObservation:
+        self.seq += 1
+        return VehicleObservation(self.seq, self.clock.t, np.zeros(12), True, vbat_v=4.0)
+
+
+def test_still_telemetry_before_takeoff_is_not_frozen_but_a_stuck_estimate_after_it_is():
+    """A drone resting on the floor sends bit-identical telemetry through PREFLIGHT (the SITL's
+    estimate has no noise); the frozen clock starts at takeoff, so the flight is not landed
+    in place on its first tick, and an estimate that stays stuck is still caught: HOLD past
+    70 ms, LAND_IN_PLACE past 300 ms, counted from takeoff."""
+    clock = _StepClock()
+    loop = FlightLoop(VEHICLE, _RestingVehicle(clock), _StillFeed(clock, from_s=1.5),
+                      FlightConfig(max_duration_s=4.0))
+    loop.run(clock)
+    takeoff = dict(loop.phases)["TAKEOFF"]
+    assert takeoff >= 1.0, "PREFLIGHT lasted long enough for still telemetry to count"
+    first = {ev.reason: ev.t_s - takeoff for ev in loop.safety_events}
+    assert 0.07 < first["telemetry_frozen_70ms"] <= 0.09
+    assert 0.3 < first["telemetry_frozen_300ms"] <= 0.32
+    assert "LAND_IN_PLACE" in dict(loop.phases)

@@ -136,12 +136,13 @@ class QuadrotorPlant:
         ay = (r12 * total + r10 * bx + r11 * by + r12 * bz + ey) / m
         az = (r22 * total + r20 * bx + r21 * by + r22 * bz + ez) / m - self.g
         # Torque: sum r_i x (0, 0, f_i) = (y_i f_i, -x_i f_i, 0), plus the rotor reaction.
-        fs = (f1, f2, f3, f4)
-        tx = ty = tz = 0.0
-        for (mx, my), s, f in zip(self._xy, self._spin, fs, strict=True):
-            tx += my * f
-            ty -= mx * f
-            tz += s * (self._q1 * f + self._q2)
+        (x1, y1), (x2, y2), (x3, y3), (x4, y4) = self._xy
+        s1, s2, s3, s4 = self._spin
+        q1, q2 = self._q1, self._q2
+        tx = 0.0 + y1 * f1 + y2 * f2 + y3 * f3 + y4 * f4
+        ty = 0.0 - x1 * f1 - x2 * f2 - x3 * f3 - x4 * f4
+        tz = (0.0 + s1 * (q1 * f1 + q2) + s2 * (q1 * f2 + q2) + s3 * (q1 * f3 + q2)
+              + s4 * (q1 * f4 + q2))
         jx, jy, jz = self._J
         dwx = (tx - (wy * jz * wz - wz * jy * wy)) / jx
         dwy = (ty - (wz * jx * wx - wx * jz * wz)) / jy
@@ -152,14 +153,15 @@ class QuadrotorPlant:
         dqz = 0.5 * (qw * wz + qx * wy - qy * wx)
         if self.tau_m > 0:
             k = 1.0 / self.tau_m
-            df = [(c - f) * k for c, f in zip(f_cmd, fs, strict=True)]
-        else:
-            df = [0.0, 0.0, 0.0, 0.0]
-        return [vx, vy, vz, ax, ay, az, dqw, dqx, dqy, dqz, dwx, dwy, dwz, *df]
+            c1, c2, c3, c4 = f_cmd
+            return [vx, vy, vz, ax, ay, az, dqw, dqx, dqy, dqz, dwx, dwy, dwz,
+                    (c1 - f1) * k, (c2 - f2) * k, (c3 - f3) * k, (c4 - f4) * k]
+        return [vx, vy, vz, ax, ay, az, dqw, dqx, dqy, dqz, dwx, dwy, dwz, 0.0, 0.0, 0.0, 0.0]
 
     def _pack(self) -> list[float]:
         s = self.state
-        return [float(v) for v in np.concatenate([s.pos, s.vel, s.quat, s.rates, s.thrusts])]
+        return [*s.pos.tolist(), *s.vel.tolist(), *s.quat.tolist(), *s.rates.tolist(),
+                *s.thrusts.tolist()]
 
     def _unpack(self, y: list[float]) -> None:
         a = np.asarray(y, float)
@@ -170,7 +172,11 @@ class QuadrotorPlant:
 
     def advance(self, u: np.ndarray, duration_s: float) -> None:
         """Hold motor commands ``u`` for ``duration_s`` and integrate with RK4 substeps."""
-        f_cmd = [float(v) for v in self.commanded_thrust(np.asarray(u, float))]
+        v = self.vehicle
+        lo, hi, k1, k2, k3 = v.command_min, v.command_max, v.k1_n, v.k2_n, v.k3_n
+        # commanded_thrust, per motor in scalar arithmetic (this runs at 1 kHz).
+        f_cmd = [k1 * c * c + k2 * c + k3
+                 for c in (min(max(float(ui), lo), hi) for ui in np.asarray(u, float).tolist())]
         self._ext = tuple(float(v) for v in self.external_force)
         n = max(1, round(duration_s / self.dt))
         h = duration_s / n

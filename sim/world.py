@@ -309,15 +309,18 @@ class World:
         s = self.plant.state
         acc_world = (s.vel - self._prev_vel) / DT_S
         self._prev_vel = s.vel.copy()
-        w, x, y, z = s.quat
-        # Specific force in the body frame: R^T (a + g e3) / g.
-        f = acc_world + np.array([0.0, 0.0, self.vehicle.gravity_mps2])
-        rt = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)],
-                       [2 * (x * y - w * z), 1 - 2 * (x * x + z * z), 2 * (y * z + w * x)],
-                       [2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)]])
-        fb = rt @ f / self.vehicle.gravity_mps2
-        out = self.fw.tick(k, Sensors(s.pos, s.vel, s.quat, s.rates, acc_world,
-                                      (float(fb[0]), float(fb[1]), float(fb[2]))))
+        w, x, y, z = (float(q) for q in s.quat)
+        # Specific force in the body frame: R^T (a + g e3) / g, written out (scalar arithmetic
+        # at 1 kHz: a 3 x 3 numpy product costs more than it saves at this size).
+        g = self.vehicle.gravity_mps2
+        fx, fy, fz = float(acc_world[0]), float(acc_world[1]), float(acc_world[2]) + g
+        fb = ((1 - 2 * (y * y + z * z)) * fx + 2 * (x * y + w * z) * fy
+              + 2 * (x * z - w * y) * fz) / g, \
+             (2 * (x * y - w * z) * fx + (1 - 2 * (x * x + z * z)) * fy
+              + 2 * (y * z + w * x) * fz) / g, \
+             (2 * (x * z + w * y) * fx + 2 * (y * z - w * x) * fy
+              + (1 - 2 * (x * x + y * y)) * fz) / g
+        out = self.fw.tick(k, Sensors(s.pos, s.vel, s.quat, s.rates, acc_world, fb))
         u = np.asarray(self.fw.motors, float) / self.vehicle.pwm_max
         self.plant.advance(u, DT_S)
         self.tracker.update(t + DT_S, self.plant, self.deck_pose)

@@ -172,10 +172,11 @@ class QuadrotorPlant:
 
     def advance(self, u: np.ndarray, duration_s: float) -> None:
         """Hold motor commands ``u`` for ``duration_s`` and integrate with RK4 substeps."""
-        v = self.vehicle
-        lo, hi, k1, k2, k3 = v.command_min, v.command_max, v.k1_n, v.k2_n, v.k3_n
+        veh = self.vehicle
+        lo, hi = veh.command_min, veh.command_max
+        c1, c2, c3 = veh.k1_n, veh.k2_n, veh.k3_n
         # commanded_thrust, per motor in scalar arithmetic (this runs at 1 kHz).
-        f_cmd = [k1 * c * c + k2 * c + k3
+        f_cmd = [c1 * c * c + c2 * c + c3
                  for c in (min(max(float(ui), lo), hi) for ui in np.asarray(u, float).tolist())]
         self._ext = tuple(float(v) for v in self.external_force)
         n = max(1, round(duration_s / self.dt))

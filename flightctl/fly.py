@@ -19,6 +19,8 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
+import numpy as np
+
 from flightctl.beacon.bridge import BeaconBridge, BridgeConfig
 from flightctl.beacon.signing import generate_key_file, load_key_file
 from flightctl.errors import PreflightError
@@ -136,11 +138,27 @@ def fly_uri(uri: str, feed: PlatformFeed, clock: WallClock, cfg: FlightConfig,
         summary: dict[str, Any] | None = None
         try:
             summary = (final_summary or (lambda lp: summarise(lp, [])))(loop)
+            summary["link"] = link_summary(link)
         finally:  # the summary must never cost the log its clean close
             if recorder is not None:
                 recorder.event(clock.now(), "shutdown", {"supervisor_landed": landed})
                 recorder.close(summary)
     return loop, summary or {}
+
+
+def link_summary(link: CrazyflieLink) -> dict[str, Any]:
+    """Ping round trips over the flight (p50 / p95 / max [ms]; the loop compensates with the
+    median of the last 20), reconnects and telemetry restarts."""
+    rtts = np.asarray(link.stats.round_trips_s) * 1e3
+
+    def pct(q: float) -> float | None:
+        return round(float(np.percentile(rtts, q)), 2) if rtts.size else None
+
+    return {"pings": int(rtts.size),
+            "round_trip_ms": {"p50": pct(50), "p95": pct(95),
+                              "max": round(float(rtts.max()), 2) if rtts.size else None},
+            "reconnects": link.stats.reconnects,
+            "telemetry_restarts": link.stats.telemetry_restarts}
 
 
 def preflight_params(link: CrazyflieLink, path: Path) -> dict[str, Any]:
@@ -207,7 +225,7 @@ def demo(scenario: str = "ellipse", speed_mps: float = 1.0, out_dir: str | Path 
         summary["beacon"] = {"bridge": bridge.stats(), "sent": report.get("beacon")}
         summary["log"] = str(log_path)
         summary["truth_log"] = str(truth_path)
-        info.update(summary)
+        info["summary"] = summary   # the same dict: fly_uri adds the link figures to it
         return summary
 
     try:
@@ -220,7 +238,7 @@ def demo(scenario: str = "ellipse", speed_mps: float = 1.0, out_dir: str | Path 
                     params_file=DEFAULT_PARAMS, final_summary=with_ground_truth)
     finally:
         bridge.close()
-    summary = info
+    summary = info.get("summary", {})
     if plots:
         summary["plots"] = [str(f) for f in plot_log(open_log(log_path), out / "plots")]
     (out / "summary.json").write_text(json.dumps(summary, indent=2))

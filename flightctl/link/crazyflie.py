@@ -12,6 +12,8 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
+import statistics
+import struct
 import threading
 import time
 from dataclasses import dataclass, field
@@ -19,6 +21,7 @@ from dataclasses import dataclass, field
 import cflib.crtp
 from cflib.crazyflie import Crazyflie
 from cflib.crazyflie.log import LogConfig
+from cflib.crtp.crtpstack import CRTPPort
 
 from flightctl.link.telemetry import (
     FAST_VARIABLES,
@@ -40,6 +43,9 @@ RECONNECT_TIMEOUT_S = 2.0
 RECONNECT_FOR_S = 10.0
 """After cflib reports the link lost: reconnect (each attempt with this deadline) for this
 long, so setpoints flow again before the firmware's 2 s watchdog locks a flying drone."""
+RTT_WINDOW = 20
+"""Pings (cflib sends one every 100 ms) in the round-trip median the loop compensates with."""
+_PING = struct.Struct("<Bd")   # cflib's ping echo: header 0, its send time.time() [s]
 _drivers_ready = False
 
 
@@ -69,6 +75,8 @@ class LinkStats:
     connect_attempts: int = 0
     reconnects: int = 0
     telemetry_restarts: int = 0
+    round_trips_s: list[float] = field(default_factory=list)
+    """Every ping round trip of the flight [s] (cflib's echo, timed at its callback)."""
 
 
 class CrazyflieLink:
@@ -126,6 +134,7 @@ class CrazyflieLink:
 
         cf.connection_failed.add_callback(failed)
         cf.connection_lost.add_callback(self._on_lost)
+        cf.add_header_callback(self._on_ping_echo, CRTPPort.LINKCTRL, 0)
         self.cf = cf
         try:
             cf.open_link(self.uri)
@@ -242,9 +251,29 @@ class CrazyflieLink:
         with self._lock:
             return self._state, self._health
 
+    def _on_ping_echo(self, packet: object) -> None:
+        data = bytes(getattr(packet, "data", b""))
+        if len(data) != _PING.size:
+            return
+        header, sent = _PING.unpack(data)
+        rtt = time.time() - sent
+        if header == 0 and 0.0 <= rtt < 10.0:
+            with self._lock:
+                self.stats.round_trips_s.append(rtt)
+
     @property
     def round_trip_s(self) -> float:
-        """cflib's ping round trip (95th percentile of recent pings) [s]."""
+        """Median of the last RTT_WINDOW ping round trips [s] (NaN before the first). Not
+        cflib's own figure, the 95th percentile of 100 pings: one burst of slow answers (a
+        busy connect) held that high for 10 s, and the loop then predicted every sample a
+        few hundred ms ahead and judged fresh telemetry stale."""
+        with self._lock:
+            recent = self.stats.round_trips_s[-RTT_WINDOW:]
+        return statistics.median(recent) if recent else math.nan
+
+    @property
+    def round_trip_p95_s(self) -> float:
+        """cflib's own figure: 95th percentile of its last 100 pings [s]."""
         if self.cf is None:
             return math.nan
         return float(self.cf.link_statistics.latency.latency) / 1e3

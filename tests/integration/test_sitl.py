@@ -276,3 +276,33 @@ def test_cflib_scan_finds_the_sitl():
     with Sitl(port=free) as s:
         found = [uri for uri, _ in cflib.crtp.scan_interfaces() if uri.startswith("udp://")]
     assert s.uri in found
+
+
+def test_link_round_trip_is_the_median_of_recent_pings_not_cflibs_p95():
+    """The loop compensates with the median of the last 20 ping round trips: with 20 ms of
+    latency each way it reads about 40 ms, and a burst of slow answers (as during a busy
+    connect) does not move it, where cflib's own p95 over 100 pings would jump."""
+    from cflib.crtp.crtpstack import CRTPPacket, CRTPPort
+
+    from flightctl.link.crazyflie import RTT_WINDOW, CrazyflieLink
+
+    with Sitl(["--platform-start", "1000", "--latency-ms", "20"]) as s:
+        link = CrazyflieLink(s.uri, load_vehicle())
+        link.connect()
+        try:
+            deadline = time.monotonic() + 10.0
+            while len(link.stats.round_trips_s) < RTT_WINDOW and time.monotonic() < deadline:
+                link.send_stop()
+                time.sleep(0.05)
+            assert len(link.stats.round_trips_s) >= RTT_WINDOW, "cflib pings every 100 ms"
+            assert 0.04 <= link.round_trip_s <= 0.12
+            steady = link.round_trip_s
+            for _ in range(5):   # five echoes answered 0.5 s late
+                late = CRTPPacket()
+                late.set_header(CRTPPort.LINKCTRL, 0)
+                late.data = struct.pack("<Bd", 0, time.time() - 0.5)
+                link._on_ping_echo(late)
+            assert max(link.stats.round_trips_s[-5:]) >= 0.5
+            assert link.round_trip_s <= steady + 0.03
+        finally:
+            link.shutdown(timeout_s=3.0)

@@ -139,6 +139,10 @@ def _print_landing(s: dict[str, Any]) -> None:
     t = s["tick_ms"]
     print(f"  loop tick p50 {t['p50']:.2f} ms, p99 {t['p99']:.2f} ms, max {t['max']:.1f} ms; "
           f"overruns {s['overruns']}")
+    rtt = (s.get("link") or {}).get("round_trip_ms") or {}
+    if rtt.get("p50") is not None:
+        print(f"  link round trip p50 {rtt['p50']:.1f} ms, p95 {rtt['p95']:.1f} ms, "
+              f"max {rtt['max']:.1f} ms ({s['link']['pings']} pings)")
     prio = s.get("realtime_priority")
     if prio:
         print("  loop thread: " + (f"SCHED_FIFO priority {prio['priority']}" if prio["applied"]

@@ -50,6 +50,11 @@ _drivers_ready = False
 
 
 def _close_quietly(cf: Crazyflie) -> None:
+    """Close cflib's link. Its ping thread is stopped first: cflib closes the socket before it
+    stops that thread, and a ping sent in between raised the link error in the ping thread,
+    which then tried to join itself (a RuntimeError traceback on stderr at every few landings)."""
+    with contextlib.suppress(Exception):
+        cf.link_statistics.stop()
     with contextlib.suppress(Exception):
         cf.close_link()
 
@@ -342,8 +347,7 @@ class CrazyflieLink:
             with contextlib.suppress(Exception):
                 config.delete()
         self._configs = []
-        with contextlib.suppress(Exception):
-            cf.close_link()
+        _close_quietly(cf)
 
     def __enter__(self) -> CrazyflieLink:
         self.connect()

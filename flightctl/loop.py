@@ -150,6 +150,7 @@ class FlightLoop:
         self.mpc: MpcController | AttitudeMpc
         if self.attitude_model:
             self.mpc = AttitudeMpc(vehicle, cfg.attitude_loop, cfg.attitude_mpc)
+            self.mpc.predict_states = False   # the command is its own first input
         else:
             self.mpc = MpcController(vehicle, self.model, cfg.mpc)
         self.N = self.mpc.N

@@ -110,6 +110,9 @@ class AttitudeMpc:
         self.failures_in_row = 0
         self.failed_solves = 0
         self._no_upper = np.full((self.N, 1), np.inf)
+        self.predict_states = True
+        """False: ``predicted_x`` rows 1..N are NaN, not computed (the flight loop sends the
+        MPC's own first input and never reads the prediction: 3 % of its tick)."""
 
     def reset(self) -> None:
         self.u_prev = np.zeros(NW)
@@ -154,8 +157,12 @@ class AttitudeMpc:
         ok = sol.ok and not force_failure
         if ok:
             du = sol.U[:NW].copy()
-            Z = self.qp.predict(Z0, D, sol.U)
-            pred8 = np.vstack([xa, Z[:, :NXA] + xr[1:]])
+            if self.predict_states:
+                Z = self.qp.predict(Z0, D, sol.U)
+                pred8 = np.vstack([xa, Z[:, :NXA] + xr[1:]])
+            else:
+                pred8 = np.full((self.N + 1, NXA), np.nan)
+                pred8[0] = xa
             applied = Applied.MPC
             self.failures_in_row = 0
             planned = sol.U.reshape(self.N, NW)
@@ -176,6 +183,8 @@ class AttitudeMpc:
         self.u_prev = u
         pred = np.zeros((self.N + 1, 12))
         pred[:, 0:NXA] = pred8
+        if not self.predict_states:
+            pred[1:] = np.nan
         return MpcResult(applied=applied, solver_status=sol.status if not force_failure
                          else "forced_failure", u=u.copy(), du=du, planned_du=planned,
                          predicted_x=pred, iterations=sol.iterations,

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 from flightctl.safety.config import SafetyConfig
 from flightctl.safety.rules import Finding, SafetyAction, SafetyInputs, findings, most_severe
@@ -69,8 +69,7 @@ class SafetyMonitor:
             self._nonfinite_since_s = t
         nonfinite_s = 0.0 if self._nonfinite_since_s is None else t - self._nonfinite_since_s
         battery = self._filter_battery(inputs.battery_v, t)
-        current = findings(replace(inputs, battery_v=battery), self.config,
-                           nonfinite_s=nonfinite_s)
+        current = findings(inputs, self.config, nonfinite_s=nonfinite_s, battery_v=battery)
         for f in current:
             if f.action.value >= SafetyAction.LAND_IN_PLACE.value:
                 self._latched.setdefault(f.reason, f.action)

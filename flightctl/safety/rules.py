@@ -96,8 +96,9 @@ def outside_geofence(pos_m: tuple[float, float, float], config: SafetyConfig) ->
 
 
 def findings(inputs: SafetyInputs, config: SafetyConfig, *,
-             nonfinite_s: float = 0.0) -> tuple[Finding, ...]:
+             nonfinite_s: float = 0.0, battery_v: float | None = None) -> tuple[Finding, ...]:
     """Every rule that fires on ``inputs``, most severe first (rule order within a level).
+    ``battery_v`` (the monitor's filtered voltage [V]) stands in for ``inputs.battery_v``.
 
     ``nonfinite_s`` [s] is how long the telemetry has been non-finite (the monitor tracks it):
     non-finite telemetry asks for HOLD at once and LAND_IN_PLACE past telemetry_land_s.
@@ -129,7 +130,8 @@ def findings(inputs: SafetyInputs, config: SafetyConfig, *,
         platform = inputs.platform_age_s
         rule(not platform <= c.platform_land_s, f"platform_stale_{_ms(c.platform_land_s)}", land)
         rule(not platform <= c.platform_hold_s, f"platform_stale_{_ms(c.platform_hold_s)}", hold)
-        rule(inputs.battery_v < c.battery_land_v, "battery_low", land)
+        battery = inputs.battery_v if battery_v is None else battery_v
+        rule(battery < c.battery_land_v, "battery_low", land)
         rule(inputs.low_power_flag, "low_power", land)
         rule(outside_geofence(inputs.vehicle_pos_m, c), "geofence", land)
         failures = inputs.solver_failures_in_row

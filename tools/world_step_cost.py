@@ -1,0 +1,44 @@
+"""What one SITL world step (1 ms: firmware tick, plant, deck, truth) costs in CPU, without
+sockets or real time.
+
+    .venv/bin/python tools/world_step_cost.py [--batches 15] [--steps 1000]
+
+Steps a default world (the demo's ellipse deck, drone at rest) and prints the thread-CPU time
+per step over batches of ``--steps``: min and median (the min is the machine's best case, the
+median what a busy VM gives). Measured 2026-12-16 on the slow VM: min 270 us per step before
+the scalar rewrite of the step, 134-141 us after.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from sim.world import World, WorldConfig
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--batches", type=int, default=15)
+    p.add_argument("--steps", type=int, default=1000)
+    a = p.parse_args()
+    world = World(WorldConfig())
+    k = 0
+    for k in range(200):  # past the start-up transients
+        world.step(k)
+    per_step_us = []
+    for _ in range(a.batches):
+        t = time.thread_time()
+        for _ in range(a.steps):
+            k += 1
+            world.step(k)
+        per_step_us.append((time.thread_time() - t) / a.steps * 1e6)
+    per_step_us.sort()
+    median = per_step_us[len(per_step_us) // 2]
+    print(f"world step: min {per_step_us[0]:.1f} us, median {median:.1f} us over "
+          f"{a.batches} x {a.steps} steps")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

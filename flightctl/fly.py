@@ -146,6 +146,14 @@ def fly_uri(uri: str, feed: PlatformFeed, clock: WallClock, cfg: FlightConfig,
     return loop, summary or {}
 
 
+DEMO_STATE_NOISE_M = 0.0005
+"""The dry run's onboard estimate noise (0.5 mm, 5 mm/s, 20 ms correlated): a real Crazyflie's
+estimate is never bit-identical from one sample to the next; a noiseless one is, for a drone
+at rest, which the frozen-telemetry rule (rightly) reads as a stuck estimator: past 70 ms of
+TAKEOFF spin-up it asked for HOLD, which kept the drone on the floor until the 300 ms rule
+landed it in place (a later ``--state-noise`` in ``sitl_args`` wins)."""
+
+
 def link_summary(link: CrazyflieLink) -> dict[str, Any]:
     """Ping round trips over the flight (p50 / p95 / max [ms]; the loop compensates with the
     median of the last 20), reconnects and telemetry restarts."""
@@ -211,13 +219,16 @@ def demo(scenario: str = "ellipse", speed_mps: float = 1.0, out_dir: str | Path 
             "--beacon-rate", str(beacon_hz), "--beacon-noise", str(beacon_noise_m),
             "--beacon-vel-noise", str(beacon_vel_noise_mps), "--beacon-follow-target",
             "--beacon-latency-ms", str(beacon_latency_ms), "--truth-log", str(truth_path),
-            "--params", str(DEFAULT_PARAMS), *sitl_args]
+            "--params", str(DEFAULT_PARAMS), "--state-noise", str(DEMO_STATE_NOISE_M), *sitl_args]
     info: dict[str, Any] = {}
 
     def with_ground_truth(loop: FlightLoop) -> dict[str, Any]:
         time.sleep(1.2)  # let the world judge whether the drone stayed on the deck
         report = sitl.stop() or {}
-        summary = summarise(loop, report.get("touchdowns", []))
+        # The world's clock starts at its epoch, after the loop's (connect, TOC, params).
+        epoch = report.get("epoch_monotonic_s")
+        summary = summarise(loop, report.get("touchdowns", []),
+                            epoch - clock.t0 if epoch is not None else 0.0)
         summary["sitl"] = {k: report.get(k) for k in (
             "lateness_ms", "cpu_percent", "malformed", "supervisor_state", "uplink",
             "downlink", "estop", "epoch_monotonic_s")}

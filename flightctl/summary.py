@@ -23,9 +23,11 @@ def _pct(a: np.ndarray) -> dict[str, float]:
             "max": float(a.max())}
 
 
-def summarise(loop: FlightLoop, touchdowns: list[dict[str, Any]]) -> dict[str, Any]:
+def summarise(loop: FlightLoop, touchdowns: list[dict[str, Any]],
+              truth_to_loop_s: float = 0.0) -> dict[str, Any]:
     """The summary dict (see the module docstring); ``touchdowns`` are ground-truth records
-    (possibly empty)."""
+    (possibly empty), stamped on the truth's clock: loop time = truth time +
+    ``truth_to_loop_s`` (the SITL world starts after the loop's clock; lock-step shares it)."""
     phases = [{"name": n, "t_s": round(t, 3)} for n, t in loop.phases]
     approach = next((p["t_s"] for p in phases if p["name"] == "APPROACH"), None)
     td = touchdowns[0] if touchdowns else None
@@ -52,8 +54,8 @@ def summarise(loop: FlightLoop, touchdowns: list[dict[str, Any]]) -> dict[str, A
         "tilt_deg": td["tilt_deg"] if td else (est.tilt_deg if est else None),
         "touchdown_source": "ground_truth" if td else ("estimate" if est else None),
         "landing_checks": verdict["checks"] if verdict else None,
-        "time_to_land_s": (round(td["t_s"] - approach, 3) if td and approach is not None
-                           else None),
+        "time_to_land_s": (round(td["t_s"] + truth_to_loop_s - approach, 3)
+                           if td and approach is not None else None),
         "phases": phases,
         "aborts": loop.aborts,
         "safety_events": [{"t_s": round(e.t_s, 3), "action": e.action.name, "reason": e.reason}

@@ -161,8 +161,7 @@ class AttitudeMpc:
                 Z = self.qp.predict(Z0, D, sol.U)
                 pred8 = np.vstack([xa, Z[:, :NXA] + xr[1:]])
             else:
-                pred8 = np.full((self.N + 1, NXA), np.nan)
-                pred8[0] = xa
+                pred8 = np.tile(xa, (self.N + 1, 1))   # rows 1..N become NaN below
             applied = Applied.MPC
             self.failures_in_row = 0
             planned = sol.U.reshape(self.N, NW)

@@ -276,13 +276,6 @@ class CrazyflieLink:
             recent = self.stats.round_trips_s[-RTT_WINDOW:]
         return statistics.median(recent) if recent else math.nan
 
-    @property
-    def round_trip_p95_s(self) -> float:
-        """cflib's own figure: 95th percentile of its last 100 pings [s]."""
-        if self.cf is None:
-            return math.nan
-        return float(self.cf.link_statistics.latency.latency) / 1e3
-
     # ---- setpoints --------------------------------------------------------------------
     def thrust_command(self, thrust_n: float) -> int:
         return thrust_command(self.vehicle, thrust_n)

@@ -120,6 +120,10 @@ def test_full_landing_over_udp_through_cflib(tmp_path):
     s = demo("line", 1.0, tmp_path, seed=0, plots=True)
     assert s["landed"], (s["final_phase"], s["landing_checks"], s["phases"])
     assert _deck_inside(s["touchdown_offset_m"])
+    # The world's touchdown time, on the loop's clock, falls in the loop's own descent.
+    phases = {p["name"]: p["t_s"] for p in s["phases"]}
+    touched = phases["APPROACH"] + s["time_to_land_s"]
+    assert phases["DESCEND"] < touched <= phases["LANDED"] + 0.05, (touched, s["phases"])
     assert s["sitl"]["supervisor_state"] in ("LANDED", "RESET", "PRE_FLIGHT_CHECKS_NOT_PASSED",
                                              "PRE_FLIGHT_CHECKS_PASSED", "READY_TO_FLY"), \
         "shutdown must leave the drone out of the watchdog trap"

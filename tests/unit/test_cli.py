@@ -67,17 +67,19 @@ def test_tune_sweeps_and_resumes(tmp_path, capsys):
     assert second["best"] == first["best"]
 
 
+LANDING_SUMMARY = {"landed": True, "final_phase": "LANDED", "touchdown_offset_m": None,
+                   "landing_checks": None, "time_to_land_s": None, "phases": [], "aborts": 0,
+                   "safety_events": [], "tick_ms": {"p50": 1.0, "p99": 2.0, "max": 3.0},
+                   "overruns": 0}
+
+
 def test_the_landing_summary_says_how_the_loop_thread_was_scheduled(capsys):
     from flightctl.cli import _print_landing
 
-    base = {"landed": True, "final_phase": "LANDED", "touchdown_offset_m": None,
-            "landing_checks": None, "time_to_land_s": None, "phases": [], "aborts": 0,
-            "safety_events": [], "tick_ms": {"p50": 1.0, "p99": 2.0, "max": 3.0},
-            "overruns": 0}
-    _print_landing({**base, "realtime_priority": {"applied": True, "priority": 10,
+    _print_landing({**LANDING_SUMMARY, "realtime_priority": {"applied": True, "priority": 10,
                                                   "reason": ""}})
     assert "loop thread: SCHED_FIFO priority 10" in capsys.readouterr().out
-    _print_landing({**base, "realtime_priority": {
+    _print_landing({**LANDING_SUMMARY, "realtime_priority": {
         "applied": False, "priority": 10, "reason": "SCHED_FIFO refused: Operation not permitted"}})
     assert "normal scheduling (SCHED_FIFO refused: Operation not permitted)" in \
         capsys.readouterr().out
@@ -86,14 +88,10 @@ def test_the_landing_summary_says_how_the_loop_thread_was_scheduled(capsys):
 def test_the_landing_summary_prints_the_link_round_trip(capsys):
     from flightctl.cli import _print_landing
 
-    base = {"landed": True, "final_phase": "LANDED", "touchdown_offset_m": None,
-            "landing_checks": None, "time_to_land_s": None, "phases": [], "aborts": 0,
-            "safety_events": [], "tick_ms": {"p50": 1.0, "p99": 2.0, "max": 3.0},
-            "overruns": 0}
-    _print_landing({**base, "link": {"pings": 120, "round_trip_ms": {
+    _print_landing({**LANDING_SUMMARY, "link": {"pings": 120, "round_trip_ms": {
         "p50": 26.4, "p95": 213.5, "max": 586.8}}})
     assert "link round trip p50 26.4 ms, p95 213.5 ms, max 586.8 ms (120 pings)" in \
         capsys.readouterr().out
-    _print_landing({**base, "link": {"pings": 0, "round_trip_ms": {
+    _print_landing({**LANDING_SUMMARY, "link": {"pings": 0, "round_trip_ms": {
         "p50": None, "p95": None, "max": None}}})   # no ping answered: no line, no crash
     assert "round trip" not in capsys.readouterr().out

@@ -118,6 +118,11 @@ def _build_run(args: argparse.Namespace) -> Any:
     return LockstepRun(vehicle, path, cfg, run_cfg), path
 
 
+def _scheduling(prio: dict[str, Any]) -> str:
+    return f"SCHED_FIFO priority {prio['priority']}" if prio["applied"] \
+        else f"normal scheduling ({prio['reason']})"
+
+
 def _print_landing(s: dict[str, Any]) -> None:
     verdict = "LANDED on the deck" if s["landed"] else f"NOT landed (ended in {s['final_phase']})"
     print(verdict)
@@ -145,8 +150,12 @@ def _print_landing(s: dict[str, Any]) -> None:
               f"max {rtt['max']:.1f} ms ({s['link']['pings']} pings)")
     prio = s.get("realtime_priority")
     if prio:
-        print("  loop thread: " + (f"SCHED_FIFO priority {prio['priority']}" if prio["applied"]
-                                   else f"normal scheduling ({prio['reason']})"))
+        line = "  loop thread: " + _scheduling(prio)
+        if prio.get("companions"):
+            line += "; link and beacon threads: " + _scheduling(prio["companions"])
+        if (s.get("sitl") or {}).get("scheduling"):
+            line += f"; world: {s['sitl']['scheduling']}"
+        print(line)
     for key in ("log", "truth_log"):
         if s.get(key):
             print(f"  {key.replace('_', ' ')}: {s[key]}")

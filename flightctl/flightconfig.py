@@ -75,6 +75,10 @@ class FlightConfig:
     # The loop thread's SCHED_FIFO priority in real time (flightctl.realtime; None: the
     # normal policy). Refused without CAP_SYS_NICE; the flight goes on and the log says so.
     realtime_priority: int | None = 10
+    # The SCHED_FIFO priority of the process's other threads (cflib's link threads, the
+    # beacon reader) while the loop runs: below the loop's, so a thread holding the
+    # interpreter lock is never preempted by another process while the loop waits for it.
+    companion_priority: int | None = 5
 
     def with_(self, **changes: object) -> FlightConfig:
         return replace(self, **changes)  # type: ignore[arg-type]

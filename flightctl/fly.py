@@ -36,7 +36,12 @@ from flightctl.link.crazyflie import CrazyflieLink, LinkError
 from flightctl.link.io import LinkVehicleIO
 from flightctl.link.options import TOC_CACHE_DIR
 from flightctl.loop import FlightLoop, PlatformFeed, WallClock
-from flightctl.realtime import realtime_priority, single_threaded_blas
+from flightctl.realtime import (
+    CollectorPauses,
+    companion_priority,
+    realtime_priority,
+    single_threaded_blas,
+)
 from flightctl.sitl import Sitl
 from flightctl.summary import summarise
 from flightctl.vehicle import Vehicle, load_vehicle
@@ -115,6 +120,7 @@ def fly_uri(uri: str, feed: PlatformFeed, clock: WallClock, cfg: FlightConfig,
                       record=recorder.record if recorder else None,
                       event=recorder.event if recorder else None,
                       params_verified=params_meta["verified"] or params_file is None)
+    collector: CollectorPauses | None = None
     if on_loop is not None:  # a hook for the fault scenarios (flightctl faults)
         on_loop(loop)
     try:
@@ -126,10 +132,14 @@ def fly_uri(uri: str, feed: PlatformFeed, clock: WallClock, cfg: FlightConfig,
                                 "connecting")
             link.send_stop()
             time.sleep(0.01)
-        with _Interrupt() as intr, single_threaded_blas(), \
-                realtime_priority(cfg.realtime_priority) as prio:
+        with _Interrupt() as intr, single_threaded_blas(), CollectorPauses() as collector, \
+                realtime_priority(cfg.realtime_priority) as prio, \
+                companion_priority(cfg.companion_priority) as others:
             loop.realtime_priority = {"applied": prio.applied, "priority": prio.priority,
-                                      "reason": prio.reason}
+                                      "reason": prio.reason,
+                                      "companions": {"applied": others.applied,
+                                                     "priority": others.priority,
+                                                     "reason": others.reason}}
             loop.event(clock.now(), "realtime_priority", loop.realtime_priority)
             loop.run(clock, should_stop=lambda: intr.requested or operator_stop(),
                      should_land=lambda: intr.land_requested)
@@ -139,6 +149,7 @@ def fly_uri(uri: str, feed: PlatformFeed, clock: WallClock, cfg: FlightConfig,
         try:
             summary = (final_summary or (lambda lp: summarise(lp, [])))(loop)
             summary["link"] = link_summary(link)
+            summary["gc"] = collector.summary() if collector is not None else None
         finally:  # the summary must never cost the log its clean close
             if recorder is not None:
                 recorder.event(clock.now(), "shutdown", {"supervisor_landed": landed})
@@ -152,6 +163,14 @@ estimate is never bit-identical from one sample to the next; a noiseless one is,
 at rest, which the frozen-telemetry rule (rightly) reads as a stuck estimator: past 70 ms of
 TAKEOFF spin-up it asked for HOLD, which kept the drone on the floor until the 300 ms rule
 landed it in place (a later ``--state-noise`` in ``sitl_args`` wins)."""
+
+
+DEMO_WORLD_PRIORITY = 5
+"""The dry run's world process under SCHED_FIFO at the loop's companions' priority (where the
+system allows it): it stands in for a drone, which no ground-station load can slow down. On
+the slow 2-core VM of 2026-12-16 the normally scheduled world, 60-70 % of a core, was late by
+up to 30-85 ms and its telemetry with it (line batch 6/10 landings; with the loop's companion
+threads raised 9/10; with the world raised too 10/10, overruns 395 -> 22)."""
 
 
 def link_summary(link: CrazyflieLink) -> dict[str, Any]:
@@ -219,7 +238,8 @@ def demo(scenario: str = "ellipse", speed_mps: float = 1.0, out_dir: str | Path 
             "--beacon-rate", str(beacon_hz), "--beacon-noise", str(beacon_noise_m),
             "--beacon-vel-noise", str(beacon_vel_noise_mps), "--beacon-follow-target",
             "--beacon-latency-ms", str(beacon_latency_ms), "--truth-log", str(truth_path),
-            "--params", str(DEFAULT_PARAMS), "--state-noise", str(DEMO_STATE_NOISE_M), *sitl_args]
+            "--params", str(DEFAULT_PARAMS), "--state-noise", str(DEMO_STATE_NOISE_M),
+            "--realtime", str(DEMO_WORLD_PRIORITY), *sitl_args]
     info: dict[str, Any] = {}
 
     def with_ground_truth(loop: FlightLoop) -> dict[str, Any]:
@@ -230,8 +250,8 @@ def demo(scenario: str = "ellipse", speed_mps: float = 1.0, out_dir: str | Path 
         summary = summarise(loop, report.get("touchdowns", []),
                             epoch - clock.t0 if epoch is not None else 0.0)
         summary["sitl"] = {k: report.get(k) for k in (
-            "lateness_ms", "cpu_percent", "malformed", "supervisor_state", "uplink",
-            "downlink", "estop", "epoch_monotonic_s")}
+            "lateness_ms", "cpu_percent", "scheduling", "gc", "malformed", "supervisor_state",
+            "uplink", "downlink", "estop", "epoch_monotonic_s")}
         summary["clock_t0_monotonic_s"] = clock.t0
         summary["beacon"] = {"bridge": bridge.stats(), "sent": report.get("beacon")}
         summary["log"] = str(log_path)

@@ -11,6 +11,7 @@ that calls ``tick`` and then advances the plant).
 from __future__ import annotations
 
 import math
+import statistics
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -208,7 +209,7 @@ class FlightLoop:
             if obs.finite:
                 meas = obs.state
                 x = self.kf.update(meas, self._u_applied) if self.kf is not None else meas.copy()
-                ahead = obs.uplink_delay_s + self.cfg.command_delay_s
+                ahead = obs.uplink_delay_s + self.cfg.command_delay_s + self._compute_lead_s
                 if self.attitude_model:
                     ahead += self.cfg.attitude_loop.dead_time_s
                 self._ahead = ahead
@@ -548,6 +549,8 @@ class FlightLoop:
             if now >= t_end:
                 self.event(now, "timeout", {"after_s": self.cfg.max_duration_s})
                 break
+            recent = self.stats.compute_ms[-COMPUTE_LEAD_WINDOW:]
+            self._compute_lead_s = statistics.median(recent) / 1e3 if recent else 0.0
             try:
                 self.tick(now, lateness_s=max(0.0, now - t_next))
                 failed = 0
@@ -564,6 +567,10 @@ class FlightLoop:
 
     stage_failures = 0
     _overrun_streak = 0
+    _compute_lead_s = 0.0
+    """In real time the setpoint leaves a tick's compute time after the tick's clock reading
+    (median of the last COMPUTE_LEAD_WINDOW ticks): the state is predicted that much further.
+    Lock-step ticks take no simulated time, so there it stays 0."""
     realtime_priority: dict[str, Any] | None = None
     """What the real-time run got (flightctl.realtime): applied, priority, reason."""
     faults: ComputeFaults | None = None
@@ -577,6 +584,7 @@ class FlightLoop:
 
 
 MAX_FAILED_TICKS = 50
+COMPUTE_LEAD_WINDOW = 20
 OVERRUN_STREAK = 10   # ticks over budget in a row that raise an ``overrun_streak`` event
 TOUCHED_M = 0.005   # height above the deck below which TOUCHDOWN stops planning
 

@@ -5,10 +5,17 @@ wake-ups, so the loop runs with one BLAS thread.
 
 The loop thread may run under the real-time FIFO policy (:func:`realtime_priority`): on the
 2-core VM a CPU-bound process beside the lock-step landing took its tick p99 from 1.3 to 4.9
-ms by preemption alone (p50 0.76 -> 0.89 ms); with SCHED_FIFO the p99 stayed 1.3 ms. Only the
-calling thread is raised (cflib's and the beacon's threads keep the normal policy), and it
-sleeps most of each period, so it cannot starve them; Linux's RT throttling (95 % per
+ms by preemption alone (p50 0.76 -> 0.89 ms); with SCHED_FIFO the p99 stayed 1.3 ms. It
+sleeps most of each period, so it cannot starve the others; Linux's RT throttling (95 % per
 second by default) bounds a runaway.
+
+Raising the loop alone is not enough: every Python thread of the process takes turns on one
+interpreter lock, and when cflib's receive thread or the beacon's holds it and is preempted
+by another process (on the SITL: the world, 60-70 % of a core on a slow machine), the loop
+waits for a thread that is not running (priority inversion: 10-40 ms tick lateness and
+100-300 ms telemetry gaps on 2026-12-16). :func:`companion_priority` gives the process's other
+threads SCHED_FIFO below the loop's: they block on their sockets and queues, so they cannot
+starve the machine either.
 
 Compute time is measured twice: on the thread's CPU clock (the work the tick did) and on the
 wall clock (what the loop experienced). On a virtual machine the two differ: a pure-Python spin
@@ -18,7 +25,10 @@ of ours in between (the hypervisor took the core).
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import os
+import threading
 import time
 from collections.abc import Iterator
 from contextlib import AbstractContextManager, contextmanager
@@ -84,3 +94,79 @@ def realtime_priority(priority: int | None) -> Iterator[PriorityOutcome]:
         yield PriorityOutcome(True, priority)
     finally:
         os.sched_setscheduler(0, policy, param)
+
+
+@contextmanager
+def companion_priority(priority: int | None) -> Iterator[PriorityOutcome]:
+    """Run every other live thread of this process (cflib's link threads, the beacon reader)
+    under SCHED_FIFO at ``priority`` inside the block, restoring each after (a thread that
+    ended meanwhile is skipped). Threads started later inherit their creator's policy. Like
+    :func:`realtime_priority`, a refusal leaves the threads as they were and never raises."""
+    if priority is None:
+        yield PriorityOutcome(False, None, "not requested")
+        return
+    if not 1 <= priority <= 99:
+        raise ValueError(f"real-time priority must be 1..99, got {priority}")
+    if not hasattr(os, "sched_setscheduler"):
+        yield PriorityOutcome(False, priority, "no SCHED_FIFO on this platform")
+        return
+    me = threading.get_ident()
+    saved: list[tuple[int, int, os.sched_param]] = []
+    reason = ""
+    for thread in threading.enumerate():
+        tid = thread.native_id
+        if thread.ident == me or tid is None:
+            continue
+        try:
+            policy, param = os.sched_getscheduler(tid), os.sched_getparam(tid)
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+        except ProcessLookupError:
+            continue   # it ended between enumerate() and here
+        except OSError as exc:
+            reason = f"SCHED_FIFO refused: {exc.strerror}"
+            break
+        saved.append((tid, policy, param))
+    try:
+        yield PriorityOutcome(bool(saved) and not reason, priority, reason)
+    finally:
+        for tid, policy, param in saved:
+            with contextlib.suppress(OSError):   # ended meanwhile: nothing to restore
+                os.sched_setscheduler(tid, policy, param)
+
+
+class CollectorPauses:
+    """Within the block: objects alive at its start are frozen out of the garbage collector,
+    and each collection's pause is recorded.
+
+    A full (generation 2) collection walks every tracked object: after importing numpy,
+    scipy, cflib and pymavlink that is a few hundred thousand, tens of milliseconds on a slow
+    machine, and the loop's process or the world stops for that long at unforeseeable
+    moments. Frozen (``gc.freeze``), the startup objects are never walked again; collections
+    then see only what the flight itself allocated. Nothing is disabled: garbage cycles are
+    still collected. ``summary()`` gives the count, total and worst pause [ms]."""
+
+    def __init__(self) -> None:
+        self.pauses_s: list[float] = []
+        self._t0 = 0.0
+
+    def _on_collect(self, phase: str, info: dict[str, int]) -> None:
+        if phase == "start":
+            self._t0 = time.perf_counter()
+        else:
+            self.pauses_s.append(time.perf_counter() - self._t0)
+
+    def __enter__(self) -> CollectorPauses:
+        gc.collect()
+        gc.freeze()
+        gc.callbacks.append(self._on_collect)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        with contextlib.suppress(ValueError):
+            gc.callbacks.remove(self._on_collect)
+        gc.unfreeze()
+
+    def summary(self) -> dict[str, float | int]:
+        pauses = self.pauses_s
+        return {"collections": len(pauses), "total_ms": round(sum(pauses) * 1e3, 2),
+                "max_ms": round(max(pauses, default=0.0) * 1e3, 3)}

@@ -114,7 +114,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.realtime:
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.realtime))
+            world.scheduling = f"SCHED_FIFO {args.realtime}"
         except (PermissionError, OSError) as exc:
+            world.scheduling = f"normal (SCHED_FIFO refused: {exc})"
             print(f"sim: warning: real-time scheduling refused ({exc}); running normally",
                   file=sys.stderr)
     print(f"SITL ready on udp://{cfg.host}:{port}", flush=True)

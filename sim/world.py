@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from flightctl.realtime import CollectorPauses
 from flightctl.vehicle import Vehicle, load_vehicle
 from sim.beacon import ROGUE_MODES, BeaconConfig, RogueBeacon, SimBeacon
 from sim.crazyflie import supervisor as sup
@@ -153,6 +154,11 @@ class WorldStats:
 
 
 class World:
+    collector: CollectorPauses | None = None
+    scheduling = "normal"
+    """How the world process runs: "normal" or "SCHED_FIFO <prio>" (``--realtime``), or why
+    the real-time policy was refused."""
+
     def __init__(self, cfg: WorldConfig, vehicle: Vehicle | None = None) -> None:
         self.cfg = cfg
         self.vehicle = vehicle or load_vehicle(cfg.vehicle_file)
@@ -374,6 +380,9 @@ class World:
         k = 0
         lateness = np.zeros(1000)
         n_late = 0
+        # Startup objects (numpy, pymavlink, ...) frozen out of the collector: a full
+        # collection over them stalled the 1 kHz physics for tens of ms on a slow machine.
+        self.collector = CollectorPauses().__enter__()
         cpu0, epoch = time.process_time(), time.perf_counter()
         self.epoch = epoch
         limit = self.cfg.exit_after_s
@@ -440,6 +449,7 @@ class World:
                 waiting = [x for x in (sock, ctrl) if x is not None and x.fileno() >= 0]
                 with contextlib.suppress(InterruptedError):
                     select.select(waiting, [], [], timeout)
+        self.collector.__exit__()
         self.stats.steps = k
         self.stats.lateness_s.append(lateness[:n_late])
         self.stats.cpu_s = time.process_time() - cpu0
@@ -503,6 +513,8 @@ class World:
             "lateness_ms": lat_ms,
             "slips": self.stats.slips,
             "cpu_percent": 100.0 * self.stats.cpu_s / max(self.stats.wall_s, 1e-9),
+            "scheduling": self.scheduling,
+            "gc": self.collector.summary() if self.collector is not None else None,
             "malformed": dict(fw.counters.malformed),
             "handled": dict(fw.counters.handled),
             "uplink": {"received": self.stats.uplink_datagrams, "lost": self.uplink.dropped,

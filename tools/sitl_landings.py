@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import sys
 import time
 
@@ -33,10 +34,13 @@ def main() -> int:
     p.add_argument("--beacon-noise", type=float, default=0.005, help="horizontal sigma [m]")
     p.add_argument("--beacon-vel-noise", type=float, default=0.0, help="[m/s]")
     p.add_argument("--beacon-latency-ms", type=float, default=20.0)
+    p.add_argument("--sitl-args", default="",
+                   help="more world options, one string (e.g. '--realtime 5')")
     p.add_argument("--out", default="out/sitl_landings")
     p.add_argument("--json", action="store_true")
     a = p.parse_args()
-    extra = ("--latency-ms", str(a.latency_ms), "--loss", str(a.loss))
+    extra = ("--latency-ms", str(a.latency_ms), "--loss", str(a.loss),
+             *shlex.split(a.sitl_args))
     rows = []
     for seed in range(a.first_seed, a.first_seed + a.seeds):
         t0 = time.monotonic()

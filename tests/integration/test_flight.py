@@ -131,6 +131,12 @@ def test_full_landing_over_udp_through_cflib(tmp_path):
     prio = s["realtime_priority"]
     assert prio["priority"] == FlightConfig().realtime_priority
     assert prio["applied"] or prio["reason"], "a refused SCHED_FIFO must say why"
+    companions = prio["companions"]   # cflib's and the beacon's threads, below the loop
+    assert companions["priority"] == FlightConfig().companion_priority < prio["priority"]
+    assert companions["applied"] or companions["reason"]
+    # The world stands in for the drone: real-time too, or it says why not.
+    assert s["sitl"]["scheduling"] == "SCHED_FIFO 5" if prio["applied"] \
+        else s["sitl"]["scheduling"].startswith("normal")
     meta, cols = read_log(s["log"])
     assert meta["schema_version"] == 2 and meta["mode"] == "sitl"
     assert meta["firmware_params"]["verified"] is True

@@ -83,6 +83,12 @@ def test_the_landing_summary_says_how_the_loop_thread_was_scheduled(capsys):
         "applied": False, "priority": 10, "reason": "SCHED_FIFO refused: Operation not permitted"}})
     assert "normal scheduling (SCHED_FIFO refused: Operation not permitted)" in \
         capsys.readouterr().out
+    _print_landing({**LANDING_SUMMARY, "sitl": {"scheduling": "SCHED_FIFO 5"},
+                    "realtime_priority": {"applied": True, "priority": 10, "reason": "",
+                                          "companions": {"applied": True, "priority": 5,
+                                                         "reason": ""}}})
+    assert "loop thread: SCHED_FIFO priority 10; link and beacon threads: SCHED_FIFO " \
+        "priority 5; world: SCHED_FIFO 5" in capsys.readouterr().out
 
 
 def test_the_landing_summary_prints_the_link_round_trip(capsys):

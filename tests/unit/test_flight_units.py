@@ -4,6 +4,7 @@ the landing definition, link-edge units, and the loop's failure handling."""
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -206,3 +207,40 @@ def test_still_telemetry_before_takeoff_is_not_frozen_but_a_stuck_estimate_after
     assert 0.07 < first["telemetry_frozen_70ms"] <= 0.09
     assert 0.3 < first["telemetry_frozen_300ms"] <= 0.32
     assert "LAND_IN_PLACE" in dict(loop.phases)
+
+
+class _SlowMovingVehicle(_StillVehicle):
+    """A sample per tick, stamped now, moving at 1 m/s east; reading it takes 5 ms of wall
+    time (a slow machine's tick)."""
+
+    def __init__(self, clock: _StepClock) -> None:
+        super().__init__()
+        self.clock = clock
+
+    def observe(self) -> VehicleObservation:
+        time.sleep(0.005)
+        self.seq += 1
+        state = np.zeros(12)
+        state[3] = 1.0
+        return VehicleObservation(self.seq, self.clock.t, state, True, vbat_v=4.0)
+
+
+def test_in_real_time_the_state_is_predicted_past_the_ticks_own_compute_time_not_in_lockstep():
+    """The setpoint leaves a tick's compute time after its clock reading: in real time the
+    estimate is predicted that much further (median of recent ticks); a lock-step tick takes
+    no simulated time and adds nothing."""
+    cfg = FlightConfig(max_duration_s=0.3)
+    dead = cfg.attitude_loop.dead_time_s
+    clock = _StepClock()
+    realtime = FlightLoop(VEHICLE, _SlowMovingVehicle(clock), _StillFeed(clock, 99.0), cfg)
+    realtime.run(clock)
+    assert realtime._x_est is not None
+    lead = realtime._x_est[0] - dead * 1.0     # metres ahead at 1 m/s beyond the dead time
+    assert 0.005 <= lead <= 0.005 + 0.05, lead
+    clock = _StepClock()
+    lockstep = FlightLoop(VEHICLE, _SlowMovingVehicle(clock), _StillFeed(clock, 99.0), cfg)
+    for k in range(30):
+        clock.t = k * cfg.mpc.ts_s
+        lockstep.tick(clock.t)
+    assert lockstep._x_est is not None
+    assert lockstep._x_est[0] == pytest.approx(dead * 1.0, abs=1e-6)

@@ -2,10 +2,11 @@
 an exception in flight."""
 
 import os
+import threading
 
 import pytest
 
-from flightctl.realtime import realtime_priority
+from flightctl.realtime import companion_priority, realtime_priority
 
 
 def test_fifo_is_applied_to_the_calling_thread_and_restored_or_refused_with_a_reason():
@@ -27,4 +28,46 @@ def test_none_asks_for_nothing():
 @pytest.mark.parametrize("bad", [0, 100, -5])
 def test_an_out_of_range_priority_is_an_error_naming_it(bad):
     with pytest.raises(ValueError, match=str(bad)), realtime_priority(bad):
+        pass
+
+
+def test_companion_threads_get_fifo_below_the_loop_and_are_restored_the_caller_untouched():
+    started, release = threading.Event(), threading.Event()
+
+    def companion():
+        started.set()
+        release.wait(10)
+
+    thread = threading.Thread(target=companion, name="companion")
+    thread.start()
+    started.wait(10)
+    tid = thread.native_id
+    before, mine = os.sched_getscheduler(tid), os.sched_getscheduler(0)
+    try:
+        with companion_priority(5) as prio:
+            assert os.sched_getscheduler(0) == mine   # only the others are raised
+            if prio.applied:
+                assert os.sched_getscheduler(tid) == os.SCHED_FIFO
+                assert os.sched_getparam(tid).sched_priority == 5
+            else:
+                assert prio.reason and os.sched_getscheduler(tid) == before
+        assert os.sched_getscheduler(tid) == before
+    finally:
+        release.set()
+        thread.join(10)
+
+
+def test_a_companion_that_ended_inside_the_block_is_skipped_on_restore():
+    release = threading.Event()
+    thread = threading.Thread(target=lambda: release.wait(10))
+    thread.start()
+    with companion_priority(5):
+        release.set()
+        thread.join(10)
+    assert not thread.is_alive()   # no error from restoring a thread that is gone
+
+
+@pytest.mark.parametrize("bad", [0, 100])
+def test_an_out_of_range_companion_priority_is_an_error_naming_it(bad):
+    with pytest.raises(ValueError, match=str(bad)), companion_priority(bad):
         pass

@@ -22,6 +22,7 @@ import numpy as np
 from flightctl.control.attitude_mpc import AttitudeMpc
 from flightctl.control.mpc import Applied, MpcController, MpcResult
 from flightctl.control.reference import TargetPreview
+from flightctl.estimation.pipeline import SetpointPipeline
 from flightctl.estimation.platform import JerkPredictor
 from flightctl.estimation.route import RoutePredictor
 from flightctl.estimation.turn import TurnFilterConfig, TurnPredictor
@@ -155,6 +156,10 @@ class FlightLoop:
         else:
             self.mpc = MpcController(vehicle, self.model, cfg.mpc)
         self.N = self.mpc.N
+        self.pipeline = (SetpointPipeline(cfg.attitude_loop.tau_s,
+                                          cfg.attitude_loop.fit_dead_time_s, vehicle.mass_kg,
+                                          vehicle.gravity_mps2)
+                         if self.attitude_model else None)
         self.kf = (VehicleKalmanFilter(vehicle, self.ts, cfg.telemetry_sigma_m,
                                        cfg.telemetry_sigma_mps)
                    if cfg.telemetry_sigma_m > 0 else None)
@@ -212,10 +217,20 @@ class FlightLoop:
                 ahead = obs.uplink_delay_s + self.cfg.command_delay_s + self._compute_lead_s
                 if self.attitude_model:
                     ahead += self.cfg.attitude_loop.dead_time_s
-                self._ahead = ahead
-                self._x_est = self._propagate(x, max(0.0, now - obs.sample_t_s) + ahead)
+                self._ahead, self._uplink_s = ahead, obs.uplink_delay_s
+                if self.pipeline is not None:
+                    self._x_est = self.pipeline.predict(x, obs.sample_t_s, now + ahead,
+                                                        obs.uplink_delay_s)
+                else:
+                    self._x_est = self._propagate(x, max(0.0, now - obs.sample_t_s) + ahead)
+                self._x_est_t = now + ahead
         elif self._x_est is not None:
-            self._x_est = self._propagate(self._x_est, self.ts)
+            if self.pipeline is not None:
+                self._x_est = self.pipeline.predict(self._x_est, self._x_est_t,
+                                                    now + self._ahead, self._uplink_s)
+                self._x_est_t = max(self._x_est_t, now + self._ahead)
+            else:
+                self._x_est = self._propagate(self._x_est, self.ts)
         age = now - self._obs.sample_t_s if self._obs is not None else math.inf
         frozen = now - self._frozen_since if self._frozen_since is not None else 0.0
         return self._x_est, age, frozen
@@ -328,6 +343,13 @@ class FlightLoop:
             self.faults.before_control(now, self.mission.phase.name)
         result, cmd = self._control(guidance, x, pp, pv, pa, now)
         cmd = self._override(cmd, action)
+        if self.pipeline is not None:
+            # In real time the setpoint leaves after this tick's compute; in lock-step at once.
+            sent = now + (time.perf_counter() - t_cpu) if self._realtime else now
+            if cmd.kind == CommandKind.ATTITUDE:
+                self.pipeline.record(sent, cmd.roll_rad, cmd.pitch_rad, cmd.thrust_n)
+            else:
+                self.pipeline.record(sent, None, None, 0.0)
         self.io.send(cmd)
         self._last_cmd = cmd
         if self.mission.phase in (Phase.LANDED, Phase.STOPPED):
@@ -537,6 +559,7 @@ class FlightLoop:
         A stage that raises never ends the loop: the tick is logged, a level hover setpoint
         holds the vehicle, and after ``MAX_FAILED_TICKS`` failures in a row the motors stop.
         """
+        self._realtime = True
         t_next = clock.now()
         t_end = t_next + self.cfg.max_duration_s
         failed = 0
@@ -567,6 +590,9 @@ class FlightLoop:
 
     stage_failures = 0
     _overrun_streak = 0
+    _realtime = False
+    _uplink_s = 0.0
+    _x_est_t = 0.0
     _compute_lead_s = 0.0
     """In real time the setpoint leaves a tick's compute time after the tick's clock reading
     (median of the last COMPUTE_LEAD_WINDOW ticks): the state is predicted that much further.

@@ -44,6 +44,10 @@ class AttitudeLoopModel:
     # ellipse best in the firmware lock-step sweep (the loop has more phase lag than a first
     # order), see the README.
     dead_time_s: float = 0.045
+    fit_dead_time_s: float = 0.012
+    """The fit's own dead time: the setpoints already in flight are replayed with it
+    (:mod:`flightctl.estimation.pipeline`; 12 ms predicted the SITL's attitude best, 1.2 deg
+    rms 60 ms ahead, against 1.5 at 25 ms and 2.8 at 45 ms)."""
     source: str = "SITL roll step response at hover, first-order-plus-dead-time fit"
 
 

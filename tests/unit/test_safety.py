@@ -279,8 +279,9 @@ def test_override_passes_a_safe_setpoint_through(action):
 
 
 def test_override_scales_tilt_back_along_its_direction():
-    out = override_attitude_setpoint(0.6, 0.8, 0.0, 0.3, A.NONE, CFG)
-    assert (out.roll_rad, out.pitch_rad) == pytest.approx((0.36, 0.48))
+    out = override_attitude_setpoint(0.6, 0.8, 0.0, 0.3, A.NONE, CFG)   # norm 1 rad
+    m = CFG.max_tilt_rad
+    assert (out.roll_rad, out.pitch_rad) == pytest.approx((0.6 * m, 0.8 * m))
     assert out.thrust_n == 0.3 and out.changed
     true_tilt = math.acos(math.cos(out.roll_rad) * math.cos(out.pitch_rad))
     assert true_tilt <= CFG.max_tilt_rad
@@ -334,3 +335,11 @@ def test_config_error_names_the_field(field, value):
 def test_config_error_names_both_fields_of_an_inverted_pair(changes, lower, upper):
     with pytest.raises(ConfigError, match=rf"SafetyConfig\.{lower}.*SafetyConfig\.{upper}"):
         SafetyConfig(**changes)
+
+
+def test_the_default_tilt_bound_admits_the_paper_ellipse_end_at_1_mps():
+    """Curvature 8 /m at the major-axis ends: 8 m/s^2 sideways at 1 m/s needs 39 deg of tilt,
+    which the override must pass unchanged (0.6 rad cut it, and the drone fell behind)."""
+    need = math.atan2(8.0 * 1.0 ** 2, 9.81)
+    out = override_attitude_setpoint(need, 0.0, 0.0, 0.4, A.NONE, SafetyConfig())
+    assert not out.changed and out.roll_rad == need

@@ -156,6 +156,13 @@ def _print_landing(s: dict[str, Any]) -> None:
         if (s.get("sitl") or {}).get("scheduling"):
             line += f"; world: {s['sitl']['scheduling']}"
         print(line)
+    gc_loop, gc_world = s.get("gc"), (s.get("sitl") or {}).get("gc")
+    if gc_loop:
+        line = (f"  garbage collector (startup objects frozen): {gc_loop['collections']} "
+                f"collections, worst pause {gc_loop['max_ms']:.1f} ms")
+        if gc_world:
+            line += f"; world {gc_world['collections']}, worst {gc_world['max_ms']:.1f} ms"
+        print(line)
     for key in ("log", "truth_log"):
         if s.get(key):
             print(f"  {key.replace('_', ' ')}: {s[key]}")

@@ -91,6 +91,15 @@ def test_the_landing_summary_says_how_the_loop_thread_was_scheduled(capsys):
         "priority 5; world: SCHED_FIFO 5" in capsys.readouterr().out
 
 
+def test_the_landing_summary_prints_the_collector_pauses_of_the_loop_and_the_world(capsys):
+    from flightctl.cli import _print_landing
+
+    _print_landing({**LANDING_SUMMARY, "gc": {"collections": 12, "total_ms": 3.1, "max_ms": 1.26},
+                    "sitl": {"gc": {"collections": 5, "total_ms": 0.2, "max_ms": 0.05}}})
+    assert "garbage collector (startup objects frozen): 12 collections, worst pause 1.3 ms; " \
+        "world 5, worst 0.1 ms" in capsys.readouterr().out
+
+
 def test_the_landing_summary_prints_the_link_round_trip(capsys):
     from flightctl.cli import _print_landing
 

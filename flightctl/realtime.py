@@ -70,20 +70,29 @@ class PriorityOutcome:
     reason: str = ""
 
 
+def _not_available(priority: int | None) -> PriorityOutcome | None:
+    """Why ``priority`` cannot be applied here (not requested, no SCHED_FIFO), or None;
+    ValueError for a priority outside 1..99."""
+    if priority is None:
+        return PriorityOutcome(False, None, "not requested")
+    if not 1 <= priority <= 99:
+        raise ValueError(f"real-time priority must be 1..99, got {priority}")
+    if not hasattr(os, "sched_setscheduler"):
+        return PriorityOutcome(False, priority, "no SCHED_FIFO on this platform")
+    return None
+
+
 @contextmanager
 def realtime_priority(priority: int | None) -> Iterator[PriorityOutcome]:
     """Run the calling thread under SCHED_FIFO at ``priority`` (1-99) inside the block and
     restore its policy after. ``None`` asks for nothing; a system that refuses (no
     CAP_SYS_NICE, an RLIMIT_RTPRIO of 0, not Linux) leaves the thread as it was and says why,
     it never raises."""
-    if priority is None:
-        yield PriorityOutcome(False, None, "not requested")
+    unavailable = _not_available(priority)
+    if unavailable is not None:
+        yield unavailable
         return
-    if not 1 <= priority <= 99:
-        raise ValueError(f"real-time priority must be 1..99, got {priority}")
-    if not hasattr(os, "sched_setscheduler"):
-        yield PriorityOutcome(False, priority, "no SCHED_FIFO on this platform")
-        return
+    assert priority is not None
     policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
@@ -102,14 +111,11 @@ def companion_priority(priority: int | None) -> Iterator[PriorityOutcome]:
     under SCHED_FIFO at ``priority`` inside the block, restoring each after (a thread that
     ended meanwhile is skipped). Threads started later inherit their creator's policy. Like
     :func:`realtime_priority`, a refusal leaves the threads as they were and never raises."""
-    if priority is None:
-        yield PriorityOutcome(False, None, "not requested")
+    unavailable = _not_available(priority)
+    if unavailable is not None:
+        yield unavailable
         return
-    if not 1 <= priority <= 99:
-        raise ValueError(f"real-time priority must be 1..99, got {priority}")
-    if not hasattr(os, "sched_setscheduler"):
-        yield PriorityOutcome(False, priority, "no SCHED_FIFO on this platform")
-        return
+    assert priority is not None
     me = threading.get_ident()
     saved: list[tuple[int, int, os.sched_param]] = []
     reason = ""
@@ -126,6 +132,8 @@ def companion_priority(priority: int | None) -> Iterator[PriorityOutcome]:
             reason = f"SCHED_FIFO refused: {exc.strerror}"
             break
         saved.append((tid, policy, param))
+    if not saved and not reason:
+        reason = "no other threads"
     try:
         yield PriorityOutcome(bool(saved) and not reason, priority, reason)
     finally:

@@ -267,12 +267,20 @@ class FlightLoop:
                 self.event(now, "platform_fix_rejected", {"t_s": fix.t_s, "pos": fix.pos})
         return now - self._fix.t_s if self._fix is not None else math.inf
 
-    def _deck_acc(self, now: float) -> float | None:
+    def _deck_acc(self, now: float, height_m: float) -> float | None:
         """Peak predicted horizontal deck acceleration over the touchdown window, only while
-        descending (it costs a longer prediction)."""
+        descending (it costs a longer prediction). The window is touchdown_window_s, or less
+        once the touchdown is nearer: the time left to sink from ``height_m`` (above the deck)
+        to the TOUCHDOWN height at the final descent rate, plus the motors' idle ramp. A drone
+        a few mm above the TOUCHDOWN height is down within a tick or two; climbing it back
+        because the deck turns 0.45 s later kept a noiseless lock-step ellipse from ever
+        landing (it reached the deck a tick after each calm window closed)."""
         if self.mission.phase not in (Phase.DESCEND, Phase.TOUCHDOWN):
             return None
-        steps = max(1, round(self.cfg.touchdown_window_s / 0.05))
+        mc = self.cfg.mission
+        left = max(0.0, height_m - mc.touchdown_height_m) / mc.final_descend_speed_mps \
+            + mc.touchdown_idle_s if math.isfinite(height_m) else math.inf
+        steps = max(1, round(min(self.cfg.touchdown_window_s, left) / 0.05))
         _, _, acc = self.platform.predict(now, steps, 0.05)
         return float(np.max(np.hypot(acc[:, 0], acc[:, 1])))
 
@@ -333,7 +341,8 @@ class FlightLoop:
             platform_vel_mps=tuple(float(v) for v in pv[0]) if platform_ok else None,  # type: ignore
             floor_z_m=self.cfg.floor_z_m, preflight_ok=preflight_ok,
             demand=to_demand(action), airborne=airborne,
-            deck_acc_mps2=self._deck_acc(t_state) if platform_ok else None)
+            deck_acc_mps2=self._deck_acc(t_state, pos[2] - float(pp[0][2]))
+            if platform_ok and pp is not None else None)
         prev_phase = self.mission.phase
         self.mission, guidance, transition = mission_step(self.mission, mi, self.cfg.mission)
         if transition is not None:

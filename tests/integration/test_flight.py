@@ -53,6 +53,16 @@ def test_attitude_setpoints_through_the_simulated_firmware_land(scenario):
         assert s["tilt_deg"] <= 20.0 and s["rel_speed_mps"][1] <= 0.5
 
 
+def test_a_noiseless_ellipse_through_the_firmware_lands_instead_of_waiting_lap_after_lap():
+    """Deterministic, each lap is the same: with a fixed 0.45 s calm-deck look-ahead the final
+    descent reached the deck a tick after every calm window closed and was climbed back, for
+    ever. The look-ahead now shrinks to the time actually left (sink to the TOUCHDOWN height
+    plus the idle ramp)."""
+    s = run_landing_firmware(VEHICLE, "ellipse", FlightConfig(), LandingRunConfig())
+    assert s["landed"], (s["final_phase"], s["phases"])
+    assert s["tilt_deg"] <= 20.0 and _deck_inside(s["touchdown_offset_m"])
+
+
 @pytest.mark.parametrize("scenario", ["line", "ellipse"])
 def test_a_deck_estimate_3cm_low_still_lands_through_the_contact_detector(scenario):
     """A beacon whose heights read 3 cm low (a biased GNSS height): the drone stands on the

@@ -109,7 +109,8 @@ def realtime_priority(priority: int | None) -> Iterator[PriorityOutcome]:
 def companion_priority(priority: int | None) -> Iterator[PriorityOutcome]:
     """Run every other live thread of this process (cflib's link threads, the beacon reader)
     under SCHED_FIFO at ``priority`` inside the block, restoring each after (a thread that
-    ended meanwhile is skipped). Threads started later inherit their creator's policy. Like
+    ended meanwhile is skipped). Threads started inside the block (a reconnect's) inherit their
+    creator's policy and keep it after. Like
     :func:`realtime_priority`, a refusal leaves the threads as they were and never raises."""
     unavailable = _not_available(priority)
     if unavailable is not None:

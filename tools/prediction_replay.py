@@ -1,7 +1,7 @@
 """How well the flight loop's latency compensation predicts the vehicle: a SITL flight's log
 replayed against the world's ground truth.
 
-    .venv/bin/python tools/prediction_replay.py out/sitl_landings/ellipse-0 [--json]
+    .venv/bin/python tools/prediction_replay.py DIR [--dead-time-ms D] [--json]
 
 DIR is a `flightctl demo` output folder (flight.mcap, truth.csv, summary.json). For each
 APPROACH/DESCEND tick the logged telemetry sample is predicted to the instant the tick's
@@ -49,7 +49,7 @@ def _stats(errors: list[float]) -> dict[str, float]:
             "p99": round(float(np.percentile(e, 99)), 3)}
 
 
-def replay(folder: Path) -> dict[str, Any]:
+def replay(folder: Path, replay_dead_time_s: float | None = None) -> dict[str, Any]:
     summary = json.loads((folder / "summary.json").read_text())
     truth = np.genfromtxt(folder / "truth.csv", delimiter=",", names=True)
     t_truth = truth["t"] + summary["sitl"]["epoch_monotonic_s"] - summary["clock_t0_monotonic_s"]
@@ -59,8 +59,8 @@ def replay(folder: Path) -> dict[str, Any]:
     cols = open_log(folder / "flight.mcap").columns()
     vehicle, loop = load_vehicle(), AttitudeLoopModel()
     half_rtt = summary["link"]["round_trip_ms"]["p50"] / 2e3
-    pipe = SetpointPipeline(loop.tau_s, loop.fit_dead_time_s, vehicle.mass_kg,
-                            vehicle.gravity_mps2)
+    dead = loop.fit_dead_time_s if replay_dead_time_s is None else replay_dead_time_s
+    pipe = SetpointPipeline(loop.tau_s, dead, vehicle.mass_kg, vehicle.gravity_mps2)
     meas = np.column_stack([cols[f"meas_{k}"] for k in (
         "x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw", "p", "q", "r")])
     errs: dict[str, dict[str, list[float]]] = {
@@ -100,9 +100,12 @@ def replay(folder: Path) -> dict[str, Any]:
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("folder", type=Path)
+    p.add_argument("--dead-time-ms", type=float, default=None,
+                   help="the replay's dead time (default: the attitude fit's, "
+                        "AttitudeLoopModel.fit_dead_time_s)")
     p.add_argument("--json", action="store_true")
     a = p.parse_args()
-    out = replay(a.folder)
+    out = replay(a.folder, None if a.dead_time_ms is None else a.dead_time_ms / 1e3)
     if a.json:
         print(json.dumps(out))
         return 0

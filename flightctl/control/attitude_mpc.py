@@ -46,8 +46,10 @@ class AttitudeLoopModel:
     dead_time_s: float = 0.045
     fit_dead_time_s: float = 0.012
     """The fit's own dead time: the setpoints already in flight are replayed with it
-    (:mod:`flightctl.estimation.pipeline`; 12 ms predicted the SITL's attitude best, 1.2 deg
-    rms 60 ms ahead, against 1.5 at 25 ms and 2.8 at 45 ms)."""
+    (:mod:`flightctl.estimation.pipeline`). On a SITL ellipse flight at 10 ms / 2 % loss,
+    ``tools/prediction_replay.py DIR --dead-time-ms D``: D = 12 gave the attitude 1.63 deg rms
+    (p99 3.97) and the velocity 2.00 cm/s rms at the acting time; 0: 1.54 (4.27), 2.17; 25: 1.90
+    (4.56), 2.10; 45: 2.87 (7.00), 2.98."""
     source: str = "SITL roll step response at hover, first-order-plus-dead-time fit"
 
 

@@ -49,7 +49,7 @@ class SetpointPipeline:
         self.mass_kg, self.g = mass_kg, gravity_mps2
         self._times: list[float] = []
         self._setpoints: list[tuple[float | None, float | None, float]] = []
-        self._decay = {STEP_S: 1.0 - math.exp(-STEP_S / tau_s)}
+        self._step_decay = 1.0 - math.exp(-STEP_S / tau_s)
 
     def record(self, t_sent_s: float, roll_rad: float | None, pitch_rad: float | None,
                thrust_n: float) -> None:
@@ -80,9 +80,7 @@ class SetpointPipeline:
         t = t_from_s
         while t < t_to_s - 1e-9:
             h = min(STEP_S, t_to_s - t)
-            decay = self._decay.get(h)
-            if decay is None:
-                decay = 1.0 - math.exp(-h / self.tau_s)
+            decay = self._step_decay if h == STEP_S else 1.0 - math.exp(-h / self.tau_s)
             setpoint = self._acting(t + 0.5 * h - delay)
             thrust = m * g
             phi_end, theta_end = phi, theta

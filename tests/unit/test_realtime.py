@@ -61,10 +61,11 @@ def test_a_companion_that_ended_inside_the_block_is_skipped_on_restore():
     release = threading.Event()
     thread = threading.Thread(target=lambda: release.wait(10))
     thread.start()
-    with companion_priority(5):
+    with companion_priority(5) as prio:
         release.set()
         thread.join(10)
-    assert not thread.is_alive()   # no error from restoring a thread that is gone
+    # Leaving the block restored (or, refused, never touched) a thread that is gone: no error.
+    assert prio.applied or prio.reason
 
 
 @pytest.mark.parametrize("bad", [0, 100])

@@ -554,6 +554,16 @@ def run_all(quick: bool = False, progress: bool = True,
                              "cores": os.cpu_count()}}
 
 
+def _load_sentence(la: dict[str, Any]) -> str:
+    """The load-average line: whether other work shared the cores while the bench ran
+    (1-minute load above the core count, before or after)."""
+    text = (f"Load average (1 min) {la['before']:.1f} before, {la['after']:.1f} after, "
+            f"on {la['cores']} cores")
+    if max(la["before"], la["after"]) > (la["cores"] or 1):
+        return text + ": above the core count, other work shared them."
+    return text + ": below the core count."
+
+
 def _f(v: float | None, digits: int = 3) -> str:
     return "-" if v is None else f"{v:.{digits}f}"
 
@@ -599,8 +609,7 @@ def format_report(r: dict[str, Any]) -> str:
               f"{r['paper_deadline_miss_percent']:.2f} % | {r['overruns_thread_cpu']} |"]
     la = r.get("load_average")
     if la:
-        lines.append(f"\nLoad average (1 min) {la['before']:.1f} before, {la['after']:.1f} after, "
-                     f"on {la['cores']} cores: above the core count, other work shared them.")
+        lines.append("\n" + _load_sentence(la))
     mem = r.get("peak_memory_mb")
     if mem:
         lines.append(f"\nPeak memory: tracemalloc {mem['tracemalloc_peak_mb']:.1f} MB over one "

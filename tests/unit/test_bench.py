@@ -106,6 +106,13 @@ def test_format_report_prints_the_tables():
     assert "| default | 10 | osqp |" in text and "0.71 %" in text
 
 
+@pytest.mark.parametrize("before, after, says", [
+    (0.7, 0.8, "below the core count"), (2.5, 1.0, "above the core count")])
+def test_the_load_line_says_above_the_cores_only_when_it_was(before, after, says):
+    text = mpc_bench._load_sentence({"before": before, "after": after, "cores": 2})
+    assert text.endswith(says + ("." if says.startswith("below") else ", other work shared them."))
+
+
 def test_overrun_counter_counts_a_tick_over_budget():
     # A fake clock: every call advances 1 ms, except that the 3rd tick's end reads +25 ms.
     calls = itertools.count()

@@ -1,7 +1,9 @@
 """Full flight-loop tick benchmark: estimators + mission + safety + MPC + setpoint packing.
 
 ``FlightLoop.tick`` is driven by ``sim.lockstep_landing.run_landing`` (the lock-step landing:
-motor commands, seed noise, a platform fix every tick, plant and moving deck at 1 kHz), with
+motor commands, seed noise, a platform fix every tick, plant and moving deck at 1 kHz) or, for
+``plant="attitude"``, by ``run_landing_firmware`` (attitude setpoints through the simulated
+firmware: the attitude-model MPC and the setpoint replay that fly over the radio), with
 a ``FlightLoop`` subclass that times each ``tick`` on an injected clock; the plant is not timed.
 Missions are flown back to back and only mission ticks count (from takeoff until LANDED or
 STOPPED; the idle ticks after landing are not timed). ``blocks`` x ``ticks_per_block`` ticks;
@@ -30,6 +32,7 @@ from flightctl.realtime import single_threaded_blas
 from flightctl.vehicle import Vehicle, load_vehicle
 
 PAPER_DEADLINE_MISS_PERCENT = 0.71  # the paper: ticks over 10 ms (MATLAB quadprog)
+PLANTS = ("motors", "attitude")
 
 
 class _BlockFullError(Exception):
@@ -90,10 +93,17 @@ def _timed_loops(sink: _Sink) -> Any:
 
 def run_block(vehicle: Vehicle, ticks: int, seed: int, scenario: str,
               clock: Callable[[], float] = time.perf_counter,
-              on_tick: Callable[[], None] = lambda: None) -> dict[str, Any]:
-    """``ticks`` timed mission ticks over back-to-back landings (seeds ``seed * 1000 + i``)."""
-    from sim.lockstep_landing import LandingRunConfig, run_landing
+              on_tick: Callable[[], None] = lambda: None,
+              plant: str = "motors") -> dict[str, Any]:
+    """``ticks`` timed mission ticks over back-to-back landings (seeds ``seed * 1000 + i``).
+    ``plant`` "motors": the lock-step motor-command landing (the MPC on the motor model);
+    "attitude": through the simulated firmware (the attitude-model MPC and the setpoint replay:
+    the loop ``flightctl fly`` runs over the radio, without the radio)."""
+    from sim.lockstep_landing import LandingRunConfig, run_landing, run_landing_firmware
     from sim.paths import make_path
+
+    if plant not in PLANTS:
+        raise ValueError(f"plant must be one of {PLANTS}, got {plant!r}")
 
     sink = _Sink(ticks, clock, on_tick)
     missions = landed = 0
@@ -104,7 +114,8 @@ def run_block(vehicle: Vehicle, ticks: int, seed: int, scenario: str,
             missions += 1
             before = len(sink.seconds)
             try:
-                summary = run_landing(vehicle, path, FlightConfig(), cfg)
+                summary = (run_landing(vehicle, path, FlightConfig(), cfg) if plant == "motors"
+                           else run_landing_firmware(vehicle, scenario, FlightConfig(), cfg))
                 landed += bool(summary.get("landed"))
             except _MissionOverError:
                 landed += 1  # the mission reached LANDED/STOPPED; its verdict is not needed
@@ -140,13 +151,14 @@ def peak_memory(vehicle: Vehicle, ticks: int = 1000) -> dict[str, float]:
 def run(blocks: int = 10, ticks_per_block: int = 1000, budget_s: float = 0.01,
         scenarios: tuple[str, ...] = ("line", "ellipse"),
         clock: Callable[[], float] = time.perf_counter, memory: bool = True,
-        progress: bool = True, vehicle: Vehicle | None = None) -> dict[str, Any]:
+        progress: bool = True, vehicle: Vehicle | None = None,
+        plant: str = "motors") -> dict[str, Any]:
     """The loop benchmark: tick p50/p99/max over all blocks, overruns, per-block overruns and
-    peak memory."""
+    peak memory (``plant`` as in :func:`run_block`)."""
     from tqdm import tqdm
 
     vehicle = vehicle or load_vehicle()
-    bar = tqdm(total=blocks * ticks_per_block, desc="loop bench", unit="tick",
+    bar = tqdm(total=blocks * ticks_per_block, desc=f"loop bench ({plant})", unit="tick",
                disable=not progress, leave=False, file=sys.stderr)
     all_s: list[float] = []
     all_cpu: list[float] = []
@@ -157,7 +169,7 @@ def run(blocks: int = 10, ticks_per_block: int = 1000, budget_s: float = 0.01,
         for b in range(blocks):
             res = run_block(vehicle, ticks_per_block, seed=b,
                             scenario=scenarios[b % len(scenarios)], clock=clock,
-                            on_tick=lambda: bar.update(1))
+                            on_tick=lambda: bar.update(1), plant=plant)
             all_s.extend(res["seconds"])
             all_cpu.extend(res["cpu_seconds"])
             per_block.append(count_overruns(res["seconds"], budget_s))
@@ -170,6 +182,7 @@ def run(blocks: int = 10, ticks_per_block: int = 1000, budget_s: float = 0.01,
     overruns = int(sum(per_block))
     ticks = len(all_s)
     out: dict[str, Any] = {
+        "plant": plant,
         "loop": {"p50_ms": float(np.percentile(ms, 50)), "p99_ms": float(np.percentile(ms, 99)),
                  "max_ms": float(np.max(ms)), "budget_ms": budget_s * 1e3,
                  "cpu_p50_ms": float(np.percentile(all_cpu, 50)) * 1e3,

@@ -539,7 +539,9 @@ def run_all(quick: bool = False, progress: bool = True,
     """MPC rows and the loop benchmark in one result (the ``flightctl bench --json`` schema).
 
     Full: N in {5, 10, 20, 30}, both presets, line and ellipse for 1000 ticks each; the loop
-    over 10 x 1000 ticks. Quick: N = 10 only, 150 ticks per scenario, the loop over 2 x 200."""
+    over 10 x 1000 ticks on each plant model (motors; ``loop_attitude``: the attitude model
+    through the simulated firmware). Quick: N = 10 only, 150 ticks per scenario, the loop over
+    2 x 200 each."""
     from flightctl.bench import loop as loop_bench
 
     vehicle = load_vehicle()
@@ -547,9 +549,12 @@ def run_all(quick: bool = False, progress: bool = True,
     mpc = run(horizons=(preset("default").horizon,) if quick else HORIZONS,
               ticks=150 if quick else 1000, cache_dir=cache_dir, progress=progress,
               vehicle=vehicle)
-    lp = loop_bench.run(blocks=2 if quick else 10, ticks_per_block=200 if quick else 1000,
-                        progress=progress, vehicle=vehicle)
-    return {**mpc, **lp, "quick": quick,
+    blocks, per_block = (2, 200) if quick else (10, 1000)
+    lp = loop_bench.run(blocks=blocks, ticks_per_block=per_block, progress=progress,
+                        vehicle=vehicle)
+    att = loop_bench.run(blocks=blocks, ticks_per_block=per_block, progress=progress,
+                         vehicle=vehicle, memory=False, plant="attitude")
+    return {**mpc, **lp, "loop_attitude": att, "quick": quick,
             "load_average": {"before": load_before[0], "after": os.getloadavg()[0],
                              "cores": os.cpu_count()}}
 
@@ -598,15 +603,20 @@ def format_report(r: dict[str, Any]) -> str:
                          f"{fa['default_over_fastest']:.2f}.")
     for name, why in (r.get("skipped") or {}).items():
         lines.append(f"Skipped {name}: {why}")
-    lp = r["loop"]
     lines += ["", "Full loop tick (estimators + mission + safety + MPC + setpoint), lock-step "
               "landing missions", "",
-              "| ticks | p50 ms | p99 ms | max ms | overruns (> 10 ms) | overrun rate | "
-              "paper's deadline misses | overruns on thread CPU |",
-              "|---|---|---|---|---|---|---|---|",
-              f"| {r['ticks']} | {lp['p50_ms']:.3f} | {lp['p99_ms']:.3f} | {lp['max_ms']:.2f} | "
-              f"{r['overruns']} | {r['overrun_percent']:.2f} % | "
-              f"{r['paper_deadline_miss_percent']:.2f} % | {r['overruns_thread_cpu']} |"]
+              "| plant model | ticks | p50 ms | p99 ms | max ms | CPU p99 ms | overruns (> 10 ms) "
+              "| overrun rate | paper's deadline misses | overruns on thread CPU |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
+    for label, run in (("motors (lock-step)", r), ("attitude (firmware, as over the radio)",
+                                                   r.get("loop_attitude"))):
+        if run:
+            lp = run["loop"]
+            lines.append(
+                f"| {label} | {run['ticks']} | {lp['p50_ms']:.3f} | {lp['p99_ms']:.3f} | "
+                f"{lp['max_ms']:.2f} | {lp['cpu_p99_ms']:.3f} | {run['overruns']} | "
+                f"{run['overrun_percent']:.2f} % | {run['paper_deadline_miss_percent']:.2f} % | "
+                f"{run['overruns_thread_cpu']} |")
     la = r.get("load_average")
     if la:
         lines.append("\n" + _load_sentence(la))

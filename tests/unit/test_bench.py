@@ -102,8 +102,24 @@ def test_format_report_prints_the_tables():
     mpc = mpc_bench.run(horizons=(10,), presets=("default",), scenarios=("line",), ticks=4,
                         peers=(), codegen=False, progress=False, vehicle=V)
     lp = loop_bench.run(blocks=1, ticks_per_block=3, memory=False, progress=False, vehicle=V)
-    text = mpc_bench.format_report({**mpc, **lp})
+    att = loop_bench.run(blocks=1, ticks_per_block=3, memory=False, progress=False, vehicle=V,
+                         plant="attitude")
+    text = mpc_bench.format_report({**mpc, **lp, "loop_attitude": att})
     assert "| default | 10 | osqp |" in text and "0.71 %" in text
+    assert "| motors (lock-step) | 3 |" in text
+    assert "| attitude (firmware, as over the radio) | 3 |" in text
+
+
+def test_the_attitude_loop_bench_times_the_attitude_mpc_ticks():
+    r = loop_bench.run(blocks=1, ticks_per_block=120, memory=False, progress=False, vehicle=V,
+                       plant="attitude", scenarios=("ellipse",))
+    assert r["plant"] == "attitude" and r["ticks"] == 120
+    assert r["mpc_ticks"] > 0 and r["loop"]["p50_ms"] > 0
+
+
+def test_an_unknown_bench_plant_is_named():
+    with pytest.raises(ValueError, match="'rotors'"):
+        loop_bench.run_block(V, 3, seed=0, scenario="line", plant="rotors")
 
 
 @pytest.mark.parametrize("before, after, says", [

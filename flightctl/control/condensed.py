@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import osqp
@@ -199,6 +200,29 @@ class CondensedQP:
             adaptive_rho_interval=settings.adaptive_rho_interval,
             check_termination=settings.check_termination, verbose=False,
         )
+        self._infty = float(self._solver.constant("OSQP_INFTY"))
+        self._lo_c, self._hi_c = np.empty(self._n_rows), np.empty(self._n_rows)
+        self._native = _native_solver(self._solver)
+
+    def _solve_osqp(self, q: np.ndarray, lo: np.ndarray, hi: np.ndarray
+                    ) -> tuple[int, str, int, np.ndarray | None]:
+        """(status value, status, iterations, x) of OSQP on the updated vectors. Through the
+        compiled solver the wrapper holds when it has the methods used (osqp 1.x): the same
+        calls the wrapper's ``update``/``solve`` make, without their per-call bookkeeping (a
+        settings lookup per bound, a namespace of every info field, the derivative cache),
+        which cost more than the ADMM iterations themselves on the flight loop's small QP.
+        The bounds are clipped to +-OSQP_INFTY as the wrapper does."""
+        native = self._native
+        if native is None:
+            self._solver.update(q=q, l=lo, u=hi)
+            res = self._solver.solve(raise_error=False)
+            return int(res.info.status_val), str(res.info.status), int(res.info.iter), res.x
+        np.maximum(lo, -self._infty, out=self._lo_c)
+        np.minimum(hi, self._infty, out=self._hi_c)
+        native.update_data_vec(q=q, l=self._lo_c, u=self._hi_c)
+        native.solve()
+        info = native.info
+        return int(info.status_val), str(info.status), int(info.iter), native.solution.x
 
     def expand(self, W: np.ndarray) -> np.ndarray:
         """Per-step increments U = Mb W (N*nu) from the per-block solution W."""
@@ -232,15 +256,27 @@ class CondensedQP:
             lo[sl] = (-np.inf if row_lo is None else row_lo[steps].ravel()) - free
             hi[sl] = (np.inf if row_hi is None else row_hi[steps].ravel()) - free
         t0 = time.perf_counter()
-        self._solver.update(q=q, l=lo, u=hi)
-        res = self._solver.solve(raise_error=False)
+        status_val, status, iterations, x = self._solve_osqp(q, lo, hi)
         elapsed = time.perf_counter() - t0
-        status_val = res.info.status_val
-        x = res.x
-        ok = (status_val == osqp.SolverStatus.OSQP_SOLVED and x is not None
-              and bool(np.all(np.isfinite(x))))
+        ok = (status_val == _SOLVED and x is not None and bool(np.all(np.isfinite(x))))
         U = self.Mb @ np.asarray(x[:nU]) if ok else np.zeros(self.N * nu)
         slacks = np.asarray(x[nU:], float).copy() if ok else np.zeros(self.n_slack)
         slack = float(slacks[0]) if slacks.size else 0.0
-        return QpSolution(ok=ok, status=str(res.info.status), U=U, slack=slack,
-                          iterations=int(res.info.iter), solve_time_s=elapsed, slacks=slacks)
+        return QpSolution(ok=ok, status=status, U=U, slack=slack,
+                          iterations=iterations, solve_time_s=elapsed, slacks=slacks)
+
+
+_SOLVED = int(osqp.SolverStatus.OSQP_SOLVED)
+_NATIVE_METHODS = ("update_data_vec", "solve", "info", "solution")
+_WRAPPER_HOOKS = (osqp.OSQP.update, osqp.OSQP.solve)  # as imported, before anyone patches osqp
+
+
+def _native_solver(solver: osqp.OSQP) -> Any | None:
+    """The wrapper's compiled solver object if it offers what :meth:`CondensedQP._solve_osqp`
+    calls, else None (the public wrapper is used). A wrapper subclass that hooks ``update``
+    or ``solve`` (the benchmark's recorder) keeps the public path, hooks and all."""
+    cls = type(solver)
+    if (cls.update, cls.solve) != _WRAPPER_HOOKS:
+        return None
+    native = getattr(solver, "_solver", None)
+    return native if all(hasattr(native, m) for m in _NATIVE_METHODS) else None

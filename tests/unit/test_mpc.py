@@ -150,3 +150,31 @@ def test_tilt_bound_is_a_soft_row_with_its_own_slack():
     assert worst_free > 0.25            # about 17 deg unbounded
     assert worst_bound <= 0.15 + 0.04   # soft: within about 2 deg of the bound (free: 17)
     assert dataclasses.is_dataclass(bound.cfg)
+
+
+def test_the_native_osqp_path_answers_as_the_public_wrapper_does():
+    # Two controllers, one forced onto the wrapper's update/solve: same answers every tick
+    # (including the infeasible paper QP's status), from bounds with +-inf in them.
+    from flightctl.control import condensed
+
+    for name, x0 in (("default", (-1.0, 0.0, 0.0)), ("paper", (0.0, 0.0, -0.5))):
+        fast, public = (MpcController(V, M, preset(name)) for _ in range(2))
+        assert fast.qp._native is not None
+        public.qp._native = None
+        x = np.zeros(12)
+        x[0:3] = x0
+        for k in range(12):
+            x[3] = -0.5 + 0.1 * k
+            pv = _preview(fast.N, offset=(0.1 * k, 0.0, -0.1), floor=-0.2)
+            a, b = fast.step(x, pv), public.step(x, pv)
+            assert (a.solver_status, a.iterations, a.applied) == \
+                (b.solver_status, b.iterations, b.applied)
+            assert np.array_equal(a.u, b.u) and np.array_equal(a.planned_du, b.planned_du)
+
+    class Hooked(condensed.osqp.OSQP):   # a subclass hooking update keeps the public path
+        def update(self, **kw):
+            return super().update(**kw)
+
+    hooked = Hooked()
+    hooked.setup(P=None, q=np.zeros(1), A=None, l=None, u=None, verbose=False)
+    assert condensed._native_solver(hooked) is None

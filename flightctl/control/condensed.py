@@ -258,11 +258,14 @@ class CondensedQP:
         t0 = time.perf_counter()
         status_val, status, iterations, x = self._solve_osqp(q, lo, hi)
         elapsed = time.perf_counter() - t0
-        ok = (status_val == _SOLVED and x is not None and bool(np.all(np.isfinite(x))))
-        U = self.Mb @ np.asarray(x[:nU]) if ok else np.zeros(self.N * nu)
-        slacks = np.asarray(x[nU:], float).copy() if ok else np.zeros(self.n_slack)
+        if x is None or status_val != _SOLVED or not np.all(np.isfinite(x)):
+            return QpSolution(ok=False, status=status, U=np.zeros(self.N * nu), slack=0.0,
+                              iterations=iterations, solve_time_s=elapsed,
+                              slacks=np.zeros(self.n_slack))
+        U = self.Mb @ np.asarray(x[:nU])
+        slacks = np.asarray(x[nU:], float).copy()
         slack = float(slacks[0]) if slacks.size else 0.0
-        return QpSolution(ok=ok, status=status, U=U, slack=slack,
+        return QpSolution(ok=True, status=status, U=U, slack=slack,
                           iterations=iterations, solve_time_s=elapsed, slacks=slacks)
 
 

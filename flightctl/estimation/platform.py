@@ -62,6 +62,7 @@ class PlatformPredictor:
                 savgol_coeffs(turn_rate_window, TURN_RATE_FIT_DEGREE, deriv=d, delta=ts,
                               pos=turn_rate_window - 1, use="dot") for d in range(3)])
         self._turn_rates: list[float] = []
+        self._grids: dict[tuple[int, float], np.ndarray] = {}
         kf = KalmanFilter(dim_x=12, dim_z=6)
         self._snap = snap_noise
         self._models: dict[int, tuple[np.ndarray, np.ndarray]] = {}
@@ -155,21 +156,31 @@ class PlatformPredictor:
 
     def predict(self, steps: int, ts: float | None = None
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Position, velocity, acceleration at k = 0..steps (each (steps+1, 3))."""
+        """Position, velocity, acceleration at k = 0..steps (each (steps+1, 3)).
+
+        The turn is integrated with midpoint steps, in closed form over k: with
+        w_m,k = w(t_k + dt/2), h_{k+1} = h_k + w_m,k dt, h_m,k = h_k + w_m,k dt / 2 and
+        V(t) = max(V0 + a_t t, 0), the horizontal position, velocity and acceleration as
+        complex numbers x + i y are
+            p_{k+1} = p_k + V(t_k + dt/2) e^{i h_m,k} dt,   v_k = V(t_k) e^{i h_k},
+            a_k = (a_t + i V(t_k) w(t_k)) e^{i h_k}.
+        w and V are evaluated on the half-step grid t = j dt / 2 (even j: t_k, odd: the
+        midpoints), so one exp gives every heading's direction."""
         dt = self.ts if ts is None else ts
         p0, v0, a0 = self.state
         n = steps + 1
         pos = np.empty((n, 3))
         vel = np.empty((n, 3))
         acc = np.empty((n, 3))
-        tk = np.arange(n) * dt
-        pos[:, 2] = p0[2] + v0[2] * tk + 0.5 * a0[2] * tk ** 2
+        half = self._half_grid(n, dt)     # t = j dt / 2, j = 0 .. 2n - 1
+        tk = half[0::2]
+        pos[:, 2] = p0[2] + tk * (v0[2] + 0.5 * a0[2] * tk)
         vel[:, 2] = v0[2] + a0[2] * tk
         acc[:, 2] = a0[2]
         speed = math.hypot(v0[0], v0[1])
         if speed < MIN_TURN_SPEED_MPS:
             for i in range(2):
-                pos[:, i] = p0[i] + v0[i] * tk + 0.5 * a0[i] * tk ** 2
+                pos[:, i] = p0[i] + tk * (v0[i] + 0.5 * a0[i] * tk)
                 vel[:, i] = v0[i] + a0[i] * tk
                 acc[:, i] = a0[i]
             return pos, vel, acc
@@ -187,29 +198,42 @@ class PlatformPredictor:
         w = max(-MAX_TURN_RATE_RADPS, min(MAX_TURN_RATE_RADPS, w))
         w_dot = max(-self.max_turn_accel, min(self.max_turn_accel, w_dot))
         w_ddot = max(-MAX_TURN_JERK_RADPS3, min(MAX_TURN_JERK_RADPS3, w_ddot))
-        # The turn integrated with midpoint steps, in closed form over k (vectorised):
-        # w_m,k = w(t_k + dt/2), h_{k+1} = h_k + w_m,k dt, V_k = max(V + a_t k dt, 0).
-        k = np.arange(n)
-        wm = self._turn_rate_at((k + 0.5) * dt, w, w_dot, w_ddot)
-        h = heading + np.concatenate([[0.0], np.cumsum(wm * dt)[:-1]])
-        hm = h + 0.5 * wm * dt
-        V = np.maximum(speed + a_t * k * dt, 0.0)
-        Vm = np.maximum(V + 0.5 * a_t * dt, 0.0)
-        step_x, step_y = Vm * np.cos(hm) * dt, Vm * np.sin(hm) * dt
-        pos[:, 0] = p0[0] + np.concatenate([[0.0], np.cumsum(step_x)[:-1]])
-        pos[:, 1] = p0[1] + np.concatenate([[0.0], np.cumsum(step_y)[:-1]])
-        ch, sh = np.cos(h), np.sin(h)
-        vel[:, 0], vel[:, 1] = V * ch, V * sh
-        wk = self._turn_rate_at(k * dt, w, w_dot, w_ddot)
-        acc[:, 0] = a_t * ch - V * wk * sh
-        acc[:, 1] = a_t * sh + V * wk * ch
+        rate = self._turn_rate_at(half, w, w_dot, w_ddot)
+        speed_at = np.maximum(speed + a_t * half, 0.0)
+        turn = rate[1::2] * dt                       # w_m,k dt
+        angle = np.empty(2 * n)                      # h_k at even j, h_m,k at odd j
+        angle[0] = 0.0
+        np.cumsum(turn[:-1], out=angle[2::2])
+        angle[1::2] = angle[0::2] + 0.5 * turn
+        direction = np.exp(1j * (angle + heading))
+        at_k = direction[0::2]
+        step = speed_at[1::2] * direction[1::2] * dt
+        xy = np.empty(n, complex)
+        xy[0] = 0.0
+        np.cumsum(step[:-1], out=xy[1:])
+        xy += complex(p0[0], p0[1])
+        v_xy = speed_at[0::2] * at_k
+        a_xy = (a_t + 1j * (speed_at[0::2] * rate[0::2])) * at_k
+        pos[:, 0], pos[:, 1] = xy.real, xy.imag
+        vel[:, 0], vel[:, 1] = v_xy.real, v_xy.imag
+        acc[:, 0], acc[:, 1] = a_xy.real, a_xy.imag
         return pos, vel, acc
+
+    def _half_grid(self, n: int, dt: float) -> np.ndarray:
+        """t = j dt / 2 for j = 0 .. 2n - 1 (cached per (n, dt); read-only)."""
+        key = (n, dt)
+        grid = self._grids.get(key)
+        if grid is None:
+            grid = np.arange(2 * n) * (0.5 * dt)
+            grid.flags.writeable = False
+            self._grids[key] = grid
+        return grid
 
     @staticmethod
     def _turn_rate_at(t: np.ndarray, w: float, w_dot: float, w_ddot: float) -> np.ndarray:
         """w(t) = w + w' t + w'' t^2 / 2, bounded to the turn rates a deck can have."""
-        return np.minimum(np.maximum(w + w_dot * t + 0.5 * w_ddot * t * t,
-                                     -MAX_TURN_RATE_RADPS), MAX_TURN_RATE_RADPS)
+        return np.clip(w + t * (w_dot + 0.5 * w_ddot * t), -MAX_TURN_RATE_RADPS,
+                       MAX_TURN_RATE_RADPS)
 
 
 MAX_FIX_GAP_S = 1.0

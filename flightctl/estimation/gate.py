@@ -22,7 +22,11 @@ class GlitchGate:
     def decide(self, y: np.ndarray, S: np.ndarray) -> str:
         """For the fix with innovation ``y`` and covariance ``S``: 'fuse', 'drop' (a glitch)
         or 'restart' (the filter must start over on this fix)."""
-        if float(y @ np.linalg.solve(S, y)) <= self.chi2:
+        return self.decide_distance(float(y @ np.linalg.solve(S, y)))
+
+    def decide_distance(self, d2: float) -> str:
+        """:meth:`decide` from the squared Mahalanobis distance d^2 = y' S^-1 y itself."""
+        if d2 <= self.chi2:
             self.in_row = 0
             return "fuse"
         if self.in_row < MAX_GATED_IN_ROW:

@@ -99,25 +99,29 @@ class PlatformPredictor:
         [m/s], world ENU). Fixes that do not come exactly one tick apart need their real dt,
         or the filter's clock drifts from the fixes' and the estimate lags the deck. A fix the
         ``gate`` rejects is not fused (False returned; the prediction stands)."""
-        z = np.r_[pos, vel].reshape(6, 1)
+        z = np.concatenate((pos, vel)).reshape(6, 1)
+        kf = self.kf
         if not self._initialised:
-            self.kf.x = np.r_[pos, vel, np.zeros(6)].reshape(12, 1)
+            kf.x = np.concatenate((z[:, 0], np.zeros(6))).reshape(12, 1)
             self._initialised = True
             return True
         F, Q = self._model(self.ts if dt is None else dt)
-        self.kf.predict(F=F, Q=Q)
+        kf.predict(F=F, Q=Q)
+        kf.update(z)
         if gate is not None:
-            # H = [I 0]: the innovation and its covariance are the state's first six rows.
-            verdict = gate.decide(z[:, 0] - self.kf.x[:6, 0], self.kf.P[:6, :6] + self.kf.R)
-            if verdict == "drop":
+            # The gate reads the innovation y and S^-1 filterpy's update computed; a fix it
+            # does not pass is undone back to the prior filterpy kept (x_prior, P_prior).
+            y = kf.y[:, 0]
+            verdict = gate.decide_distance(float(y @ kf.SI @ y))
+            if verdict != "fuse":
+                kf.x, kf.P = kf.x_prior.copy(), kf.P_prior.copy()
                 self._turn_rates.clear()
+            if verdict == "drop":
                 return False
             if verdict == "restart":
-                self.kf.P = self._P0.copy()
+                kf.P = self._P0.copy()
                 self._initialised = False
-                self._turn_rates.clear()
                 return self.update(pos, vel)
-        self.kf.update(z)
         self._record_turn_rate(dt)
         return True
 

@@ -19,6 +19,7 @@ and a soft floor row. Collective thrust sent: T = m (g + a_z) / (cos phi_c cos t
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -151,13 +152,15 @@ class AttitudeMpc:
         xr, w_ff = self.reference(target)
         xa = np.array(x[:NXA], float)   # [p, v, phi, theta] of the 12-state
         err = xa[POS] - xr[0, POS]
-        dist = float(np.linalg.norm(err))
+        dist = math.sqrt(float(err @ err))
         if dist > self.cfg.max_position_error_m:  # reference governor, as in the motor MPC
             xr = xr.copy()
             xr[:, POS] += err * (1.0 - self.cfg.max_position_error_m / dist)
         Z0 = np.concatenate([xa - xr[0], self.u_prev - w_ff[0]])
         # The error state moves by -Ba dw_ff,k when the feedforward steps (CondensedQP's D).
-        D = -np.diff(w_ff[:-1], axis=0, prepend=w_ff[:1]).ravel()
+        drift = np.zeros((self.N, NW))     # d_0 = 0, d_k = w_ff,k-1 - w_ff,k
+        np.subtract(w_ff[:-2], w_ff[1:-1], out=drift[1:])
+        D = drift.ravel()
         lo = (target.floor_z[1:] - xr[1:, IZ]).reshape(self.N, 1)
         sol = self.qp.solve(Z0, D, self.u_prev, lo, self._no_upper)
         ok = sol.ok and not force_failure
@@ -167,7 +170,7 @@ class AttitudeMpc:
                 Z = self.qp.predict(Z0, D, sol.U)
                 pred8 = np.vstack([xa, Z[:, :NXA] + xr[1:]])
             else:
-                pred8 = np.tile(xa, (self.N + 1, 1))   # rows 1..N become NaN below
+                pred8 = xa[None, :]   # rows 1..N are NaN below
             applied = Applied.MPC
             self.failures_in_row = 0
             planned = sol.U.reshape(self.N, NW)
@@ -180,7 +183,7 @@ class AttitudeMpc:
             else:
                 du = np.zeros(NW)
                 applied = Applied.HOLD
-            pred8 = np.vstack([xa] * (self.N + 1))
+            pred8 = xa[None, :]   # every row: the state held
             planned = np.zeros((self.N, NW))
         du = np.minimum(np.maximum(du, -self.du_max), self.du_max)
         u = np.minimum(np.maximum(self.u_prev + du, self.u_min), self.u_max)

@@ -183,6 +183,13 @@ class CondensedQP:
             self._S_Gd = S_big @ self.Gd
         if self.has_slack:
             row_blocks.append(np.hstack([np.zeros((self.n_slack, nU)), np.eye(self.n_slack)]))
+        # Per tick, the scaled linear cost and the state rows' free response in one product:
+        # [q_U ; free] = [[F_phi, F_d] * cost_scale ; [S Phi, S Gd]] [Z0 ; D].
+        vector_rows = [np.hstack([self._F_phi, self._F_d]) * self.cost_scale]
+        if self._S_big is not None:
+            vector_rows.append(np.hstack([self._S_Phi, self._S_Gd]))
+        self._vector_map = np.vstack(vector_rows)
+        self._z0_d = np.empty(nz + N * nu)
         A = np.vstack(row_blocks)
         self._n_rows = A.shape[0]
         self._l = np.full(self._n_rows, -np.inf)
@@ -203,6 +210,20 @@ class CondensedQP:
         self._infty = float(self._solver.constant("OSQP_INFTY"))
         self._lo_c, self._hi_c = np.empty(self._n_rows), np.empty(self._n_rows)
         self._native = _native_solver(self._solver)
+        self._prime()
+
+    def _prime(self) -> None:
+        """One solve at setup, of the zero-cost problem with every row bounded (x = 0, the
+        cold start's own warm start, is its answer). OSQP charges its setup time to the first
+        solve's time limit, and a bounds update that turns a row from free (both bounds
+        infinite) to bounded refactorises the KKT system, charged to the next solve: the first
+        tick's solve failed with no iterations whenever the setup or that refactorisation
+        took longer than the limit (a loaded machine; a large horizon). Bounding the free rows
+        here (-1 <= row <= 1) gives every row a bounded type at setup, which the ticks'
+        bounds keep unless a caller leaves a row free on both sides."""
+        lo = np.where(np.isfinite(self._l), self._l, -1.0)
+        hi = np.where(np.isfinite(self._u), self._u, 1.0)
+        self._solve_osqp(np.zeros(self.n_var), lo, hi)
 
     def _solve_osqp(self, q: np.ndarray, lo: np.ndarray, hi: np.ndarray
                     ) -> tuple[int, str, int, np.ndarray | None]:
@@ -241,15 +262,18 @@ class CondensedQP:
         nu = self.nu
         nb = len(self.blocks)
         nU = self.n_free
+        z0_d = self._z0_d
+        z0_d[:self.nz], z0_d[self.nz:] = Z0, D
+        mapped = self._vector_map @ z0_d
         q = np.empty(self.n_var)
-        q[:nU] = (self._F_phi @ Z0 + self._F_d @ D) * self.cost_scale
+        q[:nU] = mapped[:nU]
         if self.has_slack:
             q[nU:] = self._q_slack
         lo, hi = self._l, self._u
-        lo[nU:2 * nU] = np.tile(self.u_min - u_prev, nb)
-        hi[nU:2 * nU] = np.tile(self.u_max - u_prev, nb)
+        lo[nU:2 * nU].reshape(nb, nu)[:] = self.u_min - u_prev   # the same range every block
+        hi[nU:2 * nU].reshape(nb, nu)[:] = self.u_max - u_prev
         if self._S_big is not None:
-            free = self._S_Phi @ Z0 + self._S_Gd @ D
+            free = mapped[nU:]
             n_state = free.size
             sl = slice(2 * nU, 2 * nU + n_state)
             steps = self._row_steps

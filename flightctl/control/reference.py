@@ -18,6 +18,7 @@ is bounded so the feedforward alone never saturates a motor.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,19 +49,19 @@ class TargetPreview:
 def flat_attitude(acc: np.ndarray, g: float, max_tilt_rad: float, yaw_rad: float = 0.0
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(phi, theta, |t|) of the thrust direction t = a + g e3 (tilt clipped to max_tilt):
-    b = t / |t|, b' = Rz(-psi) b, phi = -asin(b'_y), theta = atan2(b'_x, b'_z)."""
-    t = acc + np.array([0.0, 0.0, g])
-    t[:, 2] = np.maximum(t[:, 2], g * 0.2)
-    horiz = np.linalg.norm(t[:, :2], axis=1)
-    lim = np.tan(max_tilt_rad) * t[:, 2]
-    scale = np.where(horiz > lim, lim / np.maximum(horiz, 1e-12), 1.0)
-    t[:, :2] *= scale[:, None]
-    norm = np.linalg.norm(t, axis=1)
-    b = t / norm[:, None]
-    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
-    bx = c * b[:, 0] + s * b[:, 1]
-    by = -s * b[:, 0] + c * b[:, 1]
-    return -np.arcsin(np.minimum(np.maximum(by, -1.0), 1.0)), np.arctan2(bx, b[:, 2]), norm
+    b = t / |t|, b' = Rz(-psi) b, phi = -asin(b'_y), theta = atan2(b'_x, b'_z)
+    (= atan2(t'_x, t'_z): the scale cancels, so only b'_y is divided by |t|)."""
+    t = np.array(acc, float)
+    t[:, 2] = np.maximum(t[:, 2] + g, g * 0.2)
+    horiz = np.hypot(t[:, 0], t[:, 1])
+    # Clip the tilt: scale the horizontal part down to |t_xy| <= tan(max_tilt) t_z.
+    scale = np.minimum(1.0, np.tan(max_tilt_rad) * t[:, 2] / np.maximum(horiz, 1e-12))
+    tx, ty = t[:, 0] * scale, t[:, 1] * scale
+    norm = np.hypot(horiz * scale, t[:, 2])
+    if yaw_rad:
+        c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+        tx, ty = c * tx + s * ty, c * ty - s * tx
+    return -np.arcsin(np.clip(ty / norm, -1.0, 1.0)), np.arctan2(tx, t[:, 2]), norm
 
 
 def allocation_matrix(vehicle: Vehicle) -> np.ndarray:

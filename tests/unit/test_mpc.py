@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from flightctl.control.condensed import SolverSettings
 from flightctl.control.config import Terminal, preset
 from flightctl.control.mpc import Applied, MpcController
 from flightctl.control.reference import TargetPreview
@@ -9,6 +10,7 @@ from flightctl.vehicle import load_vehicle
 
 V = load_vehicle()
 M = hover_model(V, 0.01)
+UNTIMED = SolverSettings(time_limit_s=10.0)  # no practical wall-clock limit
 
 
 def _preview(N, offset=(0.0, 0.0, 0.0), vel=(0.0, 0.0, 0.0), floor=-10.0):
@@ -21,7 +23,8 @@ def _preview(N, offset=(0.0, 0.0, 0.0), vel=(0.0, 0.0, 0.0), floor=-10.0):
 @pytest.mark.parametrize("name", ["default", "paper"])
 @pytest.mark.parametrize("terminal", [Terminal.DARE, Terminal.DARE_PLUS_Q])
 def test_presets_build_and_solve(name, terminal):
-    c = MpcController(V, M, preset(name, terminal=terminal))
+    # No wall-clock limit: a cold first solve on a loaded machine must not read as a failure.
+    c = MpcController(V, M, preset(name, terminal=terminal, solver=UNTIMED))
     # The target is below the vehicle: the paper's hard e_z >= 0 is feasible.
     r = c.step(np.zeros(12), _preview(c.N, offset=(0.3, 0.0, -0.2)))
     assert r.applied is Applied.MPC and r.solver_status == "solved"
@@ -158,7 +161,7 @@ def test_the_native_osqp_path_answers_as_the_public_wrapper_does():
     from flightctl.control import condensed
 
     for name, x0 in (("default", (-1.0, 0.0, 0.0)), ("paper", (0.0, 0.0, -0.5))):
-        fast, public = (MpcController(V, M, preset(name)) for _ in range(2))
+        fast, public = (MpcController(V, M, preset(name, solver=UNTIMED)) for _ in range(2))
         assert fast.qp._native is not None
         public.qp._native = None
         x = np.zeros(12)
@@ -178,3 +181,21 @@ def test_the_native_osqp_path_answers_as_the_public_wrapper_does():
     hooked = Hooked()
     hooked.setup(P=None, q=np.zeros(1), A=None, l=None, u=None, verbose=False)
     assert condensed._native_solver(hooked) is None
+
+
+def test_a_slow_osqp_setup_does_not_fail_the_first_solve():
+    # OSQP charges its setup time to the first solve's time limit. An unblocked N = 100 QP
+    # sets up far slower than it solves; with a limit between the two, the first tick's solve
+    # must still run (the QP spends the first-run accounting when it is built).
+    cfg = preset("default", horizon=100, move_blocks=(1,) * 100, solver=UNTIMED)
+    probe = MpcController(V, M, cfg)
+    setup_s = probe.qp._native.info.setup_time
+    probe.step(np.zeros(12), _preview(100, offset=(0.1, 0.0, 0.0)))
+    solve_s = probe.step(np.zeros(12), _preview(100, offset=(0.1, 0.0, 0.0))).solve_time_s
+    assert setup_s > 2.5 * solve_s, (setup_s, solve_s)   # else the test proves nothing
+    # Setup + solve exceeds this limit; a solve alone is well inside it (>= 1.9x).
+    limit = SolverSettings(time_limit_s=0.75 * setup_s)
+    c = MpcController(V, M, preset("default", horizon=100, move_blocks=(1,) * 100,
+                                   solver=limit))
+    r = c.step(np.zeros(12), _preview(100, offset=(0.1, 0.0, 0.0)))
+    assert r.applied is Applied.MPC and r.iterations > 0, r.solver_status

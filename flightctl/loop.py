@@ -23,7 +23,7 @@ from flightctl.control.attitude_mpc import AttitudeMpc
 from flightctl.control.mpc import Applied, MpcController, MpcResult
 from flightctl.control.reference import TargetPreview
 from flightctl.estimation.pipeline import SetpointPipeline
-from flightctl.estimation.platform import JerkPredictor
+from flightctl.estimation.platform import JerkPredictor, peak_horizontal_acc
 from flightctl.estimation.route import RoutePredictor
 from flightctl.estimation.turn import TurnFilterConfig, TurnPredictor
 from flightctl.estimation.vehicle_kf import VehicleKalmanFilter
@@ -281,8 +281,7 @@ class FlightLoop:
         left = max(0.0, height_m - mc.touchdown_height_m) / mc.final_descend_speed_mps \
             + mc.touchdown_idle_s if math.isfinite(height_m) else math.inf
         steps = max(1, round(min(self.cfg.touchdown_window_s, left) / 0.05))
-        _, _, acc = self.platform.predict(now, steps, 0.05)
-        return float(np.max(np.hypot(acc[:, 0], acc[:, 1])))
+        return peak_horizontal_acc(self.platform, now, steps, 0.05)
 
     def _platform_preview(self, now: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The deck over the horizon from now, predicted by the turn model."""

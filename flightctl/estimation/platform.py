@@ -23,6 +23,7 @@ prediction is constant-acceleration.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
@@ -189,19 +190,7 @@ class PlatformPredictor:
                 acc[:, i] = a0[i]
             return pos, vel, acc
         heading = math.atan2(v0[1], v0[0])
-        a_t = (v0[0] * a0[0] + v0[1] * a0[1]) / speed
-        fitted = self.turn_rate_derivatives()
-        if fitted is None:
-            j0 = self.jerk
-            v2 = speed ** 2
-            w = (v0[0] * a0[1] - v0[1] * a0[0]) / v2
-            w_dot = (v0[0] * j0[1] - v0[1] * j0[0]) / v2 - 2.0 * w * a_t / speed
-            w_ddot = 0.0
-        else:
-            w, w_dot, w_ddot = fitted
-        w = max(-MAX_TURN_RATE_RADPS, min(MAX_TURN_RATE_RADPS, w))
-        w_dot = max(-self.max_turn_accel, min(self.max_turn_accel, w_dot))
-        w_ddot = max(-MAX_TURN_JERK_RADPS3, min(MAX_TURN_JERK_RADPS3, w_ddot))
+        a_t, w, w_dot, w_ddot = self._turn(speed, v0, a0)
         rate = self._turn_rate_at(half, w, w_dot, w_ddot)
         speed_at = np.maximum(speed + a_t * half, 0.0)
         turn = rate[1::2] * dt                       # w_m,k dt
@@ -222,6 +211,37 @@ class PlatformPredictor:
         vel[:, 0], vel[:, 1] = v_xy.real, v_xy.imag
         acc[:, 0], acc[:, 1] = a_xy.real, a_xy.imag
         return pos, vel, acc
+
+    def horizontal_acc_norm(self, steps: int, ts: float | None = None) -> np.ndarray:
+        """|a_xy| at k = 0..steps of :meth:`predict`'s turn, without the headings: in the
+        turn's own frame a = (a_t, V(t) w(t)), so |a_xy| = sqrt(a_t^2 + (V(t) w(t))^2)."""
+        dt = self.ts if ts is None else ts
+        _, v0, a0 = self.state
+        speed = math.hypot(v0[0], v0[1])
+        if speed < MIN_TURN_SPEED_MPS:
+            return np.full(steps + 1, math.hypot(a0[0], a0[1]))
+        a_t, w, w_dot, w_ddot = self._turn(speed, v0, a0)
+        tk = self._half_grid(steps + 1, dt)[0::2]
+        return np.hypot(a_t, np.maximum(speed + a_t * tk, 0.0)
+                        * self._turn_rate_at(tk, w, w_dot, w_ddot))
+
+    def _turn(self, speed: float, v0: np.ndarray, a0: np.ndarray
+              ) -> tuple[float, float, float, float]:
+        """(a_t, w, w', w'') of the module docstring, each bounded to what a deck can do."""
+        a_t = (v0[0] * a0[0] + v0[1] * a0[1]) / speed
+        fitted = self.turn_rate_derivatives()
+        if fitted is None:
+            j0 = self.jerk
+            v2 = speed ** 2
+            w = (v0[0] * a0[1] - v0[1] * a0[0]) / v2
+            w_dot = (v0[0] * j0[1] - v0[1] * j0[0]) / v2 - 2.0 * w * a_t / speed
+            w_ddot = 0.0
+        else:
+            w, w_dot, w_ddot = fitted
+        w = max(-MAX_TURN_RATE_RADPS, min(MAX_TURN_RATE_RADPS, w))
+        w_dot = max(-self.max_turn_accel, min(self.max_turn_accel, w_dot))
+        w_ddot = max(-MAX_TURN_JERK_RADPS3, min(MAX_TURN_JERK_RADPS3, w_ddot))
+        return float(a_t), float(w), float(w_dot), float(w_ddot)
 
     def _half_grid(self, n: int, dt: float) -> np.ndarray:
         """t = j dt / 2 for j = 0 .. 2n - 1 (cached per (n, dt); read-only)."""
@@ -277,8 +297,26 @@ class JerkPredictor:
 
     def predict(self, t0_s: float, steps: int, ts: float
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        if self.t_fix is None:
-            raise RuntimeError("no platform fix fused yet")
-        lag = max(0, round((t0_s - self.t_fix) / ts))
+        lag = self._lag(t0_s, ts)
         pos, vel, acc = self.p.predict(steps + lag, ts)
         return pos[lag:], vel[lag:], acc[lag:]
+
+    def peak_horizontal_acc(self, t0_s: float, steps: int, ts: float) -> float:
+        """max |a_xy| over :meth:`predict`'s k = 0..steps, from the turn's closed form."""
+        lag = self._lag(t0_s, ts)
+        return float(np.max(self.p.horizontal_acc_norm(steps + lag, ts)[lag:]))
+
+    def _lag(self, t0_s: float, ts: float) -> int:
+        """Whole steps of ``ts`` from the newest fix to ``t0_s``."""
+        if self.t_fix is None:
+            raise RuntimeError("no platform fix fused yet")
+        return max(0, round((t0_s - self.t_fix) / ts))
+
+
+def peak_horizontal_acc(predictor: Any, t0_s: float, steps: int, ts: float) -> float:
+    """max_k |a_xy(t0 + k ts)|, k = 0..steps, of a platform predictor's prediction (the jerk
+    predictor's closed form when it is one: no headings, no positions)."""
+    if isinstance(predictor, JerkPredictor):
+        return predictor.peak_horizontal_acc(t0_s, steps, ts)
+    _, _, acc = predictor.predict(t0_s, steps, ts)
+    return float(np.max(np.hypot(acc[:, 0], acc[:, 1])))

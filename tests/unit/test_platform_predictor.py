@@ -73,3 +73,27 @@ def test_a_gap_between_fixes_starts_the_window_over():
     s = path.sample(1.05)
     pred.update(s.pos, s.vel, dt=0.05)
     assert pred.turn_rate_derivatives() is None
+
+
+@pytest.mark.parametrize("scenario, sigma", [("ellipse", 0.0), ("ellipse", 0.005),
+                                             ("line", 0.005)])
+def test_the_peak_deck_acceleration_matches_the_predicted_accelerations(scenario, sigma):
+    # The closed form |a_xy| = sqrt(a_t^2 + (V w)^2) against the full prediction's a, over
+    # the touchdown window the flight loop checks (k = 0..9 at 50 ms), behind the newest fix.
+    from flightctl.estimation.platform import JerkPredictor, peak_horizontal_acc
+
+    path = make_path(scenario, None, 1.0)
+    pred = JerkPredictor(TS, sigma, sigma)
+    rng = np.random.default_rng(2)
+    checked = 0
+    for k in range(300):
+        s = path.sample(k * TS)
+        pred.update(k * TS, s.pos + rng.normal(0.0, sigma, 3), s.vel + rng.normal(0.0, sigma, 3))
+        if k % 10 == 0:
+            t0 = k * TS + 0.03
+            _, _, acc = pred.predict(t0, 9, 0.05)
+            full = float(np.max(np.hypot(acc[:, 0], acc[:, 1])))
+            assert peak_horizontal_acc(pred, t0, 9, 0.05) == pytest.approx(full, rel=1e-9,
+                                                                             abs=1e-12)
+            checked += full > 0.5
+    assert checked > 0 or scenario == "line"   # the ellipse's turns were in the windows

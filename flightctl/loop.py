@@ -156,6 +156,8 @@ class FlightLoop:
         else:
             self.mpc = MpcController(vehicle, self.model, cfg.mpc)
         self.N = self.mpc.N
+        self._tk = np.arange(self.N + 1) * self.ts   # the preview's times from now
+        self._tk.flags.writeable = False
         self.pipeline = (SetpointPipeline(cfg.attitude_loop.tau_s,
                                           cfg.attitude_loop.fit_dead_time_s, vehicle.mass_kg,
                                           vehicle.gravity_mps2)
@@ -203,7 +205,7 @@ class FlightLoop:
         obs = self.io.observe()
         if obs is not None and obs.seq != self._obs_seq:
             self._obs, self._obs_seq = obs, obs.seq
-            values = tuple(float(v) for v in obs.state)
+            values = tuple(obs.state.tolist())
             if values != self._last_values:
                 self._last_values, self._frozen_since = values, None
                 self._values_since = obs.sample_t_s
@@ -287,8 +289,10 @@ class FlightLoop:
         """The deck over the horizon from now, predicted by the turn model."""
         pp, pv, pa = self.platform.predict(now, self.N, self.ts)
         # A fix glitch or a jolt must not become a violent feedforward: cap |a|.
-        norm = np.linalg.norm(pa, axis=1, keepdims=True)
-        pa = pa * np.minimum(1.0, self.cfg.max_target_acc_mps2 / np.maximum(norm, 1e-9))
+        cap = self.cfg.max_target_acc_mps2
+        norm2 = (pa * pa).sum(axis=1)
+        if norm2.max() > cap * cap:
+            pa = pa * np.minimum(1.0, cap / np.sqrt(np.maximum(norm2, 1e-18)))[:, None]
         return pp, pv, pa
 
     # ---- one tick ---------------------------------------------------------------------
@@ -302,8 +306,8 @@ class FlightLoop:
         # The state is predicted to now + ahead (when the setpoint acts): so is the deck.
         t_state = now + self._ahead
         pp, pv, pa = self._platform_preview(t_state) if have_platform else (None, None, None)
-        pos = tuple(float(v) for v in x[0:3]) if x is not None else (math.nan,) * 3
-        vel = tuple(float(v) for v in x[3:6]) if x is not None else (math.nan,) * 3
+        pos = tuple(x[0:3].tolist()) if x is not None else (math.nan,) * 3
+        vel = tuple(x[3:6].tolist()) if x is not None else (math.nan,) * 3
         airborne = self.mission.phase in AIRBORNE_PHASES or bool(obs and obs.flying)
         if not airborne:
             self._airborne_since = None
@@ -322,7 +326,7 @@ class FlightLoop:
             telemetry_frozen_s=frozen, platform_age_s=plat_age if have_platform else math.inf,
             battery_v=obs.vbat_v if obs else math.nan, low_power_flag=bool(obs and obs.low_power),
             tumbled=bool(obs and obs.tumbled), crashed=bool(obs and obs.crashed),
-            locked=bool(obs and obs.locked), vehicle_pos_m=pos,  # type: ignore[arg-type]
+            locked=bool(obs and obs.locked), vehicle_pos_m=pos,
             solver_failures_in_row=self.mpc.failures_in_row, operator_stop=self._operator_stop,
             operator_land=self._operator_land,
             airborne=airborne, link_ok=self.io.link_ok, params_verified=self.params_verified,
@@ -334,10 +338,10 @@ class FlightLoop:
         preflight_ok = not preflight_checks(sin, self.cfg.safety)
         platform_ok = have_platform and plat_age < self.cfg.safety.platform_land_s
         mi = MissionInputs(
-            t_s=now, vehicle_pos_m=pos, vehicle_vel_mps=vel,  # type: ignore[arg-type]
+            t_s=now, vehicle_pos_m=pos, vehicle_vel_mps=vel,
             position_std_m=std,
-            platform_pos_m=tuple(float(v) for v in pp[0]) if platform_ok else None,  # type: ignore
-            platform_vel_mps=tuple(float(v) for v in pv[0]) if platform_ok else None,  # type: ignore
+            platform_pos_m=tuple(pp[0].tolist()) if platform_ok else None,  # type: ignore
+            platform_vel_mps=tuple(pv[0].tolist()) if platform_ok else None,  # type: ignore
             floor_z_m=self.cfg.floor_z_m, preflight_ok=preflight_ok,
             demand=to_demand(action), airborne=airborne,
             deck_acc_mps2=self._deck_acc(t_state, pos[2] - float(pp[0][2]))
@@ -440,7 +444,7 @@ class FlightLoop:
     def _preview(self, g: Guidance, pp: np.ndarray | None, pv: np.ndarray | None,
                  pa: np.ndarray | None) -> TargetPreview:
         n = self.N + 1
-        tk = np.arange(n) * self.ts
+        tk = self._tk
         if g.mode in (GuidanceMode.TRACK_DECK, GuidanceMode.MOTORS_IDLE) and pp is not None \
                 and pv is not None and pa is not None:
             height = g.height_above_deck_m if g.height_above_deck_m is not None else 0.0

@@ -282,7 +282,7 @@ class CondensedQP:
         t0 = time.perf_counter()
         status_val, status, iterations, x = self._solve_osqp(q, lo, hi)
         elapsed = time.perf_counter() - t0
-        if x is None or status_val != _SOLVED or not np.all(np.isfinite(x)):
+        if x is None or status_val != _SOLVED or not np.isfinite(x).all():
             return QpSolution(ok=False, status=status, U=np.zeros(self.N * nu), slack=0.0,
                               iterations=iterations, solve_time_s=elapsed,
                               slacks=np.zeros(self.n_slack))

@@ -280,7 +280,7 @@ class JerkPredictor:
         self.gate = GlitchGate()
 
     def update(self, t_s: float, pos: np.ndarray, vel: np.ndarray) -> bool:
-        if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))) or \
+        if not (np.isfinite(pos).all() and np.isfinite(vel).all()) or \
                 (self.t_fix is not None and t_s <= self.t_fix):
             self.rejected += 1
             return False

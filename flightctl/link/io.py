@@ -65,7 +65,7 @@ class LinkVehicleIO:
         roll, pitch, yaw = state.euler
         x = np.array([*state.pos, *state.vel, roll, pitch, yaw, *state.rates], float)
         half = 0.5 * self._rtt()
-        finite = state.finite() and bool(np.all(np.isfinite(x))) and self._plausible(state)
+        finite = state.finite() and bool(np.isfinite(x).all()) and self._plausible(state)
         if health is not None:
             finite = finite and all(math.isfinite(v) for v in (health.vbat_v,
                                                                 *health.position_var_m2))

@@ -79,6 +79,8 @@ def _advance(state: MissionState, inputs: MissionInputs, config: MissionConfig) 
     contact_since = None
     if resting_on_deck(advanced, inputs, config):
         contact_since = t if state.contact_since_s is None else state.contact_since_s
+    if contact_since == advanced.contact_since_s:
+        return advanced
     return replace(advanced, contact_since_s=contact_since)
 
 

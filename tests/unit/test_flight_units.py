@@ -14,7 +14,7 @@ from flightctl.control.mpc import Applied
 from flightctl.control.reference import TargetPreview
 from flightctl.estimation.platform import JerkPredictor
 from flightctl.estimation.turn import TurnFilterConfig, TurnPredictor
-from flightctl.flightconfig import FlightConfig
+from flightctl.flightconfig import FlightConfig, PlatformModel
 from flightctl.identify import fit_attitude_loop, simulate_first_order
 from flightctl.landing import judge_touchdown
 from flightctl.link.telemetry import decode_state
@@ -244,3 +244,34 @@ def test_in_real_time_the_state_is_predicted_past_the_ticks_own_compute_time_not
         lockstep.tick(clock.t)
     assert lockstep._x_est is not None
     assert lockstep._x_est[0] == pytest.approx(dead * 1.0, abs=1e-6)
+
+
+def test_the_deck_acceleration_fed_forward_is_capped_in_size_not_direction():
+    """The preview's |a| is cut to max_target_acc_mps2 (direction kept: a fix glitch or a
+    jolt must not become a violent feedforward); a gentle stretch passes untouched. On the
+    paper's ellipse (jerk predictor, clean 100 Hz fixes) the long sides need ~1 m/s^2, the
+    ends up to 8."""
+    clock = _StepClock()
+    cfg = FlightConfig(platform_model=PlatformModel.JERK, platform_sigma_m=0.0,
+                       platform_sigma_mps=0.0)
+    loop = FlightLoop(VEHICLE, _StillVehicle(), _StillFeed(clock, 0.0), cfg)
+    path = make_path("ellipse", speed_mps=1.0)
+    seen = {"untouched": 0, "capped": 0}
+    for k in range(800):
+        t = k * 0.01
+        s = path.sample(t)
+        loop.platform.update(t, s.pos, s.vel)
+        _, _, raw = loop.platform.predict(t, loop.N, loop.ts)
+        _, _, pa = loop._platform_preview(t)
+        norm = np.linalg.norm(raw, axis=1)
+        if norm.max() <= cfg.max_target_acc_mps2:
+            assert np.array_equal(pa, raw)
+            seen["untouched"] += 1
+        else:
+            capped = np.minimum(norm, cfg.max_target_acc_mps2)
+            assert np.linalg.norm(pa, axis=1) == pytest.approx(capped, rel=1e-12)
+            # Same directions: each row is the raw one scaled down.
+            assert pa == pytest.approx(raw * (capped / np.maximum(norm, 1e-12))[:, None],
+                                       rel=1e-12, abs=1e-12)
+            seen["capped"] += 1
+    assert min(seen.values()) > 50, seen

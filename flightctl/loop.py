@@ -222,14 +222,15 @@ class FlightLoop:
                 self._ahead, self._uplink_s = ahead, obs.uplink_delay_s
                 if self.pipeline is not None:
                     self._x_est = self.pipeline.predict(x, obs.sample_t_s, now + ahead,
-                                                        obs.uplink_delay_s)
+                                                        obs.uplink_delay_s, self.cfg.floor_z_m)
                 else:
                     self._x_est = self._propagate(x, max(0.0, now - obs.sample_t_s) + ahead)
                 self._x_est_t = now + ahead
         elif self._x_est is not None:
             if self.pipeline is not None:
                 self._x_est = self.pipeline.predict(self._x_est, self._x_est_t,
-                                                    now + self._ahead, self._uplink_s)
+                                                    now + self._ahead, self._uplink_s,
+                                                    self.cfg.floor_z_m)
                 self._x_est_t = max(self._x_est_t, now + self._ahead)
             else:
                 self._x_est = self._propagate(self._x_est, self.ts)

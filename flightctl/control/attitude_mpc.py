@@ -201,8 +201,8 @@ class AttitudeMpc:
 
     def thrust_n(self, u: np.ndarray) -> float:
         """Collective thrust for command ``u``: m (g + a_z) / (cos phi_c cos theta_c)."""
-        c = max(0.3, float(np.cos(u[0]) * np.cos(u[1])))
+        c = max(0.3, math.cos(u[0]) * math.cos(u[1]))
         return self.vehicle.mass_kg * max(0.0, self.g + float(u[2])) / c
 
     def yaw_rate(self, yaw_rad: float) -> float:
-        return -self.cfg.yaw_gain * float(np.arctan2(np.sin(yaw_rad), np.cos(yaw_rad)))
+        return -self.cfg.yaw_gain * math.atan2(math.sin(yaw_rad), math.cos(yaw_rad))

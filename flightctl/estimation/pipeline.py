@@ -14,7 +14,10 @@ with phi_c(s), theta_c(s), T(s) the roll, pitch and collective thrust of the set
 at s (held until the next), d = uplink delay + the loop's dead time, world ENU / body FLU.
 Each step of at most ``STEP_S`` integrates the attitude exactly (phi += (phi_c - phi)
 (1 - exp(-h / tau))), then v and p with the step's mean acceleration. Body rates pass
-through. Before the first setpoint the attitude is held and T = m g.
+through. Before the first setpoint the attitude is held and T = m g. The floor (a height
+given to :meth:`SetpointPipeline.predict`) holds the vehicle up: a step that would take it
+below the floor ends on it with no downward speed, so a drone resting there under stop
+setpoints (no thrust) is not predicted into a free fall through it.
 
 Extrapolating the measured rates instead (angles += rates dt, the latest thrust for the whole
 interval) missed the attitude at the setpoint's acting time by 4.1 deg rms (p99 11) on a SITL
@@ -69,8 +72,9 @@ class SetpointPipeline:
         return self._setpoints[i] if i >= 0 else None
 
     def predict(self, x: np.ndarray, t_from_s: float, t_to_s: float,
-                uplink_s: float) -> np.ndarray:
-        """The 12-state ``x`` (at ``t_from_s``) predicted to ``t_to_s`` [s, loop clock]."""
+                uplink_s: float, floor_z_m: float = -math.inf) -> np.ndarray:
+        """The 12-state ``x`` (at ``t_from_s``) predicted to ``t_to_s`` [s, loop clock],
+        held up by the floor at ``floor_z_m`` (world ENU z) from below."""
         if t_to_s <= t_from_s:
             return x
         delay = uplink_s + self.dead_time_s
@@ -96,10 +100,14 @@ class SetpointPipeline:
             phi, theta = phi_end, theta_end
             px += (vx + 0.5 * ax * h) * h
             py += (vy + 0.5 * ay * h) * h
-            pz += (vz + 0.5 * az * h) * h
+            pz_next = pz + (vz + 0.5 * az * h) * h
             vx += ax * h
             vy += ay * h
             vz += az * h
+            support = min(pz, floor_z_m)   # a sample a little below the floor stays there
+            if pz_next < support:
+                pz_next, vz = support, max(vz, 0.0)
+            pz = pz_next
             psi += yaw_rate * h
             t += h
         out = np.array(x, float, copy=True)

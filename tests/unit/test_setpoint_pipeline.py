@@ -70,3 +70,26 @@ def test_a_clock_that_steps_back_does_not_unsort_the_history():
 def test_a_bad_loop_model_is_refused_naming_it(tau, dead):
     with pytest.raises(ValueError, match="tau"):
         SetpointPipeline(tau, dead, MASS, G)
+
+
+def test_the_floor_holds_a_resting_drone_up_under_stop_setpoints():
+    # Before takeoff the drone rests on the floor and the loop sends stops (no thrust): the
+    # prediction 50 ms ahead must keep it there, not in a 0.5 m/s free fall through it (the
+    # first MPC ticks of a SITL takeoff then asked for a 290-iteration correction).
+    pipe = SetpointPipeline(TAU, DEAD, MASS, G)
+    pipe.record(-1.0, None, None, 0.0)
+    resting = np.zeros(12)
+    resting[2] = 0.002
+    out = pipe.predict(resting, 0.0, 0.05, 0.004, floor_z_m=0.0)
+    assert out[2] == pytest.approx(0.0) and out[5] == 0.0
+    noisy = resting.copy()
+    noisy[2] = -0.001                       # a sample a mm below the floor stays put
+    assert pipe.predict(noisy, 0.0, 0.05, 0.004, floor_z_m=0.0)[2] == pytest.approx(-0.001)
+    high = _state()                          # 0.5 m up: a free fall, floor or not
+    fall = pipe.predict(high, 0.0, 0.05, 0.004, floor_z_m=0.0)
+    assert fall[5] == pytest.approx(-G * 0.05, rel=1e-6)
+    assert np.array_equal(fall, pipe.predict(high, 0.0, 0.05, 0.004))
+    # Thrust above weight lifts off the floor as before.
+    pipe.record(0.0, 0.0, 0.0, 1.5 * MASS * G)
+    lift = pipe.predict(resting, 0.0, 0.1, 0.0, floor_z_m=0.0)
+    assert lift[5] > 0.0 and lift[2] > resting[2]

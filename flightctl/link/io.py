@@ -69,13 +69,12 @@ class LinkVehicleIO:
         if health is not None:
             finite = finite and all(math.isfinite(v) for v in (health.vbat_v,
                                                                 *health.position_var_m2))
-        obs = VehicleObservation(
-            seq=self.link.stats.state_samples, sample_t_s=self.to_loop_time(state.rx_s) - half,
-            state=x, finite=finite, uplink_delay_s=half)
+        seq, sample_t = self.link.stats.state_samples, self.to_loop_time(state.rx_s) - half
         if health is None:
-            return obs
+            return VehicleObservation(seq=seq, sample_t_s=sample_t, state=x, finite=finite,
+                                      uplink_delay_s=half)
         return VehicleObservation(
-            obs.seq, obs.sample_t_s, obs.state, obs.finite, vbat_v=health.vbat_v,
+            seq, sample_t, x, finite, vbat_v=health.vbat_v,
             low_power=health.pm_state == PM_LOW_POWER, flying=health.bit("flying"),
             tumbled=health.bit("tumbled"), crashed=health.bit("crashed"),
             locked=health.bit("locked"), position_std_m=health.position_std_m,

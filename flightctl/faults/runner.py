@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from flightctl.beacon.signing import generate_key_file
-from flightctl.fly import DEFAULT_PARAMS
+from flightctl.fly import DEFAULT_PARAMS, DEMO_STATE_NOISE_M, DEMO_WORLD_PRIORITY
 from flightctl.landing import judge_touchdown
 from flightctl.sitl import Sitl
 
@@ -160,12 +160,17 @@ class Run:
 
 def sitl_args(key_path: Path, bridge_port: int, control_port: int,
               extra: Sequence[str] = ()) -> list[str]:
-    """The demo's world: line path at 1 m/s, 100 Hz signed FOLLOW_TARGET beacon, 5 mm, 20 ms."""
+    """The demo's world: line path at 1 m/s, 100 Hz signed FOLLOW_TARGET beacon, 5 mm, 20 ms,
+    the demo's onboard-estimate noise and scheduling. Noiseless, a drone resting on the floor
+    sent bit-identical telemetry, judged frozen at takeoff, and some runs landed in place before
+    the fault could fire; normally scheduled on a slow machine, the world's telemetry came late
+    enough to push a fault's detection past the 100 ms bound (about one run in three each)."""
     return ["--scenario", "line", "--speed", "1.0", "--seed", "0",
             "--beacon", f"127.0.0.1:{bridge_port}", "--beacon-key-file", str(key_path),
             "--beacon-rate", "100", "--beacon-noise", "0.005", "--beacon-vel-noise", "0",
             "--beacon-follow-target", "--beacon-latency-ms", "20",
-            "--params", str(DEFAULT_PARAMS),
+            "--params", str(DEFAULT_PARAMS), "--state-noise", str(DEMO_STATE_NOISE_M),
+            "--realtime", str(DEMO_WORLD_PRIORITY),
             "--fault-control", f"127.0.0.1:{control_port}", *extra]
 
 

@@ -237,10 +237,15 @@ TRANSITIONS: tuple[Row, ...] = (
 """The landing state machine; see the module docstring for how it is evaluated."""
 
 
+_ROWS_BY_PHASE = {phase: tuple(row for row in TRANSITIONS if row.applies_to(phase))
+                  for phase in Phase}
+"""The rows each phase looks at, in table order (the table filtered once, not every tick)."""
+
+
 def first_match(state: MissionState, inputs: MissionInputs,
                 config: MissionConfig) -> Row | None:
     """The first row of TRANSITIONS that applies to the phase and whose predicate holds."""
-    for row in TRANSITIONS:
-        if row.applies_to(state.phase) and row.predicate(state, inputs, config):
+    for row in _ROWS_BY_PHASE[state.phase]:
+        if row.predicate(state, inputs, config):
             return row
     return None

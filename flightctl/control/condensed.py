@@ -131,8 +131,8 @@ class CondensedQP:
         H = 0.5 * (H + H.T)
         GtQ = GamB.T @ Qbar
         self.Gd = self.Gc @ np.kron(np.eye(N), Ba)
-        self._F_phi = 2.0 * GtQ @ self.Phi
-        self._F_d = 2.0 * GtQ @ self.Gd
+        # The linear cost's map from [Z0 ; D]: 2 Gam' Qbar [Phi, Gd] (scaled below).
+        cost_map = 2.0 * GtQ @ np.hstack([self.Phi, self.Gd])
         self.du_max = np.asarray(du_max, float)
         self.u_min = np.asarray(u_min, float)
         self.u_max = np.asarray(u_max, float)
@@ -166,6 +166,9 @@ class CondensedQP:
         row_blocks.append(np.hstack([cum, np.zeros((nU, nx - nU))]))
         self._S_big: np.ndarray | None = None
         self._row_steps = ends
+        # Per tick, the scaled linear cost and the state rows' free response in one product:
+        # [q_U ; free] = [cost_map * cost_scale ; S_big [Phi, Gd]] [Z0 ; D].
+        vector_rows = [cost_map * self.cost_scale]
         if rows is not None:
             nc = rows.S.shape[0]
             pick = np.zeros((nb, N))
@@ -179,15 +182,9 @@ class CondensedQP:
                     if soft:
                         slack_col[i::nc, g] = 1.0
             row_blocks.append(np.hstack([A_state, slack_col]))
-            self._S_Phi = S_big @ self.Phi
-            self._S_Gd = S_big @ self.Gd
+            vector_rows.append(S_big @ np.hstack([self.Phi, self.Gd]))
         if self.has_slack:
             row_blocks.append(np.hstack([np.zeros((self.n_slack, nU)), np.eye(self.n_slack)]))
-        # Per tick, the scaled linear cost and the state rows' free response in one product:
-        # [q_U ; free] = [[F_phi, F_d] * cost_scale ; [S Phi, S Gd]] [Z0 ; D].
-        vector_rows = [np.hstack([self._F_phi, self._F_d]) * self.cost_scale]
-        if self._S_big is not None:
-            vector_rows.append(np.hstack([self._S_Phi, self._S_Gd]))
         self._vector_map = np.vstack(vector_rows)
         self._z0_d = np.empty(nz + N * nu)
         A = np.vstack(row_blocks)

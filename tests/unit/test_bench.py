@@ -110,11 +110,22 @@ def test_format_report_prints_the_tables():
     assert "| attitude (firmware, as over the radio) | 3 |" in text
 
 
-def test_the_attitude_loop_bench_times_the_attitude_mpc_ticks():
+def test_the_attitude_loop_bench_times_the_attitude_mpc_ticks(monkeypatch):
+    # The attitude row must time the attitude-model MPC (the loop flown over the radio), not
+    # the motor-model one: every timed MPC tick is an AttitudeMpc step.
+    from flightctl.control.attitude_mpc import AttitudeMpc
+
+    steps = []
+    inner = AttitudeMpc.step
+    monkeypatch.setattr(AttitudeMpc, "step",
+                        lambda self, *a, **k: steps.append(1) or inner(self, *a, **k))
     r = loop_bench.run(blocks=1, ticks_per_block=120, memory=False, progress=False, vehicle=V,
                        plant="attitude", scenarios=("ellipse",))
     assert r["plant"] == "attitude" and r["ticks"] == 120
-    assert r["mpc_ticks"] > 0 and r["loop"]["p50_ms"] > 0
+    assert r["mpc_ticks"] > 0 and len(steps) >= r["mpc_ticks"]
+    steps.clear()
+    loop_bench.run(blocks=1, ticks_per_block=20, memory=False, progress=False, vehicle=V)
+    assert not steps   # the motor row never steps the attitude MPC
 
 
 def test_an_unknown_bench_plant_is_named():

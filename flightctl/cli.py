@@ -391,7 +391,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.sitl:
         from flightctl.bench import sitl_rt
 
-        result = sitl_rt.run(seconds=args.seconds, probe_s=0.0 if args.quick else 5.0)
+        result = sitl_rt.run(seconds=args.seconds, probe_s=0.0 if args.quick else 5.0,
+                             connects=5 if args.quick else 20)
         if args.json:
             print(json.dumps({"sitl": result}))
         else:
@@ -403,6 +404,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
                   f"{result['sitl_cpu_percent']:.0f} % of one core")
             rates = result["log_samples_per_s"]
             print(f"  log samples/s received: {rates[0]:.1f}, {rates[1]:.1f}")
+            conn = result["connect"]
+            if conn:
+                cold = conn["cold_ms"]
+                print(f"  fully connected, empty TOC cache ({cold['n']} connects): p50 "
+                      f"{cold['p50']:.0f} ms, p99 {cold['p99']:.0f} ms, max {cold['max']:.0f} ms; "
+                      f"with the cache {conn['warm_ms']:.0f} ms (target < 1000 ms)")
             st = result["machine_stalls_before"]
             if st:
                 print(f"  this machine alone: {st['gaps_over_3ms']} stalls > 3 ms in "

@@ -4,12 +4,20 @@ A client connects through cflib, streams 100 Hz attitude setpoints at hover thru
 100 Hz log blocks for ``seconds``; the SITL reports the lateness of every physics step
 (wall time at execution minus its 1 ms schedule) and its CPU use. A spinning probe before the
 run measures how often this machine itself stalls (gaps > 3 ms), for context.
+
+Before the stream, the client connects ``connects`` times with an empty TOC cache (every log
+and parameter TOC item fetched over the link) and once more with the cache the last cold
+connect wrote: the time from ``open_link`` to cflib's fully-connected callback, against the
+SITL issue's 1 s.
 """
 
 from __future__ import annotations
 
+import tempfile
 import time
 from typing import Any
+
+import numpy as np
 
 from flightctl.link.crazyflie import CrazyflieLink
 from flightctl.sitl import Sitl
@@ -31,11 +39,40 @@ def machine_stalls(seconds: float) -> dict[str, float]:
             "stalled_ms_total": sum(gaps) * 1e3}
 
 
-def run(seconds: float = 20.0, probe_s: float = 5.0, realtime: int = 0) -> dict[str, Any]:
+def _percentiles_ms(seconds: list[float]) -> dict[str, float]:
+    ms = np.asarray(seconds) * 1e3
+    return {"p50": float(np.percentile(ms, 50)), "p99": float(np.percentile(ms, 99)),
+            "max": float(ms.max()), "n": int(ms.size)}
+
+
+def connect_times(uri: str, connects: int) -> dict[str, Any]:
+    """``connects`` cold connects (fresh cache each), then one warm one on the last cache."""
+    vehicle = load_vehicle()
+    cold: list[float] = []
+    with tempfile.TemporaryDirectory(prefix="flightctl-toc-") as root:
+        cache = root
+        for i in range(connects):
+            cache = f"{root}/cold{i}"
+            link = CrazyflieLink(uri, vehicle, cache_dir=cache)
+            link.connect()
+            assert link.stats.fully_connected_s is not None
+            cold.append(link.stats.fully_connected_s)
+            link.shutdown(timeout_s=1.0)
+        link = CrazyflieLink(uri, vehicle, cache_dir=cache)
+        link.connect()
+        warm = link.stats.fully_connected_s
+        link.shutdown(timeout_s=1.0)
+    return {"cold_ms": _percentiles_ms(cold),
+            "warm_ms": None if warm is None else warm * 1e3, "target_ms": 1000.0}
+
+
+def run(seconds: float = 20.0, probe_s: float = 5.0, realtime: int = 0,
+        connects: int = 10) -> dict[str, Any]:
     vehicle = load_vehicle()
     stalls = machine_stalls(probe_s) if probe_s > 0 else None
     hover = vehicle.mass_kg * vehicle.gravity_mps2
     with Sitl(["--platform-start", "1e6", "--realtime", str(realtime)]) as sitl:
+        connect = connect_times(sitl.uri, connects) if connects > 0 else None
         link = CrazyflieLink(sitl.uri, vehicle, fast_period_ms=10, slow_period_ms=10)
         link.connect()
         link.unlock_thrust()
@@ -60,5 +97,6 @@ def run(seconds: float = 20.0, probe_s: float = 5.0, realtime: int = 0) -> dict[
         "setpoints_sent": sent,
         "log_samples_per_s": [state_n / seconds, health_n / seconds],
         "machine_stalls_before": stalls,
+        "connect": connect,
         "target_p99_ms": 2.0,
     }

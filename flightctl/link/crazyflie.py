@@ -82,6 +82,9 @@ class LinkStats:
     telemetry_restarts: int = 0
     round_trips_s: list[float] = field(default_factory=list)
     """Every ping round trip of the flight [s] (cflib's echo, timed at its callback)."""
+    fully_connected_s: float | None = None
+    """Wall time from ``open_link`` to cflib's fully-connected callback on the last
+    successful attempt [s] (TOC and parameter fetch included)."""
 
 
 class CrazyflieLink:
@@ -141,6 +144,7 @@ class CrazyflieLink:
         cf.connection_lost.add_callback(self._on_lost)
         cf.add_header_callback(self._on_ping_echo, CRTPPort.LINKCTRL, 0)
         self.cf = cf
+        t_open = time.monotonic()
         try:
             cf.open_link(self.uri)
         except Exception as exc:  # cflib raises bare Exception for a missing dongle
@@ -158,6 +162,7 @@ class CrazyflieLink:
                 raise LinkError(f"no Crazyradio found for {self.uri}: plug in the dongle and "
                                 "check its USB permissions (udev rules)")
             raise LinkError(f"{self.uri}: connection failed: {first}")
+        self.stats.fully_connected_s = time.monotonic() - t_open
         self._start_logging(cf)
         sock = getattr(cf.link, "socket", None)
         if sock is not None and cf.link.get_name() == "udp":

@@ -112,7 +112,13 @@ class Vehicle:
 
     def command_for_thrust(self, f: np.ndarray | float) -> np.ndarray | float:
         """Inverse thrust curve u = (-k2 + sqrt(k2^2 - 4 k1 (k3 - f))) / (2 k1), clipped to the
-        command range (a thrust below f(0) maps to 0)."""
+        command range (a thrust below f(0) maps to 0). A Python float (the loop's per-tick
+        collective) goes through math: four numpy calls on a scalar cost 20-30 us on a cold
+        cache, each tick, twice."""
+        if isinstance(f, float):
+            root = math.sqrt(max(self.k2_n ** 2 - 4.0 * self.k1_n * (self.k3_n - f), 0.0))
+            return min(max((-self.k2_n + root) / (2.0 * self.k1_n), self.command_min),
+                       self.command_max)
         disc = np.maximum(self.k2_n ** 2 - 4.0 * self.k1_n * (self.k3_n - np.asarray(f)), 0.0)
         u = (-self.k2_n + np.sqrt(disc)) / (2.0 * self.k1_n)
         # minimum/maximum: np.clip costs 3 us a call, four times these two (the loop's tick)

@@ -57,3 +57,17 @@ def test_a_vehicle_that_cannot_lift_itself_is_rejected(tmp_path):
     p = _write(tmp_path, lambda b: b.replace("mass_kg = 0.028", "mass_kg = 0.1"))
     with pytest.raises(ConfigError, match="cannot lift"):
         load_vehicle(p)
+
+
+def test_thrust_inverse_on_a_float_equals_the_array_path_and_inverts_the_curve():
+    import numpy as np
+
+    v = load_vehicle()
+    forces = np.linspace(-0.05, 0.3, 71)   # below f(0), through hover, beyond the maximum
+    as_array = np.asarray(v.command_for_thrust(forces))
+    as_floats = [v.command_for_thrust(float(f)) for f in forces]
+    assert all(isinstance(u, float) for u in as_floats)
+    np.testing.assert_allclose(as_floats, as_array, rtol=0, atol=1e-15)
+    assert as_floats[0] == v.command_min and as_floats[-1] == v.command_max
+    hover = v.weight_n / 4.0
+    assert float(v.thrust_n(v.command_for_thrust(hover))) == pytest.approx(hover, rel=1e-12)

@@ -270,6 +270,11 @@ class CrazyflieLink:
         if header == 0 and 0.0 <= rtt < 10.0:
             with self._lock:
                 self.stats.round_trips_s.append(rtt)
+                recent = self.stats.round_trips_s[-RTT_WINDOW:]
+            # Computed here, in cflib's thread, once per echo: the loop reads it every tick.
+            self._rtt_median_s = statistics.median(recent)
+
+    _rtt_median_s = math.nan
 
     @property
     def round_trip_s(self) -> float:
@@ -277,9 +282,7 @@ class CrazyflieLink:
         cflib's own figure, the 95th percentile of 100 pings: one burst of slow answers (a
         busy connect) held that high for 10 s, and the loop then predicted every sample a
         few hundred ms ahead and judged fresh telemetry stale."""
-        with self._lock:
-            recent = self.stats.round_trips_s[-RTT_WINDOW:]
-        return statistics.median(recent) if recent else math.nan
+        return self._rtt_median_s
 
     # ---- setpoints --------------------------------------------------------------------
     def thrust_command(self, thrust_n: float) -> int:

@@ -90,14 +90,19 @@ def git_describe() -> str:
 
 def _clean(v: Any) -> Any:
     """A value as strict JSON: non-finite floats become null, numpy scalars plain numbers,
-    dataclasses dicts, enums their values, paths strings."""
+    dataclasses dicts, enums their values, paths strings. Floats and strings, nearly every
+    value of a tick row, are tested first (a row has 78 values, 100 rows a second)."""
+    if isinstance(v, float):   # numpy float64 included
+        return float(v) if math.isfinite(v) else None
+    if isinstance(v, str) or v is None:
+        return v
     if dataclasses.is_dataclass(v) and not isinstance(v, type):
         return _clean(dataclasses.asdict(v))
     if isinstance(v, Enum):
         return _clean(v.value)
     if isinstance(v, Path):
         return str(v)
-    if isinstance(v, float | np.floating):
+    if isinstance(v, np.floating):
         f = float(v)
         return f if math.isfinite(f) else None
     if isinstance(v, np.integer):

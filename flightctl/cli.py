@@ -410,6 +410,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
                 print(f"  fully connected, empty TOC cache ({cold['n']} connects): p50 "
                       f"{cold['p50']:.0f} ms, p99 {cold['p99']:.0f} ms, max {cold['max']:.0f} ms; "
                       f"with the cache {conn['warm_ms']:.0f} ms (target < 1000 ms)")
+            cs = result["machine_cold_start"]
+            print(f"  this machine after {cs['idle_ms']:.0f} ms asleep: a small workload takes "
+                  f"{cs['after_sleep_us']:.1f} us vs {cs['back_to_back_us']:.1f} us back to "
+                  f"back ({cs['ratio']:.1f}x)")
             st = result["machine_stalls_before"]
             if st:
                 print(f"  this machine alone: {st['gaps_over_3ms']} stalls > 3 ms in "

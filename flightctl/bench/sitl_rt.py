@@ -8,12 +8,15 @@ run measures how often this machine itself stalls (gaps > 3 ms), for context.
 Before the stream, the client connects ``connects`` times with an empty TOC cache (every log
 and parameter TOC item fetched over the link) and once more with the cache the last cold
 connect wrote: the time from ``open_link`` to cflib's fully-connected callback, against the
-SITL issue's 1 s.
+SITL issue's 1 s. :func:`cold_start_penalty` says how much slower this machine runs code right
+after a sleep than back to back (why a real-time tick costs more than a lock-step one).
 """
 
 from __future__ import annotations
 
+import math
 import tempfile
+import threading
 import time
 from typing import Any
 
@@ -37,6 +40,35 @@ def machine_stalls(seconds: float) -> dict[str, float]:
     return {"seconds": seconds, "gaps_over_3ms": len(gaps),
             "worst_ms": max(gaps) * 1e3 if gaps else 0.0,
             "stalled_ms_total": sum(gaps) * 1e3}
+
+
+def _probe_workload(lock: threading.Lock, x: np.ndarray) -> float:
+    """A few dozen of the operations a tick is made of: a clock read, a lock, scalar math, a
+    small numpy reduction; returns its own duration [s]."""
+    t0 = time.perf_counter()
+    time.monotonic()
+    with lock:
+        pass
+    math.atan2(0.1, 0.2) + math.asin(0.3)
+    bool(np.isfinite(x).all())
+    float(x @ x)
+    return time.perf_counter() - t0
+
+
+def cold_start_penalty(samples: int = 200, idle_s: float = 0.008) -> dict[str, float]:
+    """The same small workload run back to back and right after ``idle_s`` of sleep (a
+    real-time loop's wait between ticks). On some virtual machines the second is 5-15x the
+    first (caches and branch predictors lost while the thread slept): a loop's tick there
+    costs more than the same tick in lock-step, where ticks run back to back."""
+    lock, x = threading.Lock(), np.arange(12.0)
+    warm = [_probe_workload(lock, x) for _ in range(samples)]
+    cold = []
+    for _ in range(samples):
+        time.sleep(idle_s)
+        cold.append(_probe_workload(lock, x))
+    w, c = float(np.median(warm)), float(np.median(cold))
+    return {"back_to_back_us": w * 1e6, "after_sleep_us": c * 1e6, "idle_ms": idle_s * 1e3,
+            "ratio": c / w if w > 0 else math.nan}
 
 
 def _percentiles_ms(seconds: list[float]) -> dict[str, float]:
@@ -70,6 +102,7 @@ def run(seconds: float = 20.0, probe_s: float = 5.0, realtime: int = 0,
         connects: int = 10) -> dict[str, Any]:
     vehicle = load_vehicle()
     stalls = machine_stalls(probe_s) if probe_s > 0 else None
+    cold = cold_start_penalty()
     hover = vehicle.mass_kg * vehicle.gravity_mps2
     with Sitl(["--platform-start", "1e6", "--realtime", str(realtime)]) as sitl:
         connect = connect_times(sitl.uri, connects) if connects > 0 else None
@@ -98,5 +131,6 @@ def run(seconds: float = 20.0, probe_s: float = 5.0, realtime: int = 0,
         "log_samples_per_s": [state_n / seconds, health_n / seconds],
         "machine_stalls_before": stalls,
         "connect": connect,
+        "machine_cold_start": cold,
         "target_p99_ms": 2.0,
     }

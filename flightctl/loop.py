@@ -47,6 +47,7 @@ from flightctl.safety import (
     SafetyEvent,
     SafetyInputs,
     SafetyMonitor,
+    findings,
     override_attitude_setpoint,
     preflight_checks,
     to_demand,
@@ -60,6 +61,10 @@ class VehicleIO(Protocol):
     def send(self, cmd: Command) -> None: ...
     @property
     def link_ok(self) -> bool: ...
+
+
+WARM_UP_LEAD_S = 0.0015
+"""A real-time tick's warm-up starts this long before the tick (:meth:`FlightLoop.warm_up`)."""
 
 
 class PlatformFeed(Protocol):
@@ -348,6 +353,7 @@ class FlightLoop:
             deck_acc_mps2=self._deck_acc(t_state, pos[2] - float(pp[0][2]))
             if platform_ok and pp is not None else None)
         prev_phase = self.mission.phase
+        self._warm_inputs = (t_state, sin, self.mission, mi)
         self.mission, guidance, transition = mission_step(self.mission, mi, self.cfg.mission)
         if transition is not None:
             self._on_transition(now, transition.source, transition.target, transition.condition,
@@ -481,7 +487,9 @@ class FlightLoop:
             if pp is None or x[2] - pp[0][2] < TOUCHED_M:
                 return None, self._idle_command(now)  # on the deck: level, motors winding down
         fail = self.faults is not None and self.faults.solver_fails(now)
-        result = self.mpc.step(x, self._preview(g, pp, pv, pa), force_failure=fail)
+        target = self._preview(g, pp, pv, pa)
+        self._warm_target = target
+        result = self.mpc.step(x, target, force_failure=fail)
         cap = self._thrust_cap(now)
         if isinstance(self.mpc, AttitudeMpc):
             cmd = self._attitude_model_command(result, x, cap)
@@ -573,6 +581,8 @@ class FlightLoop:
         holds the vehicle, and after ``MAX_FAILED_TICKS`` failures in a row the motors stop.
         """
         self._realtime = True
+        if self.warm_up_lead_s > 0:
+            self.prepare_warm_up()
         t_next = clock.now()
         t_end = t_next + self.cfg.max_duration_s
         failed = 0
@@ -599,8 +609,70 @@ class FlightLoop:
             t_next += self.ts
             if clock.now() > t_next + 5 * self.ts:  # a long stall: do not try to catch up
                 t_next = clock.now()
+            if self.warm_up_lead_s > 0:
+                clock.wait_until(t_next - self.warm_up_lead_s)
+                self._warm_up_then_hold(clock, t_next)
             clock.wait_until(t_next)
 
+    def warm_up(self) -> None:
+        """Run the last tick's side-effect-free stages again on that tick's own inputs and
+        discard the results: the platform preview, the setpoint replay, the safety and
+        preflight rules, the mission table, the MPC reference, a scratch copy of the platform
+        filter and the last QP on a scratch solver (:meth:`prepare_warm_up`). Nothing a later
+        tick reads changes (tested: a lock-step landing is identical with a warm-up before
+        every tick).
+
+        Why: on some machines a thread that sleeps loses its caches and branch predictors (on
+        the development VM a small workload took 13x longer right after an 8 ms sleep than
+        back to back; ``flightctl bench --sitl`` measures it), so every real-time tick ran its
+        code cold: its compute cost about 1.3x the same tick in lock-step, where ticks run
+        back to back. Run just before the tick, with no sleep in between, this puts the
+        tick's code paths back in the caches."""
+        if self._warm_inputs is None:
+            return
+        t_state, sin, mission, mi = self._warm_inputs
+        if self._fix is not None:
+            self._platform_preview(t_state)
+        obs = self._obs
+        if self.pipeline is not None and obs is not None and obs.finite:
+            self.pipeline.predict(obs.state, obs.sample_t_s, t_state, obs.uplink_delay_s,
+                                  self.cfg.floor_z_m)
+        findings(sin, self.cfg.safety)
+        preflight_checks(sin, self.cfg.safety)
+        mission_step(mission, mi, self.cfg.mission)
+        if self._warm_target is not None and isinstance(self.mpc, AttitudeMpc):
+            self.mpc.reference(self._warm_target)
+        warm_filter = getattr(self.platform, "warm_up", None)
+        if warm_filter is not None:
+            warm_filter()
+        qp = getattr(self.mpc, "qp", None)
+        if qp is not None:
+            qp.warm_up()
+
+    def prepare_warm_up(self) -> None:
+        """Build what :meth:`warm_up` needs before the first tick (the MPC's scratch QP)."""
+        qp = getattr(self.mpc, "qp", None)
+        if qp is not None:
+            qp.prepare_warm_up()
+
+    def _warm_up_then_hold(self, clock: Clock, t_next: float) -> None:
+        """:meth:`warm_up`, then wait for ``t_next`` without sleeping (a sleep would lose
+        what the warm-up brought back). A warm-up that raises is logged and switched off for
+        the rest of the flight; the ticks themselves never depend on it."""
+        try:
+            self.warm_up()
+        except Exception as exc:  # any stage: the flight goes on cold
+            self.warm_up_lead_s = 0.0
+            self.event(clock.now(), "warm_up_failed", {"error": f"{type(exc).__name__}: {exc}"})
+            return
+        deadline = time.perf_counter() + self.warm_up_lead_s  # never spin longer than the lead
+        while clock.now() < t_next and time.perf_counter() < deadline:
+            pass
+
+    warm_up_lead_s = WARM_UP_LEAD_S
+    """How long before each real-time tick :meth:`warm_up` starts [s]; 0 turns it off."""
+    _warm_inputs: tuple[float, SafetyInputs, MissionState, MissionInputs] | None = None
+    _warm_target: TargetPreview | None = None
     stage_failures = 0
     _overrun_streak = 0
     _realtime = False

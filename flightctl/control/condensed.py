@@ -29,6 +29,7 @@ updates q, l and u.
 
 from __future__ import annotations
 
+import copy
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -195,19 +196,46 @@ class CondensedQP:
         self._u[:nU] = np.tile(self.du_max, nb)
         if self.has_slack:
             self._l[-self.n_slack:] = 0.0
-        self._solver = osqp.OSQP()
-        self._solver.setup(
-            sp.csc_matrix(np.triu(P)), np.zeros(nx), sp.csc_matrix(A), self._l, self._u,
-            eps_abs=settings.eps_abs, eps_rel=settings.eps_rel, max_iter=settings.max_iter,
-            time_limit=settings.time_limit_s, polishing=settings.polish, warm_starting=True,
-            rho=settings.rho, adaptive_rho=settings.adaptive_rho,
-            adaptive_rho_interval=settings.adaptive_rho_interval,
-            check_termination=settings.check_termination, verbose=False,
-        )
+        self._setup_args = (P, A, settings)
+        self._solver = self._new_solver()
         self._infty = float(self._solver.constant("OSQP_INFTY"))
         self._lo_c, self._hi_c = np.empty(self._n_rows), np.empty(self._n_rows)
         self._native = _native_solver(self._solver)
         self._prime()
+        self._scratch: CondensedQP | None = None
+        self._last_vectors: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    def _new_solver(self) -> osqp.OSQP:
+        P, A, settings = self._setup_args
+        solver = osqp.OSQP()
+        solver.setup(
+            sp.csc_matrix(np.triu(P)), np.zeros(self.n_var), sp.csc_matrix(A), self._l,
+            self._u, eps_abs=settings.eps_abs, eps_rel=settings.eps_rel,
+            max_iter=settings.max_iter, time_limit=settings.time_limit_s,
+            polishing=settings.polish, warm_starting=True, rho=settings.rho,
+            adaptive_rho=settings.adaptive_rho,
+            adaptive_rho_interval=settings.adaptive_rho_interval,
+            check_termination=settings.check_termination, verbose=False,
+        )
+        return solver
+
+    def prepare_warm_up(self) -> None:
+        """Set up the scratch solver :meth:`warm_up` uses (an OSQP setup: do it before the
+        loop starts, not in a tick's slot)."""
+        if self._scratch is None:
+            self._scratch = copy.copy(self)
+            scratch = self._scratch
+            scratch._solver = self._new_solver()
+            scratch._native = _native_solver(scratch._solver)
+            scratch._lo_c, scratch._hi_c = np.empty(self._n_rows), np.empty(self._n_rows)
+            scratch._prime()
+
+    def warm_up(self) -> None:
+        """Solve the last tick's QP again on the scratch solver (its own OSQP workspace; this
+        one's iterates, the next tick's warm start, are not touched): OSQP's code paths run
+        just before a real-time tick (see :meth:`flightctl.loop.FlightLoop.warm_up`)."""
+        if self._scratch is not None and self._last_vectors is not None:
+            self._scratch._solve_osqp(*self._last_vectors)
 
     def _prime(self) -> None:
         """One solve at setup, of the zero-cost problem with every row bounded (x = 0, the
@@ -276,6 +304,8 @@ class CondensedQP:
             steps = self._row_steps
             lo[sl] = (-np.inf if row_lo is None else row_lo[steps].ravel()) - free
             hi[sl] = (np.inf if row_hi is None else row_hi[steps].ravel()) - free
+        if self._scratch is not None:
+            self._last_vectors = (q, lo.copy(), hi.copy())
         t0 = time.perf_counter()
         status_val, status, iterations, x = self._solve_osqp(q, lo, hi)
         elapsed = time.perf_counter() - t0

@@ -22,6 +22,7 @@ prediction is constant-acceleration.
 
 from __future__ import annotations
 
+import copy
 import math
 from typing import Any
 
@@ -148,6 +149,19 @@ class PlatformPredictor:
             return None
         w, w1, w2 = self._turn_fit @ np.asarray(self._turn_rates)
         return float(w), float(w1), float(w2)
+
+    def warm_up(self) -> None:
+        """One predict and update of a scratch copy of the filter (made at the first call,
+        then fed its own predicted fix): filterpy's code paths run without touching the real
+        filter (see :meth:`flightctl.loop.FlightLoop.warm_up`)."""
+        if self._scratch is None:
+            self._scratch = copy.deepcopy(self.kf)
+        scratch = self._scratch
+        F, Q = self._model(self.ts)
+        scratch.predict(F=F, Q=Q)
+        scratch.update(scratch.x[:6].copy())
+
+    _scratch: KalmanFilter | None = None
 
     @property
     def state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -294,6 +308,9 @@ class JerkPredictor:
             return False
         self.accepted += 1
         return True
+
+    def warm_up(self) -> None:
+        self.p.warm_up()
 
     def predict(self, t0_s: float, steps: int, ts: float
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -53,6 +53,51 @@ def test_attitude_setpoints_through_the_simulated_firmware_land(scenario):
         assert s["tilt_deg"] <= 20.0 and s["rel_speed_mps"][1] <= 0.5
 
 
+class _Ticks:
+    """Collects every tick record of a lock-step run (the recorder interface)."""
+
+    def __init__(self) -> None:
+        self.rows: list[str] = []
+
+    def record(self, r, truth=None) -> None:
+        # repr: exact floats, and NaN (the unused fourth input) equal to NaN
+        self.rows.append(repr((r.t, r.phase, r.x_est.tolist(), r.platform_pos.tolist(),
+                               r.target_pos.tolist(), r.iterations, r.u.tolist(), r.command,
+                               r.safety_action, r.applied)))
+
+    def event(self, t, kind, data) -> None:
+        pass
+
+
+@pytest.mark.parametrize("platform_model", [PlatformModel.JERK, PlatformModel.ROUTE])
+def test_warm_up_before_every_tick_leaves_the_flight_identical(monkeypatch, platform_model):
+    """FlightLoop.warm_up reruns the last tick's pure stages before a real-time tick; here it
+    runs before every lock-step tick, and every tick must come out bit for bit the same (the
+    jerk predictor's scratch filter and the scratch QP included: the OSQP iterations, which
+    follow the real solver's warm start, too; the route model runs at a 10 Hz beacon)."""
+    import flightctl.loop as loop_module
+
+    fix_hz = 100.0 if platform_model == PlatformModel.JERK else 10.0
+    cfg = LandingRunConfig(noise="seed", seed=2, fix_hz=fix_hz, duration_s=6.0)
+    flight = FlightConfig().with_(platform_model=platform_model)
+    cold = _Ticks()
+    run_landing_firmware(VEHICLE, "ellipse", flight, cfg, recorder=cold)
+    real_tick = loop_module.FlightLoop.tick
+    warmed: list[int] = []
+
+    def tick_after_warm_up(self, now, lateness_s=0.0):
+        self.prepare_warm_up()
+        self.warm_up()
+        warmed.append(1)
+        return real_tick(self, now, lateness_s)
+
+    monkeypatch.setattr(loop_module.FlightLoop, "tick", tick_after_warm_up)
+    warm = _Ticks()
+    run_landing_firmware(VEHICLE, "ellipse", flight, cfg, recorder=warm)
+    assert len(warmed) == len(warm.rows) > 100
+    assert warm.rows == cold.rows
+
+
 def test_a_noiseless_ellipse_through_the_firmware_lands_instead_of_waiting_lap_after_lap():
     """Deterministic, each lap is the same: with a fixed 0.45 s calm-deck look-ahead the final
     descent reached the deck a tick after every calm window closed and was climbed back, for

@@ -46,7 +46,7 @@ def _timed(owner: Any, name: str, label: str) -> None:
 
 def _instrument(sitl: bool) -> None:
     for name in ("tick", "_vehicle_estimate", "_platform_estimate", "_platform_preview",
-                 "_deck_acc", "_control", "_override"):
+                 "_deck_acc", "_control", "_override", "warm_up"):
         _timed(loop_module.FlightLoop, name, f"FlightLoop.{name}")
     _timed(SafetyMonitor, "update", "SafetyMonitor.update")
     _timed(loop_module, "mission_step", "mission_step")

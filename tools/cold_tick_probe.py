@@ -4,9 +4,11 @@ before every tick (the loop's own tick timing is unchanged).
 
     .venv/bin/python tools/cold_tick_probe.py [--sleep-ms 8] [--scenario line]
 
-Prints the tick's wall and thread-CPU p50 / p99 for back-to-back ticks and for ticks after
-the sleep. Measured 2026-12-12 on this VM: thread CPU p50 0.73 ms back to back, 1.25 ms after
-an 8 ms sleep (the SITL flight's tick: 1.4-1.6 ms).
+Prints the tick's wall and thread-CPU p50 / p99 for back-to-back ticks, for ticks after the
+sleep, and for ticks after the sleep and the loop's warm-up (``FlightLoop.warm_up``, run as the
+real-time loop runs it: right before the tick, no sleep in between). Measured 2026-12-12 on
+this VM: thread CPU p50 0.73 ms back to back, 1.25 ms after an 8 ms sleep (the SITL flight's
+tick: 1.4-1.6 ms).
 """
 
 from __future__ import annotations
@@ -21,12 +23,15 @@ from flightctl.vehicle import load_vehicle
 from sim.lockstep_landing import LandingRunConfig, run_landing_firmware
 
 
-def _run(scenario: str, sleep_s: float) -> dict[str, dict[str, float]]:
+def _run(scenario: str, sleep_s: float, warm_up: bool = False) -> dict[str, dict[str, float]]:
     original = FlightLoop.tick
 
     def tick(self: FlightLoop, now: float, lateness_s: float = 0.0):  # type: ignore[no-untyped-def]
         if sleep_s > 0:
             time.sleep(sleep_s)
+        if warm_up:
+            self.prepare_warm_up()
+            self.warm_up()
         return original(self, now, lateness_s)
 
     FlightLoop.tick = tick  # type: ignore[method-assign]
@@ -43,8 +48,11 @@ def main() -> int:
     p.add_argument("--sleep-ms", type=float, default=8.0)
     p.add_argument("--scenario", default="line")
     a = p.parse_args()
+    sleep_s = a.sleep_ms / 1e3
     print(json.dumps({"back_to_back": _run(a.scenario, 0.0),
-                      f"after_{a.sleep_ms:g}ms_sleep": _run(a.scenario, a.sleep_ms / 1e3)}))
+                      f"after_{a.sleep_ms:g}ms_sleep": _run(a.scenario, sleep_s),
+                      f"after_{a.sleep_ms:g}ms_sleep_and_the_warm_up":
+                      _run(a.scenario, sleep_s, warm_up=True)}))
     return 0
 
 

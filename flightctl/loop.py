@@ -179,6 +179,13 @@ class FlightLoop:
                 else RoutePredictor(turn)
         else:
             self.platform = JerkPredictor(self.ts, cfg.platform_sigma_m, cfg.platform_sigma_mps)
+        if not isinstance(self.platform, JerkPredictor):
+            # Below a fix per tick (turn UKF, route model) the tick is heavier (the turn
+            # preview steps 31 times, the refit stages up to 1.4 ms) and the warm-up doubled
+            # its preview: on the SITL with the 10 Hz beacon, interleaved with the loop before
+            # the warm-up, 12 / 16 landed against 13 / 13 and overruns rose 7 -> 28 in 8
+            # flights. Off there until that path is cheaper.
+            self.warm_up_lead_s = 0.0
         self.monitor = SafetyMonitor(cfg.safety)
         self.mission: MissionState = initial_state(0.0)
         self.record = record or (lambda r: None)

@@ -53,7 +53,10 @@ def main() -> int:
                "tilt_deg": s["tilt_deg"], "time_to_land_s": s["time_to_land_s"],
                "aborts": s["aborts"], "tick_ms": s["tick_ms"], "tick_cpu_ms": s["tick_cpu_ms"],
                "overruns": s["overruns"],
-               "late_ticks": s["late_ticks"], "wall_s": round(time.monotonic() - t0, 1)}
+               "late_ticks": s["late_ticks"], "wall_s": round(time.monotonic() - t0, 1),
+               # why a flight did not land: the definition's checks and the safety events
+               "landing_checks": s["landing_checks"],
+               "safety_events": [e["reason"] for e in s["safety_events"]]}
         rows.append(row)
         print(json.dumps(row), file=sys.stderr, flush=True)
     landed = sum(r["landed"] for r in rows)
@@ -65,6 +68,13 @@ def main() -> int:
     if a.json:
         print(json.dumps(out))
     else:
+        for r in rows:
+            if not r["landed"]:
+                checks = r["landing_checks"] or {}
+                failed = [k for k, ok in checks.items() if not ok] if isinstance(checks, dict) \
+                    else checks
+                print(f"seed {r['seed']}: not landed, final {r['final_phase']}, failed checks "
+                      f"{failed}, safety events {r['safety_events']}")
         print(f"{a.scenario} at {a.speed} m/s, latency {a.latency_ms} ms, loss {a.loss}: "
               f"{landed}/{len(rows)} landed; worst tick p99 {p99:.2f} ms; "
               f"overruns {out['overruns']}")

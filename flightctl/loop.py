@@ -617,7 +617,8 @@ class FlightLoop:
             t_next += self.ts
             if clock.now() > t_next + 5 * self.ts:  # a long stall: do not try to catch up
                 t_next = clock.now()
-            if self.warm_up_lead_s > 0:
+            # A tick already due (this one overran) starts at once: no warm-up delays it.
+            if self.warm_up_lead_s > 0 and clock.now() < t_next - self.warm_up_lead_s:
                 clock.wait_until(t_next - self.warm_up_lead_s)
                 self._warm_up_then_hold(clock, t_next)
             clock.wait_until(t_next)

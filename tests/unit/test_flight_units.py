@@ -166,6 +166,30 @@ def test_a_raising_stage_never_ends_the_loop_and_degrades_to_hold_then_stop():
     assert io.sent[-1].kind == CommandKind.STOP                               # then stop
 
 
+class _LateClock(_StepClock):
+    """Every wait ends 20 ms after the time asked for: after the first, every tick is late."""
+
+    def wait_until(self, t: float) -> None:
+        self.t = max(self.t, t) + 0.02
+
+
+def _count_warm_ups(clock: _StepClock) -> tuple[FlightLoop, list[float]]:
+    loop = FlightLoop(VEHICLE, _StillVehicle(), _StillFeed(clock, 0.0),
+                      FlightConfig(max_duration_s=0.5, platform_model=PlatformModel.JERK))
+    calls: list[float] = []
+    loop.warm_up = lambda: calls.append(clock.t)  # type: ignore[method-assign]
+    loop.run(clock)
+    return loop, calls
+
+
+def test_the_warm_up_runs_before_ticks_on_time_and_never_delays_a_late_one():
+    """With a fix every tick (the jerk predictor: the only model it runs for)."""
+    on_time, calls = _count_warm_ups(_StepClock())
+    assert on_time.stats.ticks > 40 and len(calls) >= on_time.stats.ticks - 1
+    late, late_calls = _count_warm_ups(_LateClock())
+    assert late.stats.ticks > 10 and len(late_calls) <= 1, late_calls
+
+
 class _StillFeed:
     """A deck standing still 1 m ahead, one fresh fix per call from ``from_s`` on (until then
     nothing: PREFLIGHT waits for the feed)."""

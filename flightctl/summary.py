@@ -16,7 +16,8 @@ from flightctl.landing import judge_touchdown
 from flightctl.loop import FlightLoop
 
 
-def _pct(a: np.ndarray) -> dict[str, float]:
+def p50_p99_max(a: np.ndarray) -> dict[str, float]:
+    """p50, p99 and max of ``a`` (zeros when empty), in its own units."""
     if not a.size:
         return {"p50": 0.0, "p99": 0.0, "max": 0.0}
     return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
@@ -63,7 +64,7 @@ def summarise(loop: FlightLoop, touchdowns: list[dict[str, Any]],
         "tick_ms": {"p50": float(np.percentile(comp, 50)) if comp.size else 0.0,
                     "p99": float(np.percentile(comp, 99)) if comp.size else 0.0,
                     "max": float(comp.max()) if comp.size else 0.0},
-        "tick_cpu_ms": _pct(np.asarray(loop.stats.compute_cpu_ms)),
+        "tick_cpu_ms": p50_p99_max(np.asarray(loop.stats.compute_cpu_ms)),
         "lateness_ms": {"p50": float(np.percentile(late, 50)) if late.size else 0.0,
                         "p99": float(np.percentile(late, 99)) if late.size else 0.0,
                         "max": float(late.max()) if late.size else 0.0},

@@ -24,6 +24,7 @@ import numpy as np
 
 from flightctl.link.crazyflie import CrazyflieLink
 from flightctl.sitl import Sitl
+from flightctl.summary import p50_p99_max
 from flightctl.vehicle import load_vehicle
 
 
@@ -71,12 +72,6 @@ def cold_start_penalty(samples: int = 200, idle_s: float = 0.008) -> dict[str, f
             "ratio": c / w if w > 0 else math.nan}
 
 
-def _percentiles_ms(seconds: list[float]) -> dict[str, float]:
-    ms = np.asarray(seconds) * 1e3
-    return {"p50": float(np.percentile(ms, 50)), "p99": float(np.percentile(ms, 99)),
-            "max": float(ms.max()), "n": int(ms.size)}
-
-
 def connect_times(uri: str, connects: int) -> dict[str, Any]:
     """``connects`` cold connects (fresh cache each), then one warm one on the last cache."""
     vehicle = load_vehicle()
@@ -94,7 +89,7 @@ def connect_times(uri: str, connects: int) -> dict[str, Any]:
         link.connect()
         warm = link.stats.fully_connected_s
         link.shutdown(timeout_s=1.0)
-    return {"cold_ms": _percentiles_ms(cold),
+    return {"cold_ms": {**p50_p99_max(np.asarray(cold) * 1e3), "n": len(cold)},
             "warm_ms": None if warm is None else warm * 1e3, "target_ms": 1000.0}
 
 
@@ -131,6 +126,8 @@ def run(seconds: float = 20.0, probe_s: float = 5.0, realtime: int = 0,
         "log_samples_per_s": [state_n / seconds, health_n / seconds],
         "machine_stalls_before": stalls,
         "connect": connect,
+        "toc_item_requests": report["toc_item_requests"],
+        "toc_size": {"log": report["log_variables"], "param": report["params"]},
         "machine_cold_start": cold,
         "target_p99_ms": 2.0,
     }

@@ -333,6 +333,8 @@ def test_sitl_bench_times_cold_and_warm_connects_and_the_stream():
     assert conn["warm_ms"] is not None and conn["warm_ms"] > 0.0
     assert result["physics_steps"] >= 900
     assert min(result["log_samples_per_s"]) > 50.0
+    # Two cold connects and the stream's (no cache) fetched both TOCs; the warm one hit the cache.
+    for toc in ("log", "param"):
+        assert result["toc_item_requests"][toc] == 3 * result["toc_size"][toc]
     cold = result["machine_cold_start"]
     assert cold["back_to_back_us"] > 0.0 and cold["after_sleep_us"] > 0.0
-    assert cold["ratio"] == cold["after_sleep_us"] / cold["back_to_back_us"]

@@ -1,13 +1,14 @@
 """Where a flight-loop tick's time goes: one landing with every stage of the tick timed.
 
-    .venv/bin/python tools/tick_stages.py [--scenario line] [--sitl] [--json]
+    .venv/bin/python tools/tick_stages.py [--scenario line] [--sitl [--beacon-hz HZ]] [--json]
 
 Without ``--sitl``: a lock-step landing through the simulated firmware (attitude setpoints, no
 sockets). With it: a full SITL flight (world process, real cflib over UDP, signed beacon, 10
-ms latency and 2 % loss as in issue 4's batch). Each stage is wrapped in a wall-clock timer
-(about 1 us per call of overhead); the table lists p50 / p99 / mean per stage, largest total
-first, under the loop's own tick figures. Stages nest (AttitudeMpc.step is inside
-FlightLoop._control; CondensedQP.solve inside it).
+ms latency and 2 % loss as in issue 4's batch; ``--beacon-hz 10`` flies the GPS-rate beacon,
+2 cm noise and 50 ms latency, through the route model and the turn UKF). Each stage is
+wrapped in a wall-clock timer (about 1 us per call of overhead); the table lists p50 / p99 /
+mean per stage, largest total first, under the loop's own tick figures. Stages nest
+(AttitudeMpc.step is inside FlightLoop._control; CondensedQP.solve inside it).
 """
 
 from __future__ import annotations
@@ -25,6 +26,8 @@ import numpy as np
 import flightctl.control.attitude_mpc as attitude_mpc
 import flightctl.control.condensed as condensed
 import flightctl.estimation.platform as platform
+import flightctl.estimation.route as route
+import flightctl.estimation.turn as turn
 import flightctl.loop as loop_module
 from flightctl.safety.monitor import SafetyMonitor
 
@@ -56,6 +59,10 @@ def _instrument(sitl: bool) -> None:
     _timed(condensed.CondensedQP, "predict", "CondensedQP.predict")
     _timed(platform.JerkPredictor, "update", "JerkPredictor.update")
     _timed(platform.JerkPredictor, "predict", "JerkPredictor.predict")
+    _timed(turn.TurnPredictor, "update", "TurnPredictor.update")
+    _timed(turn.TurnPredictor, "predict", "TurnPredictor.predict")
+    _timed(route.RoutePredictor, "update", "RoutePredictor.update")
+    _timed(route.RoutePredictor, "predict", "RoutePredictor.predict")
     if sitl:
         import flightctl.link.io as link_io
 
@@ -63,13 +70,14 @@ def _instrument(sitl: bool) -> None:
         _timed(link_io.LinkVehicleIO, "send", "LinkVehicleIO.send")
 
 
-def _fly(scenario: str, sitl: bool) -> dict[str, Any]:
+def _fly(scenario: str, sitl: bool, beacon_hz: float) -> dict[str, Any]:
     if sitl:
         from flightctl.fly import demo
 
+        gps = {} if beacon_hz >= 99 else {"beacon_noise_m": 0.02, "beacon_latency_ms": 50.0}
         with tempfile.TemporaryDirectory() as out:
             return demo(scenario, 1.0, out, 0, ("--latency-ms", "10", "--loss", "0.02"),
-                        plots=False)
+                        plots=False, beacon_hz=beacon_hz, **gps)
     from flightctl.flightconfig import FlightConfig
     from flightctl.vehicle import load_vehicle
     from sim.lockstep_landing import LandingRunConfig, run_landing_firmware
@@ -86,10 +94,12 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--scenario", default="line")
     p.add_argument("--sitl", action="store_true", help="a real-time SITL flight over cflib")
+    p.add_argument("--beacon-hz", type=float, default=100.0,
+                   help="with --sitl: the beacon's rate (below 99: the route model)")
     p.add_argument("--json", action="store_true")
     a = p.parse_args()
     _instrument(a.sitl)
-    s = _fly(a.scenario, a.sitl)
+    s = _fly(a.scenario, a.sitl, a.beacon_hz)
     stages = sorted(TIMES.items(), key=lambda kv: -sum(kv[1]))
     out = {"landed": s["landed"], "tick_ms": s["tick_ms"], "tick_cpu_ms": s.get("tick_cpu_ms"),
            "overruns": s["overruns"],

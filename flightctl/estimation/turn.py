@@ -20,8 +20,11 @@ raising.
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
@@ -38,32 +41,112 @@ SUBSTEP_S = 0.02
 MIN_TURN_SPEED = 0.05         # m/s: below this the heading is undefined; no turning
 
 
+def turn_track(x: np.ndarray, h: np.ndarray, prior: tuple[float, float] | None = None
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The turn motion (module docstring) of each row of ``x`` (m, 7) integrated with the
+    midpoint rule over the substeps ``h`` (J,): horizontal position px + i py, heading H,
+    speed V and turn rate w at the J + 1 substep boundaries, each (m, J + 1). The midpoint
+    recursion in closed form, with T_j = h_0 + .. + h_{j-1}:
+
+        w_j = w + w' T_j                  (prior (w0, tau): w0 + (w - w0) e^(-T_j / tau)),
+        wm_j = w_j + w' h_j / 2           (prior: w0 + (w_j - w0) e^(-h_j / (2 tau))),
+        V_j = max(V + a_t T_j, 0),        Vm_j = max(V_j + a_t h_j / 2, 0),
+        H_{j+1} = H_j + wm_j h_j,         p_{j+1} = p_j + Vm_j e^(i (H_j + wm_j h_j / 2)) h_j.
+
+    (V_j needs no recursion: once a decelerating deck stops it stays stopped.) The running
+    sums are products with a triangle of ones. With ``prior`` the turn rate relaxes to the
+    prior mean instead of being extrapolated by its rate w' (kept in the state, not used):
+    the prediction the preview uses with a turn-rate prior."""
+    px, py, vx, vy, w, wd, at = (x[:, i:i + 1] for i in range(NX))
+    running_sum = _running_sum(h.size)
+    t = h @ running_sum
+    if prior is None:
+        rate = w + wd * t
+        rate_mid = rate[:, :-1] + 0.5 * wd * h
+    else:
+        w0, tau_s = prior
+        rate = w0 + (w - w0) * np.exp(-t / tau_s)
+        rate_mid = w0 + (rate[:, :-1] - w0) * np.exp(-0.5 * h / tau_s)
+    turn = rate_mid * h
+    heading = np.arctan2(vy, vx) + turn @ running_sum
+    speeds = np.maximum(np.hypot(vx, vy) + at * t, 0.0)
+    travel = np.maximum(speeds[:, :-1] + 0.5 * at * h, 0.0) * h
+    step = travel * np.exp(1j * (heading[:, :-1] + 0.5 * turn))
+    return px + 1j * py + step @ running_sum, heading, speeds, rate
+
+
+@functools.lru_cache(maxsize=64)
+def _running_sum(n: int) -> np.ndarray:
+    """S (n, n + 1) with S[i, j] = 1 for i < j: (a @ S)[j] = a_0 + .. + a_{j-1}."""
+    s = np.triu(np.ones((n, n + 1)), 1)
+    s.flags.writeable = False
+    return s
+
+
+def _substeps(dt: float) -> np.ndarray:
+    """dt split into equal substeps of at most ``SUBSTEP_S`` (at least one)."""
+    n = max(1, math.ceil(abs(dt) / SUBSTEP_S))
+    return np.full(n, dt / n)
+
+
+def turn_propagate_rows(x: np.ndarray, dt: float,
+                        prior: tuple[float, float] | None = None) -> np.ndarray:
+    """Each row of ``x`` (m, 7) moved by the turn motion over ``dt`` (:func:`turn_track`);
+    a row slower than ``MIN_TURN_SPEED`` (no heading) moves straight at its velocity."""
+    x = np.asarray(x, float)
+    xy, heading, speeds, rate = turn_track(x, _substeps(dt), prior)
+    out = x.copy()
+    out[:, 0], out[:, 1] = xy[:, -1].real, xy[:, -1].imag
+    out[:, 2], out[:, 3] = speeds[:, -1] * np.cos(heading[:, -1]), \
+        speeds[:, -1] * np.sin(heading[:, -1])
+    out[:, 4] = rate[:, -1]
+    slow = np.hypot(x[:, 2], x[:, 3]) < MIN_TURN_SPEED
+    if slow.any():
+        out[slow] = x[slow]
+        out[slow, 0:2] += x[slow, 2:4] * dt
+    return out
+
+
 def turn_propagate(x: np.ndarray, dt: float,
                    prior: tuple[float, float] | None = None) -> np.ndarray:
-    """The turn motion over ``dt`` (module docstring). With ``prior`` = (w0, tau) the turn rate
-    relaxes to the prior mean instead of being extrapolated by its rate w_dot (kept in the
-    state, not used): w(t) = w0 + (w - w0) exp(-t / tau), the prediction the preview uses with
-    a turn-rate prior."""
-    px, py, vx, vy, w, wd, at = (float(v) for v in x)
-    V = math.hypot(vx, vy)
-    if V < MIN_TURN_SPEED:
-        return np.array([px + vx * dt, py + vy * dt, vx, vy, w, wd, at])
-    h = math.atan2(vy, vx)
-    n = max(1, math.ceil(abs(dt) / SUBSTEP_S))
-    step = dt / n
-    if prior is not None:
-        w0, tau_s = prior
-        half, full = math.exp(-0.5 * step / tau_s), math.exp(-step / tau_s)
-    for _ in range(n):
-        wm = w + 0.5 * wd * step if prior is None else w0 + (w - w0) * half
-        hm = h + 0.5 * wm * step
-        Vm = max(V + 0.5 * at * step, 0.0)
-        px += Vm * math.cos(hm) * step
-        py += Vm * math.sin(hm) * step
-        h += wm * step
-        w = w + wd * step if prior is None else w0 + (w - w0) * full
-        V = max(V + at * step, 0.0)
-    return np.array([px, py, V * math.cos(h), V * math.sin(h), w, wd, at])
+    """One state (7,) moved by the turn motion over ``dt`` (:func:`turn_propagate_rows`)."""
+    return turn_propagate_rows(np.asarray(x, float)[None, :], dt, prior)[0]
+
+
+class _ArraySigmaPoints(MerweScaledSigmaPoints):
+    """filterpy's scaled sigma points built as one array, [x; x + U; x - U] with U the upper
+    Cholesky factor, U'U = (lambda + n) P, lambda = alpha^2 (n + kappa) - n (filterpy builds
+    them a row per Python statement: 0.1 ms for n = 7). Its weights are filterpy's."""
+
+    def sigma_points(self, x: np.ndarray, P: np.ndarray) -> np.ndarray:
+        n = self.n
+        x = np.asarray(x, float).reshape(n)
+        lam = self.alpha ** 2 * (n + self.kappa) - n
+        u = np.linalg.cholesky((lam + n) * np.asarray(P, float)).T
+        return np.vstack((x, x + u, x - u))
+
+
+class _RowsUKF(UnscentedKalmanFilter):
+    """filterpy's UKF with the process model applied to every sigma point in one call of a
+    rows function (``fx_rows(sigmas, dt)``), not one Python call per point: 15 points of the
+    turn model over a 0.1 s fix interval cost 1 ms one at a time."""
+
+    def __init__(self, fx_rows: Callable[[np.ndarray, float], np.ndarray],
+                 **kwargs: Any) -> None:
+        super().__init__(fx=lambda x, dt: fx_rows(x[None, :], dt)[0], **kwargs)
+        self.fx_rows = fx_rows
+
+    def compute_process_sigmas(self, dt: float, fx: Any = None, **fx_args: Any) -> None:
+        if fx is not None or fx_args:
+            super().compute_process_sigmas(dt, fx, **fx_args)
+            return
+        self.sigmas_f[:] = self.fx_rows(self.points_fn.sigma_points(self.x, self.P), dt)
+
+    def cross_variance(self, x: np.ndarray, z: np.ndarray, sigmas_f: np.ndarray,
+                       sigmas_h: np.ndarray) -> np.ndarray:
+        """P_xz = sum_i Wc_i (X_i - x)(Z_i - z)' as one product (plain residuals: the
+        filter is built with filterpy's default subtraction)."""
+        return ((sigmas_f - x) * self.Wc[:, None]).T @ (sigmas_h - z)
 
 
 @dataclass(frozen=True)
@@ -100,9 +183,9 @@ class TurnPredictor:
 
     def __init__(self, cfg: TurnFilterConfig = TurnFilterConfig()) -> None:
         self.cfg = cfg
-        points = MerweScaledSigmaPoints(NX, alpha=0.3, beta=2.0, kappa=0.0)
-        ukf = UnscentedKalmanFilter(dim_x=NX, dim_z=4, dt=0.1, fx=turn_propagate,
-                                    hx=lambda x: x[:4], points=points)
+        points = _ArraySigmaPoints(NX, alpha=0.3, beta=2.0, kappa=0.0)
+        ukf = _RowsUKF(turn_propagate_rows, dim_x=NX, dim_z=4, dt=0.1,
+                       hx=lambda x: x[:4], points=points)
         ukf.R = np.diag([cfg.pos_sigma_m ** 2] * 2 + [cfg.vel_sigma_mps ** 2] * 2)
         self.ukf = ukf
         sz = cfg.pos_sigma_m if cfg.vertical_sigma_m is None else cfg.vertical_sigma_m
@@ -190,11 +273,9 @@ class TurnPredictor:
         self.accepted += 1
         return True
 
-    def _propagate(self, x: np.ndarray, dt: float) -> np.ndarray:
+    def _prior(self) -> tuple[float, float] | None:
         tau = self.cfg.turn_prior_tau_s
-        if tau is None:
-            return turn_propagate(x, dt)
-        return turn_propagate(x, dt, (self.turn_mean, tau))
+        return None if tau is None else (self.turn_mean, tau)
 
     @property
     def turn_rate(self) -> float:
@@ -212,21 +293,35 @@ class TurnPredictor:
     def predict(self, t0_s: float, steps: int, ts: float
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Position, velocity and acceleration at t0 + k ts, k = 0..steps (each (steps+1, 3)),
-        propagated from the last fused fix."""
+        propagated from the last fused fix in one :func:`turn_track` (substeps of at most
+        ``SUBSTEP_S`` to t0, then within each ts), with a_xy = a_t [cos H, sin H] +
+        V w [-sin H, cos H]. From the first k whose speed is below ``MIN_TURN_SPEED`` (no
+        heading) the deck goes straight on at that velocity, with no acceleration."""
         if self.t_fix is None:
             raise RuntimeError("no platform fix fused yet")
         n = steps + 1
         pos, vel, acc = np.empty((n, 3)), np.empty((n, 3)), np.zeros((n, 3))
         t0 = max(t0_s, self.t_fix)
-        xk = self._propagate(self.ukf.x, t0 - self.t_fix)
-        for k in range(n):
-            if k:
-                xk = self._propagate(xk, ts)
-            pos[k, :2], vel[k, :2] = xk[0:2], xk[2:4]
-            V = math.hypot(xk[2], xk[3])
-            if V >= MIN_TURN_SPEED:
-                c, s = xk[2] / V, xk[3] / V
-                acc[k, 0] = xk[6] * c - V * xk[4] * s
-                acc[k, 1] = xk[6] * s + V * xk[4] * c
+        x = np.asarray(self.ukf.x, float)
         pos[:, 2], vel[:, 2] = self.height(t0 + ts * np.arange(n))
+        lead = t0 - self.t_fix
+        if math.hypot(x[2], x[3]) < MIN_TURN_SPEED:
+            pos[:, :2] = x[0:2] + np.outer(lead + ts * np.arange(n), x[2:4])
+            vel[:, :2] = x[2:4]
+            return pos, vel, acc
+        to_t0, per_step = _substeps(lead), _substeps(ts)
+        xy, heading, speeds, rate = turn_track(
+            x[None, :], np.concatenate((to_t0, np.tile(per_step, steps))), self._prior())
+        at_k = to_t0.size + per_step.size * np.arange(n)
+        c, s, v = np.cos(heading[0, at_k]), np.sin(heading[0, at_k]), speeds[0, at_k]
+        pos[:, 0], pos[:, 1] = xy[0, at_k].real, xy[0, at_k].imag
+        vel[:, 0], vel[:, 1] = v * c, v * s
+        turning = v * rate[0, at_k]
+        acc[:, 0], acc[:, 1] = x[6] * c - turning * s, x[6] * s + turning * c
+        slow = np.flatnonzero(v < MIN_TURN_SPEED)
+        if slow.size:
+            k = int(slow[0])
+            pos[k:, :2] = pos[k, :2] + np.outer(ts * np.arange(n - k), vel[k, :2])
+            vel[k:, :2] = vel[k, :2]
+            acc[k:, :2] = 0.0
         return pos, vel, acc

@@ -10,8 +10,9 @@ a lag L,
 
     J(L) = mean_i |p_i - p(t_i - L)|^2 + tau^2 |v_i - v(t_i - L)|^2   (tau = 0.1 s, horizontal),
 
-is evaluated on a grid of lags (history linearly interpolated) and refined by a parabola
-through the best grid point and its neighbours; P is then refined by the parabola through the
+is evaluated on a grid of lags (history linearly interpolated; while a model is trusted,
+only within 10 % of its period) and refined by a parabola through the best grid point and
+its neighbours; P is then refined by the parabola through the
 Fourier fit's residuals at P and P +- ``refine_s``: a period 0.1 % off slips the phase by 8 mm
 over three laps of the ellipse. A refit runs every ``refit_every_s``, one stage per fix.
 
@@ -49,6 +50,9 @@ import numpy as np
 from flightctl.estimation.turn import TurnPredictor
 
 VELOCITY_WEIGHT_S = 0.1       # the period search's velocity weight tau [s]
+# While a model is trusted the period search looks within this fraction of its period: the
+# whole 1-20 s grid (1900 lags) was the refit's costliest stage, 0.9 ms of a control tick.
+KNOWN_PERIOD_SPAN = 0.1
 _DONE = object()
 
 
@@ -101,22 +105,26 @@ class RouteModel:
     def evaluate(self, t: np.ndarray, derivative: int) -> np.ndarray:
         """Horizontal position (0), velocity (1) or acceleration (2) at times ``t``, shape
         (len(t), 2)."""
-        return _basis(np.asarray(t, float), self.omega, (self.coeffs.shape[1] - 1) // 2,
-                      derivative) @ self.coeffs.T
+        return self.evaluate_all(t, derivative + 1)[derivative]
+
+    def evaluate_all(self, t: np.ndarray, count: int = 3) -> list[np.ndarray]:
+        """Position, velocity and acceleration (the first ``count``) at times ``t``, each
+        (len(t), 2), from one set of cos(k W t), sin(k W t)."""
+        h = (self.coeffs.shape[1] - 1) // 2
+        return [b @ self.coeffs.T for b in _bases(np.asarray(t, float), self.omega, h, count)]
 
 
-def _basis(t: np.ndarray, omega: float, harmonics: int, derivative: int) -> np.ndarray:
-    """Rows [1, cos(k W t).., sin(k W t)..] differentiated ``derivative`` times in t."""
-    k = np.arange(1, harmonics + 1)
-    kw = k * omega
+def _bases(t: np.ndarray, omega: float, harmonics: int, count: int) -> list[np.ndarray]:
+    """The rows [1, cos(k W t).., sin(k W t)..] and their first ``count`` - 1 derivatives in
+    t, k = 1..harmonics: d/dt [cos, sin](k W t) = k W [-sin, cos], and again -(k W)^2 [cos,
+    sin]."""
+    kw = omega * np.arange(1, harmonics + 1)
     ang = np.outer(t, kw)
     c, s = np.cos(ang), np.sin(ang)
-    const = np.ones((len(t), 1)) if derivative == 0 else np.zeros((len(t), 1))
-    if derivative == 0:
-        return np.hstack([const, c, s])
-    if derivative == 1:
-        return np.hstack([const, -s * kw, c * kw])
-    return np.hstack([const, -c * kw ** 2, -s * kw ** 2])
+    ones, zeros = np.ones((len(t), 1)), np.zeros((len(t), 1))
+    rows = [np.hstack([ones, c, s]), np.hstack([zeros, -s * kw, c * kw]),
+            np.hstack([zeros, -c * kw ** 2, -s * kw ** 2])]
+    return rows[:count]
 
 
 class RoutePredictor:
@@ -187,10 +195,9 @@ class RoutePredictor:
         t = t0_s + ts * np.arange(steps + 1)
         n = steps + 1
         pos, vel = np.empty((n, 3)), np.empty((n, 3))
-        pos[:, :2], vel[:, :2] = self.model.evaluate(t, 0), self.model.evaluate(t, 1)
-        pos[:, 2], vel[:, 2] = self.base.height(t)
         acc = np.zeros((n, 3))
-        acc[:, :2] = self.model.evaluate(t, 2)
+        pos[:, :2], vel[:, :2], acc[:, :2] = self.model.evaluate_all(t)
+        pos[:, 2], vel[:, 2] = self.base.height(t)
         return pos, vel, acc
 
     # learning the route -----------------------------------------------------------------------
@@ -209,7 +216,8 @@ class RoutePredictor:
         if float(np.mean(np.linalg.norm(v[recent, :2], axis=1))) < cfg.min_speed_mps:
             self.model = None
             return
-        period = self._period(t, p, v, min(cfg.max_period_s, span / cfg.laps_needed))
+        known = None if self.model is None else self.model.period_s
+        period = self._period(t, p, v, min(cfg.max_period_s, span / cfg.laps_needed), known)
         if period is None:
             return
         yield
@@ -238,15 +246,21 @@ class RoutePredictor:
         elif self.model is not None and tn[-1] - self.model.fitted_at_s > cfg.history_s / 4:
             self.model = None  # fits keep failing: the route is not repeating any more
 
-    def _period(self, t: np.ndarray, p: np.ndarray, v: np.ndarray, max_lag: float
-                ) -> float | None:
-        """argmin over lags of J(L) (module docstring), or None without a clear minimum."""
+    def _period(self, t: np.ndarray, p: np.ndarray, v: np.ndarray, max_lag: float,
+                known_s: float | None = None) -> float | None:
+        """argmin over lags of J(L) (module docstring), or None without a clear minimum; with
+        the trusted model's period ``known_s`` only lags within ``KNOWN_PERIOD_SPAN`` of it
+        (a deck that changed its route leaves the gate and drops the model first)."""
         cfg = self.cfg
         if max_lag <= cfg.min_period_s:
             return None
         recent = t >= t[-1] - cfg.match_window_s
         tr = t[recent]
-        lags = np.arange(cfg.min_period_s, max_lag, cfg.lag_step_s)
+        low, high = cfg.min_period_s, max_lag
+        if known_s is not None:
+            low = max(low, (1.0 - KNOWN_PERIOD_SPAN) * known_s)
+            high = min(high, (1.0 + KNOWN_PERIOD_SPAN) * known_s)
+        lags = np.arange(low, high, cfg.lag_step_s)
         lags = lags[tr[0] - lags >= t[0]]  # the shifted window must lie inside the history
         if lags.size < 3:
             return None
@@ -276,11 +290,14 @@ class RoutePredictor:
         omega = 2.0 * math.pi / period
         h = cfg.harmonics
         wv = self.velocity_weight_s
-        a = np.vstack([_basis(tu, omega, h, 0), wv * _basis(tu, omega, h, 1)])
+        at_p, at_v = _bases(tu, omega, h, 2)
+        a = np.vstack([at_p, wv * at_v])
         k = np.arange(1, h + 1, dtype=float)
         penalty = np.sqrt(cfg.ridge * len(tu)) * np.r_[0.0, k ** 2, k ** 2]
-        rhs = np.vstack([pu[:, :2], wv * vu[:, :2], np.zeros((2 * h + 1, 2))])
-        coeffs = np.linalg.lstsq(np.vstack([a, np.diag(penalty)]), rhs, rcond=None)[0].T
-        resid = pu[:, :2] - _basis(tu, omega, h, 0) @ coeffs.T
+        rhs = np.vstack([pu[:, :2], wv * vu[:, :2]])
+        # The normal equations (A'A + D^2) c = A' rhs: the basis over a few laps is well
+        # conditioned (cond(A) about 10), and they cost a quarter of an SVD least squares.
+        coeffs = np.linalg.solve(a.T @ a + np.diag(penalty ** 2), a.T @ rhs).T
+        resid = pu[:, :2] - at_p @ coeffs.T
         rms = float(np.sqrt(np.mean(np.sum(resid ** 2, axis=1))))
         return RouteModel(period, coeffs, rms, float(t[-1]))

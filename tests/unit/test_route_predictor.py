@@ -57,6 +57,9 @@ def test_learns_the_ellipse_and_predicts_its_turns_far_better_than_the_turn_mode
     assert route.model.period_s == pytest.approx(path.length / 1.0, rel=2e-3)
     # Measured (beacon seed 7, 8-10.5 s): route about 1.2 m/s^2 rms, turn UKF about 2.5.
     assert rms["route"] < 0.6 * rms["turn"], rms
+    t = np.linspace(9.0, 9.3, 31)          # the preview's one-pass series is the series
+    for derivative, value in enumerate(route.model.evaluate_all(t)):
+        np.testing.assert_allclose(value, route.model.evaluate(t, derivative), atol=1e-9)
 
 
 def test_a_straight_line_has_no_period_and_the_turn_model_predicts():

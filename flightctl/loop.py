@@ -179,14 +179,6 @@ class FlightLoop:
                 else RoutePredictor(turn)
         else:
             self.platform = JerkPredictor(self.ts, cfg.platform_sigma_m, cfg.platform_sigma_mps)
-        if not isinstance(self.platform, JerkPredictor):
-            # Below a fix per tick (turn UKF, route model) the tick was heavier (the turn
-            # preview stepped 31 times in Python, a refit stage took up to 1.4 ms) and the
-            # warm-up doubled its preview: on the SITL with the 10 Hz beacon, interleaved with
-            # the loop before the warm-up, 12 / 16 landed against 13 / 13 and overruns rose
-            # 7 -> 28 in 8 flights (later batches: 14 / 14 either way, the failures
-            # unexplained). Off there until that is understood.
-            self.warm_up_lead_s = 0.0
         self.monitor = SafetyMonitor(cfg.safety)
         self.mission: MissionState = initial_state(0.0)
         self.record = record or (lambda r: None)

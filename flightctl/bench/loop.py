@@ -5,7 +5,10 @@ motor commands, seed noise, a platform fix every tick, plant and moving deck at 
 ``plant="attitude"``, by ``run_landing_firmware`` (attitude setpoints through the simulated
 firmware: the attitude-model MPC and the setpoint replay that fly over the radio), with
 a ``FlightLoop`` subclass that times each ``tick`` on an injected clock; the plant is not timed.
-Missions are flown back to back and only mission ticks count (from takeoff until LANDED or
+``beacon_hz`` below 100 flies the platform through a GPS-rate beacon (2 cm, 2 cm/s, 50 ms, the
+turn UKF and the route model, what ``flightctl fly`` runs with a real beacon); the ticks that
+fused a new fix are then also reported on their own. Missions are flown back to back and only
+mission ticks count (from takeoff until LANDED or
 STOPPED; the idle ticks after landing are not timed). ``blocks`` x ``ticks_per_block`` ticks;
 an overrun is a tick whose compute exceeds the budget (one control period, 10 ms). The clock
 and the budget are parameters, so a test can inject a slow tick without sleeping.
@@ -33,6 +36,8 @@ from flightctl.vehicle import Vehicle, load_vehicle
 
 PAPER_DEADLINE_MISS_PERCENT = 0.71  # the paper: ticks over 10 ms (MATLAB quadprog)
 PLANTS = ("motors", "attitude")
+GPS_BEACON = {"beacon_noise_m": 0.02, "beacon_latency_s": 0.05, "beacon_vel_noise_mps": 0.02}
+"""The beacon of ``beacon_hz`` < 100 (issue 5's: 2 cm, 2 cm/s, 50 ms latency)."""
 
 
 class _BlockFullError(Exception):
@@ -51,6 +56,7 @@ class _Sink:
         self.ticks, self.clock, self.on_tick = ticks, clock, on_tick
         self.seconds: list[float] = []
         self.cpu_seconds: list[float] = []  # the thread's CPU time of the same ticks
+        self.fused: list[bool] = []          # whether the tick fused a new platform fix
         self.mpc_ticks = 0
 
 
@@ -66,10 +72,12 @@ class TimedFlightLoop(FlightLoop):
         if self.done:
             raise _MissionOverError
         c0 = time.thread_time()
+        fix_seq = self._fix_seq
         t0 = sink.clock()
         rec = super().tick(now, lateness_s)
         sink.seconds.append(sink.clock() - t0)
         sink.cpu_seconds.append(time.thread_time() - c0)
+        sink.fused.append(self._fix_seq != fix_seq)
         sink.mpc_ticks += rec.applied != "none"
         sink.on_tick()
         if len(sink.seconds) >= sink.ticks:
@@ -94,7 +102,7 @@ def _timed_loops(sink: _Sink) -> Any:
 def run_block(vehicle: Vehicle, ticks: int, seed: int, scenario: str,
               clock: Callable[[], float] = time.perf_counter,
               on_tick: Callable[[], None] = lambda: None,
-              plant: str = "motors") -> dict[str, Any]:
+              plant: str = "motors", beacon_hz: float = 100.0) -> dict[str, Any]:
     """``ticks`` timed mission ticks over back-to-back landings (seeds ``seed * 1000 + i``).
     ``plant`` "motors": the lock-step motor-command landing (the MPC on the motor model);
     "attitude": through the simulated firmware (the attitude-model MPC and the setpoint replay:
@@ -110,7 +118,9 @@ def run_block(vehicle: Vehicle, ticks: int, seed: int, scenario: str,
     path = make_path(scenario, None, 1.0)
     with _timed_loops(sink):
         while len(sink.seconds) < ticks:
-            cfg = LandingRunConfig(noise="seed", seed=seed * 1000 + missions)
+            beacon: dict[str, Any] = {} if beacon_hz >= 100.0 else dict(GPS_BEACON)
+            cfg = LandingRunConfig(noise="seed", seed=seed * 1000 + missions,
+                                   fix_hz=beacon_hz, **beacon)
             missions += 1
             before = len(sink.seconds)
             try:
@@ -123,7 +133,8 @@ def run_block(vehicle: Vehicle, ticks: int, seed: int, scenario: str,
                 break
             if len(sink.seconds) == before:
                 raise RuntimeError("a landing run ticked no mission ticks")
-    return {"seconds": sink.seconds, "cpu_seconds": sink.cpu_seconds, "missions": missions,
+    return {"seconds": sink.seconds, "cpu_seconds": sink.cpu_seconds, "fused": sink.fused,
+            "missions": missions,
             "landed_or_done": landed, "mpc_ticks": sink.mpc_ticks}
 
 
@@ -152,16 +163,19 @@ def run(blocks: int = 10, ticks_per_block: int = 1000, budget_s: float = 0.01,
         scenarios: tuple[str, ...] = ("line", "ellipse"),
         clock: Callable[[], float] = time.perf_counter, memory: bool = True,
         progress: bool = True, vehicle: Vehicle | None = None,
-        plant: str = "motors") -> dict[str, Any]:
+        plant: str = "motors", beacon_hz: float = 100.0) -> dict[str, Any]:
     """The loop benchmark: tick p50/p99/max over all blocks, overruns, per-block overruns and
-    peak memory (``plant`` as in :func:`run_block`)."""
+    peak memory (``plant`` and ``beacon_hz`` as in :func:`run_block`); below a fix per tick
+    also the ticks that fused a fix and the others (``fix_ticks``, ``other_ticks``)."""
     from tqdm import tqdm
 
     vehicle = vehicle or load_vehicle()
-    bar = tqdm(total=blocks * ticks_per_block, desc=f"loop bench ({plant})", unit="tick",
+    label = plant if beacon_hz >= 100.0 else f"{plant}, {beacon_hz:g} Hz beacon"
+    bar = tqdm(total=blocks * ticks_per_block, desc=f"loop bench ({label})", unit="tick",
                disable=not progress, leave=False, file=sys.stderr)
     all_s: list[float] = []
     all_cpu: list[float] = []
+    fused: list[bool] = []
     cpu_over = 0
     per_block: list[int] = []
     missions = landed = mpc_ticks = 0
@@ -169,8 +183,10 @@ def run(blocks: int = 10, ticks_per_block: int = 1000, budget_s: float = 0.01,
         for b in range(blocks):
             res = run_block(vehicle, ticks_per_block, seed=b,
                             scenario=scenarios[b % len(scenarios)], clock=clock,
-                            on_tick=lambda: bar.update(1), plant=plant)
+                            on_tick=lambda: bar.update(1), plant=plant,
+                            beacon_hz=beacon_hz)
             all_s.extend(res["seconds"])
+            fused.extend(res["fused"])
             all_cpu.extend(res["cpu_seconds"])
             per_block.append(count_overruns(res["seconds"], budget_s))
             cpu_over += count_overruns(res["cpu_seconds"], budget_s)
@@ -183,6 +199,7 @@ def run(blocks: int = 10, ticks_per_block: int = 1000, budget_s: float = 0.01,
     ticks = len(all_s)
     out: dict[str, Any] = {
         "plant": plant,
+        "beacon_hz": beacon_hz,
         "loop": {"p50_ms": float(np.percentile(ms, 50)), "p99_ms": float(np.percentile(ms, 99)),
                  "max_ms": float(np.max(ms)), "budget_ms": budget_s * 1e3,
                  "cpu_p50_ms": float(np.percentile(all_cpu, 50)) * 1e3,
@@ -197,6 +214,13 @@ def run(blocks: int = 10, ticks_per_block: int = 1000, budget_s: float = 0.01,
         "missions_done": landed,
         "mpc_ticks": mpc_ticks,
     }
+    if beacon_hz < 100.0:
+        mask = np.asarray(fused, bool)
+        for key, part in (("fix_ticks", ms[mask]), ("other_ticks", ms[~mask])):
+            out[key] = {"ticks": int(part.size),
+                        **({"p50_ms": float(np.percentile(part, 50)),
+                            "p99_ms": float(np.percentile(part, 99)),
+                            "max_ms": float(np.max(part))} if part.size else {})}
     if memory:
         out["peak_memory_mb"] = peak_memory(vehicle, min(ticks_per_block, 1000))
     return out

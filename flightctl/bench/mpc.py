@@ -540,8 +540,10 @@ def run_all(quick: bool = False, progress: bool = True,
 
     Full: N in {5, 10, 20, 30}, both presets, line and ellipse for 1000 ticks each; the loop
     over 10 x 1000 ticks on each plant model (motors; ``loop_attitude``: the attitude model
-    through the simulated firmware). Quick: N = 10 only, 150 ticks per scenario, the loop over
-    2 x 200 each."""
+    through the simulated firmware; ``loop_attitude_beacon10``: the same through a 10 Hz GPS
+    beacon, a whole mission per block so the route model's refit is in it: 3 x 1300 ticks).
+    Quick: N = 10 only, 150 ticks per scenario, the loop over 2 x 200 each (the 10 Hz row
+    1 x 1300)."""
     from flightctl.bench import loop as loop_bench
 
     vehicle = load_vehicle()
@@ -554,7 +556,10 @@ def run_all(quick: bool = False, progress: bool = True,
                         vehicle=vehicle)
     att = loop_bench.run(blocks=blocks, ticks_per_block=per_block, progress=progress,
                          vehicle=vehicle, memory=False, plant="attitude")
-    return {**mpc, **lp, "loop_attitude": att, "quick": quick,
+    gps = loop_bench.run(blocks=1 if quick else 3, ticks_per_block=1300, progress=progress,
+                         vehicle=vehicle, memory=False, plant="attitude", beacon_hz=10.0,
+                         scenarios=("ellipse",))
+    return {**mpc, **lp, "loop_attitude": att, "loop_attitude_beacon10": gps, "quick": quick,
             "load_average": {"before": load_before[0], "after": os.getloadavg()[0],
                              "cores": os.cpu_count()}}
 
@@ -609,14 +614,22 @@ def format_report(r: dict[str, Any]) -> str:
               "| overrun rate | paper's deadline misses | overruns on thread CPU |",
               "|---|---|---|---|---|---|---|---|---|---|"]
     for label, run in (("motors (lock-step)", r), ("attitude (firmware, as over the radio)",
-                                                   r.get("loop_attitude"))):
-        if run:
+                                                   r.get("loop_attitude")),
+                       ("attitude, 10 Hz GPS beacon (route model, ellipse)",
+                        r.get("loop_attitude_beacon10"))):
+        if run and "loop" in run:
             lp = run["loop"]
             lines.append(
                 f"| {label} | {run['ticks']} | {lp['p50_ms']:.3f} | {lp['p99_ms']:.3f} | "
                 f"{lp['max_ms']:.2f} | {lp['cpu_p99_ms']:.3f} | {run['overruns']} | "
                 f"{run['overrun_percent']:.2f} % | {run['paper_deadline_miss_percent']:.2f} % | "
                 f"{run['overruns_thread_cpu']} |")
+    gps = r.get("loop_attitude_beacon10")
+    if gps and gps.get("fix_ticks", {}).get("ticks") and gps.get("other_ticks", {}).get("ticks"):
+        fx, ot = gps["fix_ticks"], gps["other_ticks"]
+        lines.append(f"\n10 Hz beacon: the {fx['ticks']} ticks that fused a fix p50 "
+                     f"{fx['p50_ms']:.3f} / p99 {fx['p99_ms']:.3f} / max {fx['max_ms']:.2f} ms, "
+                     f"the other {ot['ticks']} p50 {ot['p50_ms']:.3f} / p99 {ot['p99_ms']:.3f} ms.")
     la = r.get("load_average")
     if la:
         lines.append("\n" + _load_sentence(la))

@@ -128,6 +128,33 @@ def test_the_attitude_loop_bench_times_the_attitude_mpc_ticks(monkeypatch):
     assert not steps   # the motor row never steps the attitude MPC
 
 
+def test_the_10hz_beacon_row_times_the_route_models_fix_ticks_apart(monkeypatch):
+    # The GPS-beacon row must fly the route model in front of the turn UKF and learn the route
+    # within its mission-long block (its refit is what that path's fix ticks carry), with
+    # about one tick in ten fusing a fix, reported apart from the others.
+    from flightctl.estimation.route import RoutePredictor
+
+    learned = []
+    inner = RoutePredictor.update
+
+    def update(self, *a, **k):
+        fused = inner(self, *a, **k)
+        learned.append(self.model is not None)
+        return fused
+
+    monkeypatch.setattr(RoutePredictor, "update", update)
+    r = loop_bench.run(blocks=1, ticks_per_block=1300, memory=False, progress=False, vehicle=V,
+                       plant="attitude", beacon_hz=10.0, scenarios=("ellipse",))
+    assert r["beacon_hz"] == 10.0 and r["ticks"] == 1300
+    assert any(learned), "the route was never learned within the block"
+    fix, other = r["fix_ticks"], r["other_ticks"]
+    assert fix["ticks"] + other["ticks"] == 1300
+    assert 100 <= fix["ticks"] <= 140 and len(learned) >= fix["ticks"]
+    text = mpc_bench.format_report({"mpc": [], "loop_attitude_beacon10": r})
+    assert "| attitude, 10 Hz GPS beacon (route model, ellipse) | 1300 |" in text
+    assert f"the {fix['ticks']} ticks that fused a fix" in text
+
+
 def test_an_unknown_bench_plant_is_named():
     with pytest.raises(ValueError, match="'rotors'"):
         loop_bench.run_block(V, 3, seed=0, scenario="line", plant="rotors")

@@ -116,13 +116,18 @@ def turn_propagate(x: np.ndarray, dt: float,
 class _ArraySigmaPoints(MerweScaledSigmaPoints):
     """filterpy's scaled sigma points built as one array, [x; x + U; x - U] with U the upper
     Cholesky factor, U'U = (lambda + n) P, lambda = alpha^2 (n + kappa) - n (filterpy builds
-    them a row per Python statement: 0.1 ms for n = 7). Its weights are filterpy's."""
+    them a row per Python statement: 0.1 ms for n = 7). Its weights are filterpy's. A state or
+    covariance that is not finite raises LinAlgError like one that is not positive definite
+    (numpy's Cholesky passes NaN through where filterpy's, scipy's, raised)."""
 
     def sigma_points(self, x: np.ndarray, P: np.ndarray) -> np.ndarray:
         n = self.n
         x = np.asarray(x, float).reshape(n)
+        P = np.asarray(P, float)
+        if not (np.isfinite(P).all() and np.isfinite(x).all()):
+            raise np.linalg.LinAlgError("non-finite state or covariance")
         lam = self.alpha ** 2 * (n + self.kappa) - n
-        u = np.linalg.cholesky((lam + n) * np.asarray(P, float)).T
+        u = np.linalg.cholesky((lam + n) * P).T
         return np.vstack((x, x + u, x - u))
 
 

@@ -112,6 +112,21 @@ def test_sigma_points_and_cross_variance_are_filterpys():
                                plain.cross_variance(x, z, sigmas_f, sigmas_h), atol=1e-12)
     with pytest.raises(np.linalg.LinAlgError):        # the filter restarts on this
         ours.sigma_points(x, -p)
+    p[2, 2] = np.nan
+    with pytest.raises(np.linalg.LinAlgError):        # and on this (numpy would pass NaN on)
+        ours.sigma_points(x, p)
+
+
+def test_a_covariance_gone_bad_restarts_the_filter_on_the_next_fix():
+    tp = TurnPredictor()
+    for i in range(5):
+        tp.update(0.1 * i, np.array([0.1 * i, 0.0, 0.0]), np.array([1.0, 0.0, 0.0]))
+    tp.ukf.P[3, 3] = np.nan
+    assert tp.update(0.5, np.array([0.5, 0.0, 0.0]), np.array([1.0, 0.0, 0.0]))
+    assert tp.resets == 1 and np.isfinite(tp.ukf.P).all()
+    pos, vel, acc = tp.predict(0.55, 30, 0.01)
+    assert np.isfinite(pos).all() and np.isfinite(vel).all() and np.isfinite(acc).all()
+    assert pos[0, 0] == pytest.approx(0.55, abs=1e-6)
 
 
 def test_the_vertical_models_likelihood_is_filterpys_gaussian():

@@ -41,8 +41,8 @@ class _GaussianKalmanFilter(KalmanFilter):
         if self._log_likelihood is None:
             y = np.ravel(self.y)
             sign, log_det = np.linalg.slogdet(self.S)
-            if sign <= 0:
-                return float(super().log_likelihood)   # filterpy's singular-safe path
+            if not (sign > 0 and math.isfinite(log_det) and np.isfinite(y).all()):
+                return float(super().log_likelihood)   # filterpy's own handling
             self._log_likelihood = -0.5 * (float(y @ self.SI @ y) + log_det
                                            + y.size * _LOG_2PI)
         return float(self._log_likelihood)

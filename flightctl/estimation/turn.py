@@ -20,7 +20,6 @@ raising.
 
 from __future__ import annotations
 
-import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -53,13 +52,12 @@ def turn_track(x: np.ndarray, h: np.ndarray, prior: tuple[float, float] | None =
         V_j = max(V + a_t T_j, 0),        Vm_j = max(V_j + a_t h_j / 2, 0),
         H_{j+1} = H_j + wm_j h_j,         p_{j+1} = p_j + Vm_j e^(i (H_j + wm_j h_j / 2)) h_j.
 
-    (V_j needs no recursion: once a decelerating deck stops it stays stopped.) The running
-    sums are products with a triangle of ones. With ``prior`` the turn rate relaxes to the
-    prior mean instead of being extrapolated by its rate w' (kept in the state, not used):
-    the prediction the preview uses with a turn-rate prior."""
+    (V_j needs no recursion: once a decelerating deck stops it stays stopped.) With
+    ``prior`` the turn rate relaxes to the prior mean instead of being extrapolated by its
+    rate w' (kept in the state, not used): the prediction the preview uses with a turn-rate
+    prior."""
     px, py, vx, vy, w, wd, at = (x[:, i:i + 1] for i in range(NX))
-    running_sum = _running_sum(h.size)
-    t = h @ running_sum
+    t = _running_sum(h)
     if prior is None:
         rate = w + wd * t
         rate_mid = rate[:, :-1] + 0.5 * wd * h
@@ -68,19 +66,18 @@ def turn_track(x: np.ndarray, h: np.ndarray, prior: tuple[float, float] | None =
         rate = w0 + (w - w0) * np.exp(-t / tau_s)
         rate_mid = w0 + (rate[:, :-1] - w0) * np.exp(-0.5 * h / tau_s)
     turn = rate_mid * h
-    heading = np.arctan2(vy, vx) + turn @ running_sum
+    heading = np.arctan2(vy, vx) + _running_sum(turn)
     speeds = np.maximum(np.hypot(vx, vy) + at * t, 0.0)
     travel = np.maximum(speeds[:, :-1] + 0.5 * at * h, 0.0) * h
     step = travel * np.exp(1j * (heading[:, :-1] + 0.5 * turn))
-    return px + 1j * py + step @ running_sum, heading, speeds, rate
+    return px + 1j * py + _running_sum(step), heading, speeds, rate
 
 
-@functools.lru_cache(maxsize=64)
-def _running_sum(n: int) -> np.ndarray:
-    """S (n, n + 1) with S[i, j] = 1 for i < j: (a @ S)[j] = a_0 + .. + a_{j-1}."""
-    s = np.triu(np.ones((n, n + 1)), 1)
-    s.flags.writeable = False
-    return s
+def _running_sum(a: np.ndarray) -> np.ndarray:
+    """[0, a_0, a_0 + a_1, .., a_0 + .. + a_{J-1}] along the last axis (length J + 1)."""
+    out = np.zeros((*a.shape[:-1], a.shape[-1] + 1), a.dtype)
+    np.cumsum(a, axis=-1, out=out[..., 1:])
+    return out
 
 
 def _substeps(dt: float) -> np.ndarray:
@@ -105,12 +102,6 @@ def turn_propagate_rows(x: np.ndarray, dt: float,
         out[slow] = x[slow]
         out[slow, 0:2] += x[slow, 2:4] * dt
     return out
-
-
-def turn_propagate(x: np.ndarray, dt: float,
-                   prior: tuple[float, float] | None = None) -> np.ndarray:
-    """One state (7,) moved by the turn motion over ``dt`` (:func:`turn_propagate_rows`)."""
-    return turn_propagate_rows(np.asarray(x, float)[None, :], dt, prior)[0]
 
 
 class _ArraySigmaPoints(MerweScaledSigmaPoints):

@@ -146,6 +146,7 @@ class RoutePredictor:
         self._refit: Iterator[None] | None = None   # the refit in progress, a stage per fix
         self.fits = 0
         self.dropped = 0            # models dropped because a fix left the gate
+        self.failed_refits = 0      # refits abandoned on a singular fit
 
     # the interface the loops use ------------------------------------------------------------
     @property
@@ -181,8 +182,15 @@ class RoutePredictor:
             if self._refit is None and t_s - self._last_fit_s >= self.cfg.refit_every_s:
                 self._last_fit_s = t_s
                 self._refit = self._refit_stages()
-        if self._refit is not None and next(self._refit, _DONE) is _DONE:
-            self._refit = None
+        if self._refit is not None:
+            try:
+                if next(self._refit, _DONE) is _DONE:
+                    self._refit = None
+            except np.linalg.LinAlgError:
+                # A degenerate fit (singular normal equations): this refit is dropped, the
+                # model in use stays, and the next refit starts on schedule.
+                self._refit = None
+                self.failed_refits += 1
         return True
 
     def predict(self, t0_s: float, steps: int, ts: float

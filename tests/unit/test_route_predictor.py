@@ -62,6 +62,28 @@ def test_learns_the_ellipse_and_predicts_its_turns_far_better_than_the_turn_mode
         np.testing.assert_allclose(value, route.model.evaluate(t, derivative), atol=1e-9)
 
 
+def test_a_singular_fit_drops_that_refit_and_keeps_the_model(monkeypatch):
+    path = make_path("ellipse", None, 1.0)
+    route = RoutePredictor(_turn())
+    for fix in _fixes(path, 8.0):
+        route.update(fix.t_s, np.asarray(fix.pos), np.asarray(fix.vel))
+    model = route.model
+    assert model is not None
+
+    def singular(*args, **kwargs):
+        raise np.linalg.LinAlgError("Singular matrix")
+
+    monkeypatch.setattr(np.linalg, "solve", singular)
+    feed = DelayedFixFeed(BEACON, lambda t: (path.sample(t).pos, path.sample(t).vel))
+    feed.advance(10.0)
+    for fix in feed.delivered:
+        if fix.t_s > route.t_fix:
+            assert route.update(fix.t_s, np.asarray(fix.pos), np.asarray(fix.vel))
+    assert route.failed_refits >= 2 and route.model is model   # still predicting from it
+    pos, _, _ = route.predict(route.t_fix, 10, 0.01)
+    assert np.isfinite(pos).all()
+
+
 def test_a_straight_line_has_no_period_and_the_turn_model_predicts():
     path = LinePath(1.0)
     route, turn = RoutePredictor(_turn()), _turn()

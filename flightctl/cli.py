@@ -14,6 +14,7 @@ from flightctl.faults.cli import register as register_faults
 from flightctl.flightlog.cli import register as register_logs
 from flightctl.mc_cli import register as register_mc
 from flightctl.params.cli import register as register_params
+from sim.path_options import SPEED_HELP, platform_speed
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -71,7 +72,7 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", default="line", help="line | ellipse | figure8")
     p.add_argument("--path", help="platform path file: CSV t,x,y[,z] or GPX")
     p.add_argument("--path-scale", type=float, default=1.0, help="scale of a path file")
-    p.add_argument("--speed", type=float, default=1.0, help="platform speed [m/s]")
+    p.add_argument("--speed", type=float, help=SPEED_HELP)
     p.add_argument("--preset", default="default", choices=("default", "paper"))
     p.add_argument("--terminal", choices=("dare", "dare+q"), help="terminal penalty")
     p.add_argument("--horizon", type=int, help="override the preset's horizon N")
@@ -218,6 +219,7 @@ def cmd_sim_land(args: argparse.Namespace) -> int:
 def cmd_sim(args: argparse.Namespace) -> int:
     from flightctl.plots import tracking_figures
 
+    args.speed = platform_speed(args.path, args.speed)
     if args.land:
         return cmd_sim_land(args)
     run, path = _build_run(args)

@@ -6,6 +6,8 @@ import argparse
 import json
 from typing import Any
 
+from sim.path_options import SPEED_HELP, platform_speed
+
 EXIT_OK = 0
 
 
@@ -32,7 +34,7 @@ def register(sub: Any) -> None:
     where.add_argument("--scenario", default="line", help="line | ellipse | figure8")
     where.add_argument("--path", help="platform path file: CSV t,x,y[,z] or GPX")
     p.add_argument("--runs", type=int, default=100, help="runs (per speed with --sweep)")
-    p.add_argument("--speed", type=float, default=1.0, help="platform speed [m/s]")
+    p.add_argument("--speed", type=float, help=SPEED_HELP)
     p.add_argument("--noise", default="seed", choices=("none", "seed"))
     p.add_argument("--latency-ms", type=float, default=0.0,
                    help="telemetry delay, and the same again for setpoints [ms]")
@@ -63,6 +65,10 @@ def cmd_mc(args: argparse.Namespace) -> int:
 
     if args.address and args.backend != "dask":
         raise ConfigError("--address needs --backend dask")
+    if args.sweep and args.path:
+        raise ConfigError(f"--sweep speed does not apply with --path {args.path}: the file's "
+                          f"timestamps set the platform's speed")
+    args.speed = platform_speed(args.path, args.speed)
     spec = MCSpec(scenario=args.scenario if not args.path else "file", path_file=args.path,
                   speed_mps=args.speed, noise=args.noise, latency_s=args.latency_ms / 1e3,
                   loss=args.loss, wind_mps=args.wind, seed=args.seed,
@@ -93,8 +99,9 @@ def _fmt(v: float | None, unit: str = " s") -> str:
 def _print_mc(r: dict[str, Any]) -> None:
     s = r["spec"]
     lo, hi = r["ci95"]
-    where = s["path_file"] or s["scenario"]
-    print(f"{where} {s['speed_mps']:g} m/s, {s['actuation']}, noise {s['noise']}, "
+    where = f"{s['path_file']} (its own timing)" if s["path_file"] else \
+        f"{s['scenario']} {s['speed_mps']:g} m/s"
+    print(f"{where}, {s['actuation']}, noise {s['noise']}, "
           f"latency {s['latency_s'] * 1e3:g} ms, loss {s['loss'] * 100:g} %, "
           f"wind {s['wind_mps']:g} m/s, seeds {s['seed']}..{s['seed'] + r['runs'] - 1}")
     print(f"  landed {r['landed']} / {r['runs']} ({100 * r['success_rate']:.1f} %, 95 % CI "

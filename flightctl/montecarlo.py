@@ -97,8 +97,9 @@ class MCSpec:
 
     @property
     def label(self) -> str:
-        where = Path(self.path_file).name if self.path_file else self.scenario
-        return f"{where} {self.speed_mps:g} m/s"
+        if self.path_file:
+            return f"{Path(self.path_file).name} (its own timing)"
+        return f"{self.scenario} {self.speed_mps:g} m/s"
 
 
 # ---- one run (executed in a worker process) ---------------------------------------------

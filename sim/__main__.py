@@ -11,6 +11,7 @@ from flightctl.beacon.signing import load_key_file
 from flightctl.errors import ConfigError
 from sim.beacon import add_beacon_arguments, beacon_config, hostport
 from sim.impair import Impairments
+from sim.path_options import SPEED_HELP, platform_speed
 from sim.paths import SCENARIOS
 from sim.platform import DeckGeometry
 from sim.world import FAULT_KINDS, Fault, World, WorldConfig, install_signal_handlers
@@ -53,7 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--port", type=int, default=19850, help="UDP port (0: any free port)")
     p.add_argument("--scenario", choices=SCENARIOS, default="ellipse")
     p.add_argument("--path", help="platform path file (CSV or GPX) instead of a scenario")
-    p.add_argument("--speed", type=float, default=1.0, help="platform speed [m/s]")
+    p.add_argument("--speed", type=float, help=SPEED_HELP)
     p.add_argument("--params", help="firmware_params YAML applied at boot")
     p.add_argument("--latency-ms", type=float, default=0.0)
     p.add_argument("--jitter-ms", type=float, default=0.0)
@@ -94,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg = WorldConfig(
             host=args.host, port=args.port, scenario=args.scenario, path_file=args.path,
-            speed_mps=args.speed, params_file=args.params,
+            speed_mps=platform_speed(args.path, args.speed), params_file=args.params,
             impairments=Impairments(args.latency_ms, args.jitter_ms, args.loss,
                                     tuple(args.outage)),
             state_noise_m=args.state_noise, state_noise_mps=10 * args.state_noise,

@@ -409,6 +409,7 @@ def beacon_config(args: argparse.Namespace, prefix: str = "", seed: int = 0) -> 
 def main(argv: list[str] | None = None) -> int:
     from flightctl.beacon.signing import load_key_file
     from flightctl.errors import ConfigError
+    from sim.path_options import SPEED_HELP, platform_speed
     from sim.paths import SCENARIOS, make_path
 
     p = argparse.ArgumentParser(prog="python -m sim.beacon",
@@ -417,7 +418,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--scenario", choices=SCENARIOS, default="ellipse")
     p.add_argument("--path", help="replay a CSV (t,x,y[,z]) or GPX path")
     p.add_argument("--path-scale", type=float, default=1.0)
-    p.add_argument("--speed", type=float, default=1.0)
+    p.add_argument("--speed", type=float, help=SPEED_HELP)
     p.add_argument("--duration", type=float, help="stop after S seconds (default: path end)")
     p.add_argument("--seed", type=int, default=0)
     add_beacon_arguments(p)
@@ -427,8 +428,8 @@ def main(argv: list[str] | None = None) -> int:
         if key is None and not args.insecure:
             raise ConfigError("--key-file is required (or --insecure to send unsigned)")
         cfg = beacon_config(args, seed=args.seed)
-        path = make_path(None if args.path else args.scenario, args.path, args.speed,
-                         args.path_scale)
+        path = make_path(None if args.path else args.scenario, args.path,
+                         platform_speed(args.path, args.speed), args.path_scale)
     except (ConfigError, ValueError) as exc:
         print(f"sim.beacon: error: {exc}", file=sys.stderr)
         return 2

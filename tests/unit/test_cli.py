@@ -32,6 +32,32 @@ def test_bad_path_file_and_unknown_scenario_exit_nonzero(tmp_path, capsys):
     assert "unknown scenario 'spiral'" in capsys.readouterr().err
 
 
+def test_speed_beside_a_path_file_is_refused_not_ignored(tmp_path, capsys):
+    # A path file moves at its own timestamps: --speed (or a speed sweep) with it would be
+    # silently ignored, so every CLI that takes both refuses it and says why.
+    from flightctl.montecarlo import MCSpec
+    from sim.__main__ import main as world_main
+    from sim.beacon import main as beacon_main
+
+    f = tmp_path / "p.csv"
+    f.write_text("t,x,y\n0,0,0\n1,1,0\n2,2,0\n")
+    assert main(["sim", "--path", str(f), "--speed", "2", "--duration", "1"]) == 2
+    assert f"--speed 2 does not apply with --path {f}" in capsys.readouterr().err
+    assert main(["mc", "--path", str(f), "--speed", "2", "--runs", "1"]) == 2
+    assert "--speed 2 does not apply" in capsys.readouterr().err
+    assert main(["mc", "--path", str(f), "--sweep", "speed=0.5:1:0.5", "--runs", "1"]) == 2
+    assert "--sweep speed does not apply" in capsys.readouterr().err
+    assert world_main(["--path", str(f), "--speed", "2", "--port", "0"]) == 2
+    assert "--speed 2 does not apply" in capsys.readouterr().err
+    assert beacon_main(["--to", "127.0.0.1:9", "--insecure", "--path", str(f),
+                        "--speed", "2"]) == 2
+    assert "--speed 2 does not apply" in capsys.readouterr().err
+    assert main(["sim", "--path", str(f), "--duration", "1", "--json"]) == 0   # no --speed
+    capsys.readouterr()
+    assert MCSpec(scenario="file", path_file=str(f)).label == "p.csv (its own timing)"
+    assert MCSpec(scenario="line", speed_mps=2.0).label == "line 2 m/s"
+
+
 def test_sim_json_plots_and_log(tmp_path, capsys):
     code = main(["sim", "--scenario", "line", "--duration", "3", "--json",
                  "--plot", str(tmp_path / "plots"), "--log", str(tmp_path / "run.mcap")])

@@ -33,7 +33,7 @@ class Sitl:
         self._tmp = tempfile.TemporaryDirectory(prefix="flightctl-sitl-")
         self.report_path = Path(self._tmp.name) / "report.json"
         self.cmd = [python, "-m", "sim", "--port", str(port), "--report", str(self.report_path),
-                    *args]
+                    "--exit-with-parent", *args]
         self.startup_timeout_s = startup_timeout_s
         self.proc: subprocess.Popen[str] | None = None
         self.uri = ""

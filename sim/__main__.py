@@ -67,6 +67,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--truth-log", help="write ground truth at 1 kHz to this CSV on exit")
     p.add_argument("--report", help="write the exit report (JSON) to this file")
     p.add_argument("--exit-after", type=float, help="stop after this many seconds")
+    p.add_argument("--exit-with-parent", action="store_true",
+                   help="stop (writing the report) when the process that started this one "
+                        "dies: flightctl passes it, so a killed flight leaves no world behind")
     p.add_argument("--deck-height", type=float, default=0.1, help="deck surface height [m]")
     p.add_argument("--start", type=_pair, default=(-1.1, 0.0),
                    help="vehicle start X,Y relative to the deck start [m]")
@@ -100,7 +103,9 @@ def main(argv: list[str] | None = None) -> int:
                                     tuple(args.outage)),
             state_noise_m=args.state_noise, state_noise_mps=10 * args.state_noise,
             seed=args.seed, truth_log=args.truth_log, report_file=args.report,
-            exit_after_s=args.exit_after, deck=DeckGeometry(height_m=args.deck_height),
+            exit_after_s=args.exit_after,
+            parent_pid=os.getppid() if args.exit_with_parent else None,
+            deck=DeckGeometry(height_m=args.deck_height),
             start_xy_m=args.start, platform_start_s=args.platform_start,
             battery_soc=args.battery_soc, battery_capacity_mah=args.battery_capacity_mah,
             beacon_target=args.beacon, beacon=beacon_config(args, "beacon-", args.seed + 4),

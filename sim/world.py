@@ -13,6 +13,7 @@ import contextlib
 import heapq
 import json
 import math
+import os
 import select
 import signal
 import socket
@@ -36,6 +37,7 @@ from sim.platform import DeckGeometry, MovingPlatform
 from sim.touchdown import TouchdownTracker
 
 DT_S = 0.001
+PARENT_CHECK_S = 0.5   # how often the world looks for its parent (WorldConfig.parent_pid)
 MAX_CATCH_UP_S = 0.2
 TRUTH_COLUMNS = ("t", "x", "y", "z", "vx", "vy", "vz", "qw", "qx", "qy", "qz", "p", "q", "r",
                  "m1", "m2", "m3", "m4", "deck_x", "deck_y", "deck_z", "deck_heading",
@@ -130,6 +132,9 @@ class WorldConfig:
     truth_log: str | None = None
     report_file: str | None = None
     exit_after_s: float | None = None
+    # Exit (writing the report) once this process is no longer the world's parent: the
+    # flightctl that started it died without stopping it (kill -9, a crash). None: never.
+    parent_pid: int | None = None
     deck: DeckGeometry = field(default_factory=DeckGeometry)
     start_xy_m: tuple[float, float] = (-1.1, 0.0)    # vehicle start, relative to deck start
     platform_start_s: float = 2.0
@@ -191,6 +196,7 @@ class World:
         self._truth_chunk = np.zeros((1000, len(TRUTH_COLUMNS)))
         self._truth_n = 0
         self._stop = False
+        self.exit_reason = "stopped"
         self.sock: socket.socket | None = None
         self.client: tuple[str, int] | None = None
         self.beacon = SimBeacon(cfg.beacon, self.platform.motion, cfg.beacon_target,
@@ -386,10 +392,17 @@ class World:
         cpu0, epoch = time.process_time(), time.perf_counter()
         self.epoch = epoch
         limit = self.cfg.exit_after_s
+        parent_check_s = 0.0
         while not self._stop:
             now = time.perf_counter() - epoch
             if limit is not None and now >= limit:
+                self.exit_reason = "exit_after"
                 break
+            if self.cfg.parent_pid is not None and now >= parent_check_s:
+                parent_check_s = now + PARENT_CHECK_S
+                if os.getppid() != self.cfg.parent_pid:
+                    self.exit_reason = "parent_gone"
+                    break
             if ctrl is not None:
                 self._read_control(ctrl, now)
             self._service_faults(now)
@@ -508,6 +521,7 @@ class World:
         fw = self.fw
         return {
             "steps": self.stats.steps,
+            "exit_reason": self.exit_reason,
             "sim_time_s": self.stats.steps * DT_S,
             "epoch_monotonic_s": getattr(self, "epoch", None),
             "lateness_ms": lat_ms,

@@ -338,3 +338,59 @@ def test_sitl_bench_times_cold_and_warm_connects_and_the_stream():
         assert result["toc_item_requests"][toc] == 3 * result["toc_size"][toc]
     cold = result["machine_cold_start"]
     assert cold["back_to_back_us"] > 0.0 and cold["after_sleep_us"] > 0.0
+
+
+def test_a_world_whose_flightctl_was_killed_exits_and_says_why(tmp_path):
+    """flightctl starts the world with --exit-with-parent: a flight killed with SIGKILL (no
+    chance to stop it) must not leave a world burning a core behind it; the world notices
+    within a second, writes its report and exits."""
+    import json
+    import signal
+    import subprocess
+    import sys
+
+    report = tmp_path / "report.json"
+    parent = subprocess.Popen(
+        [sys.executable, "-c",
+         "import sys, time\n"
+         "from flightctl.sitl import Sitl\n"
+         f"s = Sitl(['--platform-start', '1000'])\n"
+         f"s.report_path = __import__('pathlib').Path({str(report)!r})\n"
+         "s.cmd[s.cmd.index('--report') + 1] = str(s.report_path)\n"
+         "s.start()\n"
+         "print(s.proc.pid, flush=True)\n"
+         "time.sleep(60)\n"],
+        stdout=subprocess.PIPE, text=True, cwd=REPO)
+    assert parent.stdout is not None
+    world_pid = int(parent.stdout.readline())
+    os.kill(world_pid, 0)                               # the world is up
+    parent.send_signal(signal.SIGKILL)
+    parent.wait(timeout=5)
+    try:
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and not report.exists():
+            time.sleep(0.05)
+        assert report.exists(), "the orphaned world kept running"
+        assert json.loads(report.read_text())["exit_reason"] == "parent_gone"
+        deadline = time.monotonic() + 5.0
+        while _running(world_pid) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not _running(world_pid), "the world wrote its report but did not exit"
+    finally:
+        if _running(world_pid):
+            os.kill(world_pid, signal.SIGKILL)
+
+
+def _running(pid: int) -> bool:
+    """Whether ``pid`` still runs (a zombie nobody reaped has exited)."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return False
+    except OSError:                       # no /proc: ask the kernel
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        return True
+    return state != "Z"

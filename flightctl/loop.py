@@ -141,6 +141,9 @@ class LoopStats:
     compute_ms: list[float] = field(default_factory=list)
     compute_cpu_ms: list[float] = field(default_factory=list)
     lateness_ms: list[float] = field(default_factory=list)
+    # Real time: the platform fusion done ahead of each tick (FlightLoop.fuse_ahead), not in
+    # compute_ms; the two together are the work of a period.
+    pre_tick_ms: list[float] = field(default_factory=list)
 
 
 class FlightLoop:
@@ -260,8 +263,25 @@ class FlightLoop:
         return out
 
     def _platform_estimate(self, now: float) -> float:
-        """Fuse a new fix (stamped with its measurement time on the loop clock); return the
-        age [s] of the newest accepted one."""
+        """Fuse a new fix (stamped with its measurement time on the loop clock) unless
+        :meth:`fuse_ahead` already did for this tick; return the age [s] of the newest
+        accepted one."""
+        if self._fused_ahead:
+            self._fused_ahead = False
+        else:
+            self._fuse_newest_fix(now)
+        return now - self._fix.t_s if self._fix is not None else math.inf
+
+    def fuse_ahead(self, t_next: float) -> None:
+        """Fuse the newest platform fix now, before the tick at ``t_next``, which then does not
+        (a fix arriving in between waits for the next tick). The platform filter does not
+        depend on the vehicle's telemetry, so this takes its update (the 10 Hz path's turn
+        UKF and route refit: 1-2 ms) off the path from telemetry to setpoint. Real time only,
+        from the warm-up window; a lock-step tick fuses its own fix."""
+        self._fuse_newest_fix(t_next)
+        self._fused_ahead = True
+
+    def _fuse_newest_fix(self, now: float) -> None:
         drain = getattr(self.feed, "drain_events", None)
         if drain is not None:
             for _, kind, data in drain():
@@ -273,7 +293,6 @@ class FlightLoop:
                 self._fix = fix
             else:
                 self.event(now, "platform_fix_rejected", {"t_s": fix.t_s, "pos": fix.pos})
-        return now - self._fix.t_s if self._fix is not None else math.inf
 
     def _deck_acc(self, now: float, height_m: float) -> float | None:
         """Peak predicted horizontal deck acceleration over the touchdown window, only while
@@ -657,13 +676,20 @@ class FlightLoop:
             qp.prepare_warm_up()
 
     def _warm_up_then_hold(self, clock: Clock, t_next: float) -> None:
-        """:meth:`warm_up`, then wait for ``t_next`` without sleeping (a sleep would lose
-        what the warm-up brought back). A warm-up that raises is logged and switched off for
-        the rest of the flight; the ticks themselves never depend on it."""
+        """:meth:`fuse_ahead` (timed into ``stats.pre_tick_ms``), :meth:`warm_up` if the
+        fusion left time for it, then wait for ``t_next`` without sleeping (a sleep would lose
+        what the warm-up brought back). A warm-up or fusion that raises is logged and switches
+        both off for the rest of the flight (the tick then fuses its own fix, as in
+        lock-step)."""
         try:
-            self.warm_up()
+            t0 = time.perf_counter()
+            self.fuse_ahead(t_next)
+            self.stats.pre_tick_ms.append((time.perf_counter() - t0) * 1e3)
+            if clock.now() < t_next - 0.5 * self.warm_up_lead_s:
+                self.warm_up()
         except Exception as exc:  # any stage: the flight goes on cold
             self.warm_up_lead_s = 0.0
+            self._fused_ahead = False
             self.event(clock.now(), "warm_up_failed", {"error": f"{type(exc).__name__}: {exc}"})
             return
         deadline = time.perf_counter() + self.warm_up_lead_s  # never spin longer than the lead
@@ -673,6 +699,7 @@ class FlightLoop:
     warm_up_lead_s = WARM_UP_LEAD_S
     """How long before each real-time tick :meth:`warm_up` starts [s]; 0 turns it off."""
     _warm_inputs: tuple[float, SafetyInputs, MissionState, MissionInputs] | None = None
+    _fused_ahead = False
     _warm_target: TargetPreview | None = None
     stage_failures = 0
     _overrun_streak = 0

@@ -71,8 +71,9 @@ class _Ticks:
 
 @pytest.mark.parametrize("platform_model", [PlatformModel.JERK, PlatformModel.ROUTE])
 def test_warm_up_before_every_tick_leaves_the_flight_identical(monkeypatch, platform_model):
-    """FlightLoop.warm_up reruns the last tick's pure stages before a real-time tick; here it
-    runs before every lock-step tick, and every tick must come out bit for bit the same (the
+    """Before a real-time tick FlightLoop fuses the newest platform fix ahead and warm_up
+    reruns the last tick's pure stages; here both run before every lock-step tick, and every
+    tick must come out bit for bit the same (the
     jerk predictor's scratch filter and the scratch QP included: the OSQP iterations, which
     follow the real solver's warm start, too; the route model runs at a 10 Hz beacon)."""
     import flightctl.loop as loop_module
@@ -87,6 +88,7 @@ def test_warm_up_before_every_tick_leaves_the_flight_identical(monkeypatch, plat
 
     def tick_after_warm_up(self, now, lateness_s=0.0):
         self.prepare_warm_up()
+        self.fuse_ahead(now)
         self.warm_up()
         warmed.append(1)
         return real_tick(self, now, lateness_s)

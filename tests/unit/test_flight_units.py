@@ -19,7 +19,7 @@ from flightctl.identify import fit_attitude_loop, simulate_first_order
 from flightctl.landing import judge_touchdown
 from flightctl.link.telemetry import decode_state
 from flightctl.link.units import thrust_command
-from flightctl.loop import FlightLoop
+from flightctl.loop import WARM_UP_LEAD_S, FlightLoop
 from flightctl.types import Command, CommandKind, PlatformFix, VehicleObservation
 from flightctl.vehicle import load_vehicle
 from sim.paths import make_path
@@ -188,6 +188,43 @@ def test_the_warm_up_runs_before_ticks_on_time_and_never_delays_a_late_one():
     assert on_time.stats.ticks > 40 and len(calls) >= on_time.stats.ticks - 1
     late, late_calls = _count_warm_ups(_LateClock())
     assert late.stats.ticks > 10 and len(late_calls) <= 1, late_calls
+
+
+def test_the_platform_fix_is_fused_ahead_of_each_real_time_tick_and_a_failure_falls_back():
+    """In real time the newest fix is fused in the warm-up window (FlightLoop.fuse_ahead),
+    so the tick itself fuses none; a late tick, or a fusion that raised (logged as
+    warm_up_failed, once), leaves the tick to fuse its own, as in lock-step."""
+    clock = _StepClock()
+    events: list[str] = []
+    loop = FlightLoop(VEHICLE, _StillVehicle(), _StillFeed(clock, 0.0),
+                      FlightConfig(max_duration_s=0.5, platform_model=PlatformModel.JERK),
+                      event=lambda t, kind, data: events.append(kind))
+    fused_at: list[tuple[float, bool]] = []   # (clock time, inside a tick)
+    in_tick = [False]
+    real_tick, real_update = loop.tick, loop.platform.update
+
+    def tick(now, lateness_s=0.0):
+        in_tick[0] = True
+        try:
+            return real_tick(now, lateness_s)
+        finally:
+            in_tick[0] = False
+
+    def update(*args):
+        fused_at.append((clock.t, in_tick[0]))
+        if len(fused_at) == 20:
+            raise RuntimeError("filter blew up")
+        return real_update(*args)
+
+    loop.tick, loop.platform.update = tick, update  # type: ignore[method-assign]
+    loop.run(clock)
+    ahead = [t for t, inside in fused_at[:19] if not inside]
+    assert fused_at[0][1] and len(ahead) == 18       # tick 1 fuses its own, then ahead
+    assert all(abs(t % 0.01 - (0.01 - WARM_UP_LEAD_S)) < 1e-9 for t in ahead)
+    assert events.count("warm_up_failed") == 1 and loop.warm_up_lead_s == 0.0
+    after = fused_at[20:]
+    assert len(after) > 20 and all(inside for _, inside in after)   # the ticks fuse again
+    assert len(loop.stats.pre_tick_ms) == 18 and loop.stage_failures == 0
 
 
 class _StillFeed:

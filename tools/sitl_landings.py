@@ -52,8 +52,9 @@ def main() -> int:
                "offset_m": s["touchdown_offset_m"], "rel_speed_mps": s["rel_speed_mps"],
                "tilt_deg": s["tilt_deg"], "time_to_land_s": s["time_to_land_s"],
                "aborts": s["aborts"], "tick_ms": s["tick_ms"], "tick_cpu_ms": s["tick_cpu_ms"],
-               "overruns": s["overruns"],
-               "late_ticks": s["late_ticks"], "wall_s": round(time.monotonic() - t0, 1),
+               "overruns": s["overruns"], "pre_tick_ms": s.get("pre_tick_ms"),
+               "lateness_ms": s["lateness_ms"], "late_ticks": s["late_ticks"],
+               "wall_s": round(time.monotonic() - t0, 1),
                # why a flight did not land: the definition's checks and the safety events
                "landing_checks": s["landing_checks"],
                "safety_events": [e["reason"] for e in s["safety_events"]]}

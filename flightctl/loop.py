@@ -182,6 +182,7 @@ class FlightLoop:
                 else RoutePredictor(turn)
         else:
             self.platform = JerkPredictor(self.ts, cfg.platform_sigma_m, cfg.platform_sigma_mps)
+        self.fuse_after_tick = not isinstance(self.platform, JerkPredictor)
         self.monitor = SafetyMonitor(cfg.safety)
         self.mission: MissionState = initial_state(0.0)
         self.record = record or (lambda r: None)
@@ -277,7 +278,8 @@ class FlightLoop:
         (a fix arriving in between waits for the next tick). The platform filter does not
         depend on the vehicle's telemetry, so this takes its update (the 10 Hz path's turn
         UKF and route refit: 1-2 ms) off the path from telemetry to setpoint. Real time only,
-        from the warm-up window; a lock-step tick fuses its own fix."""
+        from the warm-up window or, with ``fuse_after_tick``, right after the tick before; a
+        lock-step tick fuses its own fix."""
         self._fuse_newest_fix(t_next)
         self._fused_ahead = True
 
@@ -629,6 +631,9 @@ class FlightLoop:
             if clock.now() > t_next + 5 * self.ts:  # a long stall: do not try to catch up
                 t_next = clock.now()
             # A tick already due (this one overran) starts at once: no warm-up delays it.
+            if self.fuse_after_tick and self.warm_up_lead_s > 0 and \
+                    clock.now() < t_next - self.warm_up_lead_s:
+                self._fuse_ahead_timed(clock, t_next)
             if self.warm_up_lead_s > 0 and clock.now() < t_next - self.warm_up_lead_s:
                 clock.wait_until(t_next - self.warm_up_lead_s)
                 self._warm_up_then_hold(clock, t_next)
@@ -676,26 +681,45 @@ class FlightLoop:
             qp.prepare_warm_up()
 
     def _warm_up_then_hold(self, clock: Clock, t_next: float) -> None:
-        """:meth:`fuse_ahead` (timed into ``stats.pre_tick_ms``), :meth:`warm_up` if the
-        fusion left time for it, then wait for ``t_next`` without sleeping (a sleep would lose
-        what the warm-up brought back). A warm-up or fusion that raises is logged and switches
-        both off for the rest of the flight (the tick then fuses its own fix, as in
-        lock-step)."""
+        """:meth:`fuse_ahead` (timed into ``stats.pre_tick_ms``; unless ``fuse_after_tick``
+        did it already), :meth:`warm_up` if the fusion left time for it, then wait for
+        ``t_next`` without sleeping (a sleep would lose what the warm-up brought back). A
+        warm-up or fusion that raises is logged and switches both off for the rest of the
+        flight (the tick then fuses its own fix, as in lock-step)."""
+        if not self.fuse_after_tick and not self._fuse_ahead_timed(clock, t_next):
+            return
         try:
-            t0 = time.perf_counter()
-            self.fuse_ahead(t_next)
-            self.stats.pre_tick_ms.append((time.perf_counter() - t0) * 1e3)
             if clock.now() < t_next - 0.5 * self.warm_up_lead_s:
                 self.warm_up()
         except Exception as exc:  # any stage: the flight goes on cold
-            self.warm_up_lead_s = 0.0
-            self._fused_ahead = False
-            self.event(clock.now(), "warm_up_failed", {"error": f"{type(exc).__name__}: {exc}"})
+            self._warm_up_off(clock, exc)
             return
         deadline = time.perf_counter() + self.warm_up_lead_s  # never spin longer than the lead
         while clock.now() < t_next and time.perf_counter() < deadline:
             pass
 
+    def _fuse_ahead_timed(self, clock: Clock, t_next: float) -> bool:
+        """:meth:`fuse_ahead`, timed into ``stats.pre_tick_ms``; False (and the warm-up and
+        fusing ahead off for the flight) if it raised."""
+        try:
+            t0 = time.perf_counter()
+            self.fuse_ahead(t_next)
+            self.stats.pre_tick_ms.append((time.perf_counter() - t0) * 1e3)
+            return True
+        except Exception as exc:  # the tick fuses its own fix from now on, as in lock-step
+            self._warm_up_off(clock, exc)
+            return False
+
+    def _warm_up_off(self, clock: Clock, exc: Exception) -> None:
+        self.warm_up_lead_s = 0.0
+        self._fused_ahead = False
+        self.event(clock.now(), "warm_up_failed", {"error": f"{type(exc).__name__}: {exc}"})
+
+    fuse_after_tick = False
+    """Fuse the next tick's platform fix right after this tick (True) instead of in the
+    warm-up window just before the next (False): for the 10 Hz beacon's turn UKF and route
+    model, whose fix costs 1.5-3.6 ms there (longer than the window: the next tick started
+    up to 1.5 ms late); set in ``__init__``."""
     warm_up_lead_s = WARM_UP_LEAD_S
     """How long before each real-time tick :meth:`warm_up` starts [s]; 0 turns it off."""
     _warm_inputs: tuple[float, SafetyInputs, MissionState, MissionInputs] | None = None

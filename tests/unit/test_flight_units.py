@@ -190,15 +190,20 @@ def test_the_warm_up_runs_before_ticks_on_time_and_never_delays_a_late_one():
     assert late.stats.ticks > 10 and len(late_calls) <= 1, late_calls
 
 
-def test_the_platform_fix_is_fused_ahead_of_each_real_time_tick_and_a_failure_falls_back():
-    """In real time the newest fix is fused in the warm-up window (FlightLoop.fuse_ahead),
-    so the tick itself fuses none; a late tick, or a fusion that raised (logged as
-    warm_up_failed, once), leaves the tick to fuse its own, as in lock-step."""
+@pytest.mark.parametrize("model, phase_s", [(PlatformModel.JERK, 0.01 - WARM_UP_LEAD_S),
+                                             (PlatformModel.ROUTE, 0.0)])
+def test_the_platform_fix_is_fused_ahead_of_each_real_time_tick_and_a_failure_falls_back(
+        model, phase_s):
+    """In real time the newest fix is fused ahead of the tick (FlightLoop.fuse_ahead): the
+    jerk filter's in the warm-up window 1.5 ms before it, the 10 Hz path's costlier turn UKF
+    and route right after the tick before; the tick itself fuses none. A fusion that raised
+    (logged as warm_up_failed, once) leaves the ticks to fuse their own, as in lock-step."""
     clock = _StepClock()
     events: list[str] = []
     loop = FlightLoop(VEHICLE, _StillVehicle(), _StillFeed(clock, 0.0),
-                      FlightConfig(max_duration_s=0.5, platform_model=PlatformModel.JERK),
+                      FlightConfig(max_duration_s=0.5, platform_model=model),
                       event=lambda t, kind, data: events.append(kind))
+    assert loop.fuse_after_tick == (model == PlatformModel.ROUTE)
     fused_at: list[tuple[float, bool]] = []   # (clock time, inside a tick)
     in_tick = [False]
     real_tick, real_update = loop.tick, loop.platform.update
@@ -220,7 +225,8 @@ def test_the_platform_fix_is_fused_ahead_of_each_real_time_tick_and_a_failure_fa
     loop.run(clock)
     ahead = [t for t, inside in fused_at[:19] if not inside]
     assert fused_at[0][1] and len(ahead) == 18       # tick 1 fuses its own, then ahead
-    assert all(abs(t % 0.01 - (0.01 - WARM_UP_LEAD_S)) < 1e-9 for t in ahead)
+    assert all(min(abs(t % 0.01 - phase_s), 0.01 - abs(t % 0.01 - phase_s)) < 1e-9
+               for t in ahead)
     assert events.count("warm_up_failed") == 1 and loop.warm_up_lead_s == 0.0
     after = fused_at[20:]
     assert len(after) > 20 and all(inside for _, inside in after)   # the ticks fuse again

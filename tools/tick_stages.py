@@ -49,7 +49,7 @@ def _timed(owner: Any, name: str, label: str) -> None:
 
 def _instrument(sitl: bool) -> None:
     for name in ("tick", "_vehicle_estimate", "_platform_estimate", "_platform_preview",
-                 "_deck_acc", "_control", "_override", "warm_up"):
+                 "_deck_acc", "_control", "_override", "warm_up", "fuse_ahead"):
         _timed(loop_module.FlightLoop, name, f"FlightLoop.{name}")
     _timed(SafetyMonitor, "update", "SafetyMonitor.update")
     _timed(loop_module, "mission_step", "mission_step")

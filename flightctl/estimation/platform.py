@@ -318,10 +318,16 @@ class JerkPredictor:
         pos, vel, acc = self.p.predict(steps + lag, ts)
         return pos[lag:], vel[lag:], acc[lag:]
 
-    def peak_horizontal_acc(self, t0_s: float, steps: int, ts: float) -> float:
-        """max |a_xy| over :meth:`predict`'s k = 0..steps, from the turn's closed form."""
+    def preview_start(self, t0_s: float, ts: float) -> float:
+        """The time row 0 of ``predict(t0_s, _, ts)`` stands for: the newest fix plus the
+        whole steps of ``ts`` nearest ``t0_s``."""
+        assert self.t_fix is not None
+        return self.t_fix + self._lag(t0_s, ts) * ts
+
+    def horizontal_acc_norms(self, t0_s: float, steps: int, ts: float) -> np.ndarray:
+        """|a_xy| at :meth:`predict`'s k = 0..steps, from the turn's closed form."""
         lag = self._lag(t0_s, ts)
-        return float(np.max(self.p.horizontal_acc_norm(steps + lag, ts)[lag:]))
+        return self.p.horizontal_acc_norm(steps + lag, ts)[lag:]
 
     def _lag(self, t0_s: float, ts: float) -> int:
         """Whole steps of ``ts`` from the newest fix to ``t0_s``."""
@@ -330,10 +336,16 @@ class JerkPredictor:
         return max(0, round((t0_s - self.t_fix) / ts))
 
 
-def peak_horizontal_acc(predictor: Any, t0_s: float, steps: int, ts: float) -> float:
-    """max_k |a_xy(t0 + k ts)|, k = 0..steps, of a platform predictor's prediction (the jerk
-    predictor's closed form when it is one: no headings, no positions)."""
+def horizontal_acc_norms(predictor: Any, t0_s: float, steps: int, ts: float) -> np.ndarray:
+    """|a_xy(t0 + k ts)|, k = 0..steps, of a platform predictor's prediction (the jerk
+    predictor's closed form when it is one: no headings, no positions). Row k does not
+    depend on ``steps``: a longer call's first rows are a shorter call's."""
     if isinstance(predictor, JerkPredictor):
-        return predictor.peak_horizontal_acc(t0_s, steps, ts)
+        return predictor.horizontal_acc_norms(t0_s, steps, ts)
     _, _, acc = predictor.predict(t0_s, steps, ts)
-    return float(np.max(np.hypot(acc[:, 0], acc[:, 1])))
+    return np.hypot(acc[:, 0], acc[:, 1])
+
+
+def peak_horizontal_acc(predictor: Any, t0_s: float, steps: int, ts: float) -> float:
+    """max_k |a_xy(t0 + k ts)|, k = 0..steps (:func:`horizontal_acc_norms`)."""
+    return float(np.max(horizontal_acc_norms(predictor, t0_s, steps, ts)))

@@ -193,6 +193,12 @@ class RoutePredictor:
                 self.failed_refits += 1
         return True
 
+    def preview_start(self, t0_s: float, ts: float) -> float:
+        """The time row 0 of ``predict(t0_s, _, ts)`` stands for."""
+        if self.model is None or self.base.t_fix is None:
+            return self.base.preview_start(t0_s, ts)
+        return t0_s
+
     def predict(self, t0_s: float, steps: int, ts: float
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Position, velocity, acceleration at t0 + k ts, k = 0..steps (each (steps+1, 3)):

@@ -286,6 +286,12 @@ class TurnPredictor:
         t = np.asarray(t, float)
         return pz + vz * (t - self.t_fix), np.full(t.shape, vz)
 
+    def preview_start(self, t0_s: float, ts: float) -> float:
+        """The time row 0 of ``predict(t0_s, _, ts)`` stands for (never before the fix)."""
+        if self.t_fix is None:
+            raise RuntimeError("no platform fix fused yet")
+        return max(t0_s, self.t_fix)
+
     def predict(self, t0_s: float, steps: int, ts: float
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Position, velocity and acceleration at t0 + k ts, k = 0..steps (each (steps+1, 3)),

@@ -23,8 +23,9 @@ from flightctl.control.attitude_mpc import AttitudeMpc
 from flightctl.control.mpc import Applied, MpcController, MpcResult
 from flightctl.control.reference import TargetPreview
 from flightctl.estimation.pipeline import SetpointPipeline
-from flightctl.estimation.platform import JerkPredictor, peak_horizontal_acc
+from flightctl.estimation.platform import JerkPredictor, horizontal_acc_norms
 from flightctl.estimation.route import RoutePredictor
+from flightctl.estimation.shift import MAX_SHIFT_S, shift_preview
 from flightctl.estimation.turn import TurnFilterConfig, TurnPredictor
 from flightctl.estimation.vehicle_kf import VehicleKalmanFilter
 from flightctl.faults.inject import ComputeFaults
@@ -144,6 +145,11 @@ class LoopStats:
     # Real time: the platform fusion done ahead of each tick (FlightLoop.fuse_ahead), not in
     # compute_ms; the two together are the work of a period.
     pre_tick_ms: list[float] = field(default_factory=list)
+    # Real time: how the ticks got their platform preview when it was prepared ahead (used as
+    # made, shifted to the tick's time, or predicted again: the time moved too far).
+    preview_reused: int = 0
+    preview_shifted: int = 0
+    preview_redone: int = 0
 
 
 class FlightLoop:
@@ -270,18 +276,50 @@ class FlightLoop:
         if self._fused_ahead:
             self._fused_ahead = False
         else:
+            self._prepared = self._prepared_deck = None
             self._fuse_newest_fix(now)
         return now - self._fix.t_s if self._fix is not None else math.inf
 
     def fuse_ahead(self, t_next: float) -> None:
         """Fuse the newest platform fix now, before the tick at ``t_next``, which then does not
-        (a fix arriving in between waits for the next tick). The platform filter does not
-        depend on the vehicle's telemetry, so this takes its update (the 10 Hz path's turn
-        UKF and route refit: 1-2 ms) off the path from telemetry to setpoint. Real time only,
-        from the warm-up window or, with ``fuse_after_tick``, right after the tick before; a
-        lock-step tick fuses its own fix."""
+        (a fix arriving in between waits for the next tick), predict the deck's preview for
+        the time that tick will need (``t_next`` plus the last latency lead; the tick shifts
+        it to its own time, :mod:`flightctl.estimation.shift`) and the attitude MPC's
+        reference attitude for it. None of these depends on the vehicle's telemetry, so this
+        takes the platform filter's update (the 10 Hz path's turn UKF and route refit: 1-2
+        ms), the preview (0.3 ms) and the flat attitude (0.1 ms) off the path from telemetry
+        to setpoint. Real time only, from the warm-up window or, with ``fuse_after_tick``,
+        right after the tick before; a lock-step tick fuses and predicts its own."""
+        self._prepared = self._prepared_deck = None
         self._fuse_newest_fix(t_next)
         self._fused_ahead = True
+        if self._fix is not None:
+            t_state = t_next + self._ahead
+            pp, pv, pa = self._platform_preview(t_state)
+            self._prepared = (self.platform.preview_start(t_state, self.ts), pp, pv, pa)
+            if isinstance(self.mpc, AttitudeMpc):
+                self.mpc.prepare_reference(pa)   # used only if the tick does not shift
+            if self.mission.phase in DECK_ACC_PHASES:
+                steps = max(1, round(self.cfg.touchdown_window_s / DECK_ACC_STEP_S))
+                norms = horizontal_acc_norms(self.platform, t_state, steps, DECK_ACC_STEP_S)
+                self._prepared_deck = (self.platform.preview_start(t_state, DECK_ACC_STEP_S),
+                                       np.maximum.accumulate(norms))
+
+    def _tick_preview(self, t_state: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The deck's preview from ``t_state``: the one :meth:`fuse_ahead` prepared, moved to
+        this time if it starts up to MAX_SHIFT_S away, else predicted now."""
+        prepared, self._prepared = self._prepared, None
+        if prepared is not None:
+            start, pp, pv, pa = prepared
+            dt = self.platform.preview_start(t_state, self.ts) - start
+            if dt == 0.0:
+                self.stats.preview_reused += 1
+                return pp, pv, pa
+            if abs(dt) <= MAX_SHIFT_S:
+                self.stats.preview_shifted += 1
+                return shift_preview(pp, pv, pa, dt, self.ts)
+            self.stats.preview_redone += 1
+        return self._platform_preview(t_state)
 
     def _fuse_newest_fix(self, now: float) -> None:
         drain = getattr(self.feed, "drain_events", None)
@@ -303,14 +341,23 @@ class FlightLoop:
         to the TOUCHDOWN height at the final descent rate, plus the motors' idle ramp. A drone
         a few mm above the TOUCHDOWN height is down within a tick or two; climbing it back
         because the deck turns 0.45 s later kept a noiseless lock-step ellipse from ever
-        landing (it reached the deck a tick after each calm window closed)."""
-        if self.mission.phase not in (Phase.DESCEND, Phase.TOUCHDOWN):
+        landing (it reached the deck a tick after each calm window closed).
+
+        The running peaks over the whole window may come from :meth:`fuse_ahead`: used when
+        they start where this window does, or (a continuous-time predictor) up to
+        MAX_SHIFT_S away, by which a peak over 50 ms steps moves by at most the deck's jerk
+        times the shift (0.02 m/s^2 at 10 m/s^3)."""
+        prepared, self._prepared_deck = self._prepared_deck, None
+        if self.mission.phase not in DECK_ACC_PHASES:
             return None
         mc = self.cfg.mission
         left = max(0.0, height_m - mc.touchdown_height_m) / mc.final_descend_speed_mps \
             + mc.touchdown_idle_s if math.isfinite(height_m) else math.inf
-        steps = max(1, round(min(self.cfg.touchdown_window_s, left) / 0.05))
-        return peak_horizontal_acc(self.platform, now, steps, 0.05)
+        steps = max(1, round(min(self.cfg.touchdown_window_s, left) / DECK_ACC_STEP_S))
+        if prepared is not None and steps < prepared[1].size and abs(
+                self.platform.preview_start(now, DECK_ACC_STEP_S) - prepared[0]) <= MAX_SHIFT_S:
+            return float(prepared[1][steps])
+        return float(np.max(horizontal_acc_norms(self.platform, now, steps, DECK_ACC_STEP_S)))
 
     def _platform_preview(self, now: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The deck over the horizon from now, predicted by the turn model."""
@@ -332,7 +379,7 @@ class FlightLoop:
         have_platform = self._fix is not None
         # The state is predicted to now + ahead (when the setpoint acts): so is the deck.
         t_state = now + self._ahead
-        pp, pv, pa = self._platform_preview(t_state) if have_platform else (None, None, None)
+        pp, pv, pa = self._tick_preview(t_state) if have_platform else (None, None, None)
         pos = tuple(x[0:3].tolist()) if x is not None else (math.nan,) * 3
         vel = tuple(x[3:6].tolist()) if x is not None else (math.nan,) * 3
         airborne = self.mission.phase in AIRBORNE_PHASES or bool(obs and obs.flying)
@@ -641,11 +688,11 @@ class FlightLoop:
 
     def warm_up(self) -> None:
         """Run the last tick's side-effect-free stages again on that tick's own inputs and
-        discard the results: the platform preview, the setpoint replay, the safety and
-        preflight rules, the mission table, the MPC reference, a scratch copy of the platform
-        filter and the last QP on a scratch solver (:meth:`prepare_warm_up`). Nothing a later
-        tick reads changes (tested: a lock-step landing is identical with a warm-up before
-        every tick).
+        discard the results: the platform preview (unless :meth:`fuse_ahead` made it), the
+        setpoint replay, the safety and preflight rules, the mission table, the MPC reference,
+        a scratch copy of the platform filter and the last QP on a scratch solver
+        (:meth:`prepare_warm_up`). Nothing a later tick reads changes (tested: a lock-step
+        landing is identical with a warm-up before every tick).
 
         Why: on some machines a thread that sleeps loses its caches and branch predictors (on
         the development VM a small workload took 13x longer right after an 8 ms sleep than
@@ -656,7 +703,7 @@ class FlightLoop:
         if self._warm_inputs is None:
             return
         t_state, sin, mission, mi = self._warm_inputs
-        if self._fix is not None:
+        if self._fix is not None and self._prepared is None:
             self._platform_preview(t_state)
         obs = self._obs
         if self.pipeline is not None and obs is not None and obs.finite:
@@ -713,6 +760,7 @@ class FlightLoop:
     def _warm_up_off(self, clock: Clock, exc: Exception) -> None:
         self.warm_up_lead_s = 0.0
         self._fused_ahead = False
+        self._prepared = self._prepared_deck = None
         self.event(clock.now(), "warm_up_failed", {"error": f"{type(exc).__name__}: {exc}"})
 
     fuse_after_tick = False
@@ -724,6 +772,11 @@ class FlightLoop:
     """How long before each real-time tick :meth:`warm_up` starts [s]; 0 turns it off."""
     _warm_inputs: tuple[float, SafetyInputs, MissionState, MissionInputs] | None = None
     _fused_ahead = False
+    _prepared: tuple[float, np.ndarray, np.ndarray, np.ndarray] | None = None
+    """(start time, pos, vel, acc): the preview :meth:`fuse_ahead` made for the next tick."""
+    _prepared_deck: tuple[float, np.ndarray] | None = None
+    """(start time, running peak of |a_xy| at 50 ms steps) made for the next tick's
+    :meth:`_deck_acc`."""
     _warm_target: TargetPreview | None = None
     stage_failures = 0
     _overrun_streak = 0
@@ -749,6 +802,8 @@ class FlightLoop:
 MAX_FAILED_TICKS = 50
 COMPUTE_LEAD_WINDOW = 20
 OVERRUN_STREAK = 10   # ticks over budget in a row that raise an ``overrun_streak`` event
+DECK_ACC_PHASES = (Phase.DESCEND, Phase.TOUCHDOWN)   # the phases that check the deck is calm
+DECK_ACC_STEP_S = 0.05   # the touchdown window's prediction step
 TOUCHED_M = 0.005   # height above the deck below which TOUCHDOWN stops planning
 
 

@@ -65,8 +65,13 @@ def summarise(loop: FlightLoop, touchdowns: list[dict[str, Any]],
                     "p99": float(np.percentile(comp, 99)) if comp.size else 0.0,
                     "max": float(comp.max()) if comp.size else 0.0},
         "tick_cpu_ms": p50_p99_max(np.asarray(loop.stats.compute_cpu_ms)),
-        # Real time only: the platform fusion done ahead of each tick (FlightLoop.fuse_ahead).
+        # Real time only: the platform fusion and preview done ahead of each tick
+        # (FlightLoop.fuse_ahead), and how the ticks used that preview.
         "pre_tick_ms": p50_p99_max(np.asarray(loop.stats.pre_tick_ms))
+        if loop.stats.pre_tick_ms else None,
+        "preview_ahead": {"reused": loop.stats.preview_reused,
+                          "shifted": loop.stats.preview_shifted,
+                          "redone": loop.stats.preview_redone}
         if loop.stats.pre_tick_ms else None,
         "lateness_ms": {"p50": float(np.percentile(late, 50)) if late.size else 0.0,
                         "p99": float(np.percentile(late, 99)) if late.size else 0.0,

@@ -53,6 +53,7 @@ def main() -> int:
                "tilt_deg": s["tilt_deg"], "time_to_land_s": s["time_to_land_s"],
                "aborts": s["aborts"], "tick_ms": s["tick_ms"], "tick_cpu_ms": s["tick_cpu_ms"],
                "overruns": s["overruns"], "pre_tick_ms": s.get("pre_tick_ms"),
+               "preview_ahead": s.get("preview_ahead"),
                "lateness_ms": s["lateness_ms"], "late_ticks": s["late_ticks"],
                "wall_s": round(time.monotonic() - t0, 1),
                # why a flight did not land: the definition's checks and the safety events

@@ -125,14 +125,34 @@ class AttitudeMpc:
         self.u_prev = np.zeros(NW)
 
     def reference(self, target: TargetPreview) -> tuple[np.ndarray, np.ndarray]:
-        """x_r (N+1, 8) and w_ff (N+1, 3) from the preview (module docstring); the angle rates
-        are central differences (one-sided at the ends)."""
-        phi, theta, _ = flat_attitude(target.acc, self.g, self.cfg.max_tilt_rad)
+        """x_r (N+1, 8) and w_ff (N+1, 3) from the preview (module docstring); the attitude
+        part comes from :meth:`prepare_reference` when that was given this acceleration."""
         n = target.pos.shape[0]
+        prepared = self._prepared
+        if prepared is not None and prepared[0].shape == target.acc.shape \
+                and np.array_equal(prepared[0], target.acc):
+            phi, theta, w_ff = prepared[1:]
+        else:
+            phi, theta, w_ff = self._attitude_reference(target.acc)
         xr = np.empty((n, NXA))
         xr[:, POS], xr[:, VEL] = target.pos, target.vel
         xr[:, 6], xr[:, 7] = phi, theta
-        ang = xr[:, 6:8]
+        return xr, w_ff
+
+    def prepare_reference(self, acc: np.ndarray) -> None:
+        """Compute the reference's attitude part for a preview with acceleration ``acc``
+        ahead of the tick that will need it (it depends on nothing else; see
+        :meth:`flightctl.loop.FlightLoop.fuse_ahead`). ``reference`` uses it while its
+        target's acceleration equals ``acc`` exactly."""
+        self._prepared = (np.array(acc, float), *self._attitude_reference(acc))
+
+    def _attitude_reference(self, acc: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(phi_r, theta_r, w_ff) for the preview acceleration ``acc``: the flat attitude and
+        w_ff = [phi_r + tau phi_r', theta_r + tau theta_r', a_z] (clipped to the tilt limit),
+        the angle rates by central differences (one-sided at the ends). w_ff is read-only."""
+        phi, theta, _ = flat_attitude(acc, self.g, self.cfg.max_tilt_rad)
+        n = acc.shape[0]
+        ang = np.column_stack((phi, theta))
         rate = np.zeros((n, 2))
         if n >= 3:
             ts = self.cfg.ts_s
@@ -142,8 +162,11 @@ class AttitudeMpc:
         w_ff = np.empty((n, NW))
         m = self.cfg.max_tilt_rad
         np.minimum(np.maximum(ang + self.loop.tau_s * rate, -m), m, out=w_ff[:, :2])
-        w_ff[:, 2] = target.acc[:, 2]
-        return xr, w_ff
+        w_ff[:, 2] = acc[:, 2]
+        w_ff.flags.writeable = False
+        return phi, theta, w_ff
+
+    _prepared: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def step(self, x: np.ndarray, target: TargetPreview, force_failure: bool = False
              ) -> MpcResult:

@@ -71,26 +71,39 @@ class _Ticks:
 
 @pytest.mark.parametrize("platform_model", [PlatformModel.JERK, PlatformModel.ROUTE])
 def test_warm_up_before_every_tick_leaves_the_flight_identical(monkeypatch, platform_model):
-    """Before a real-time tick FlightLoop fuses the newest platform fix ahead and warm_up
-    reruns the last tick's pure stages; here both run before every lock-step tick, and every
-    tick must come out bit for bit the same (the
-    jerk predictor's scratch filter and the scratch QP included: the OSQP iterations, which
-    follow the real solver's warm start, too; the route model runs at a 10 Hz beacon)."""
+    """Before a real-time tick FlightLoop fuses the newest platform fix ahead and predicts
+    the deck's preview, its calm-deck peaks and the attitude reference, and warm_up reruns
+    the last tick's pure stages; here both run before every lock-step tick, and every tick
+    must come out bit for bit the same (the jerk predictor's scratch filter and the scratch
+    QP included: the OSQP iterations, which follow the real solver's warm start, too; the
+    route model runs at a 10 Hz beacon)."""
     import flightctl.loop as loop_module
 
-    fix_hz = 100.0 if platform_model == PlatformModel.JERK else 10.0
-    cfg = LandingRunConfig(noise="seed", seed=2, fix_hz=fix_hz, duration_s=6.0)
+    # The route model descends once it has learnt the route (10.6 s into this flight).
+    fix_hz, seconds = (100.0, 6.0) if platform_model == PlatformModel.JERK else (10.0, 12.0)
+    cfg = LandingRunConfig(noise="seed", seed=2, fix_hz=fix_hz, duration_s=seconds)
     flight = FlightConfig().with_(platform_model=platform_model)
+    real_norms = loop_module.horizontal_acc_norms
+    norms_calls = [0]
+
+    def counted_norms(*args):
+        norms_calls[0] += 1
+        return real_norms(*args)
+
+    monkeypatch.setattr(loop_module, "horizontal_acc_norms", counted_norms)
     cold = _Ticks()
     run_landing_firmware(VEHICLE, "ellipse", flight, cfg, recorder=cold)
+    cold_calls, norms_calls[0] = norms_calls[0], 0
     real_tick = loop_module.FlightLoop.tick
     warmed: list[int] = []
+    stats: list[loop_module.LoopStats] = []
 
     def tick_after_warm_up(self, now, lateness_s=0.0):
         self.prepare_warm_up()
         self.fuse_ahead(now)
         self.warm_up()
         warmed.append(1)
+        stats[:] = [self.stats]
         return real_tick(self, now, lateness_s)
 
     monkeypatch.setattr(loop_module.FlightLoop, "tick", tick_after_warm_up)
@@ -98,6 +111,14 @@ def test_warm_up_before_every_tick_leaves_the_flight_identical(monkeypatch, plat
     run_landing_firmware(VEHICLE, "ellipse", flight, cfg, recorder=warm)
     assert len(warmed) == len(warm.rows) > 100
     assert warm.rows == cold.rows
+    # The ticks flew the preview fuse_ahead prepared (the lock-step latency is constant, so
+    # each one starts exactly where the tick needs it), not one of their own; but the first
+    # with telemetry, whose latency lead was not known ahead.
+    st = stats[0]
+    assert st.preview_reused >= len(warm.rows) - 5 and st.preview_redone <= 1, st
+    # The descent's calm-deck peaks too: fuse_ahead predicts them once per descending tick
+    # (as the cold ticks did themselves), and the ticks do not predict them again.
+    assert cold_calls > 20 and cold_calls <= norms_calls[0] <= cold_calls + 5
 
 
 def test_a_noiseless_ellipse_through_the_firmware_lands_instead_of_waiting_lap_after_lap():

@@ -284,11 +284,12 @@ class FlightLoop:
         """Fuse the newest platform fix now, before the tick at ``t_next``, which then does not
         (a fix arriving in between waits for the next tick), predict the deck's preview for
         the time that tick will need (``t_next`` plus the last latency lead; the tick shifts
-        it to its own time, :mod:`flightctl.estimation.shift`) and the attitude MPC's
-        reference attitude for it. None of these depends on the vehicle's telemetry, so this
-        takes the platform filter's update (the 10 Hz path's turn UKF and route refit: 1-2
-        ms), the preview (0.3 ms) and the flat attitude (0.1 ms) off the path from telemetry
-        to setpoint. Real time only, from the warm-up window or, with ``fuse_after_tick``,
+        it to its own time, :mod:`flightctl.estimation.shift`), the attitude MPC's reference
+        attitude for it and, descending, the calm-deck check's peaks (:meth:`_deck_acc`).
+        None of these depends on the vehicle's telemetry, so this takes the platform filter's
+        update (the 10 Hz path's turn UKF and route refit: 1-2 ms), the preview (0.3 ms), the
+        flat attitude (0.1 ms) and the peaks (0.2 ms) off the path from telemetry to
+        setpoint. Real time only, from the warm-up window or, with ``fuse_after_tick``,
         right after the tick before; a lock-step tick fuses and predicts its own."""
         self._prepared = self._prepared_deck = None
         self._fuse_newest_fix(t_next)
@@ -346,7 +347,8 @@ class FlightLoop:
         The running peaks over the whole window may come from :meth:`fuse_ahead`: used when
         they start where this window does, or (a continuous-time predictor) up to
         MAX_SHIFT_S away, by which a peak over 50 ms steps moves by at most the deck's jerk
-        times the shift (0.02 m/s^2 at 10 m/s^3)."""
+        times the shift (0.1 m/s^2 at the 1 m/s ellipse's ends, ~50 m/s^3, against the 2.5
+        m/s^2 calm-deck limit)."""
         prepared, self._prepared_deck = self._prepared_deck, None
         if self.mission.phase not in DECK_ACC_PHASES:
             return None

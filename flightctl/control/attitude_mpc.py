@@ -116,6 +116,8 @@ class AttitudeMpc:
         self.u_prev = np.zeros(NW)
         self.failures_in_row = 0
         self.failed_solves = 0
+        self._attitudes: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        """(acc, phi_r, theta_r, w_ff) of the last two accelerations (:meth:`reference`)."""
         self._no_upper = np.full((self.N, 1), np.inf)
         self.predict_states = True
         """False: ``predicted_x`` rows 1..N are NaN, not computed (the flight loop sends the
@@ -125,15 +127,13 @@ class AttitudeMpc:
         self.u_prev = np.zeros(NW)
 
     def reference(self, target: TargetPreview) -> tuple[np.ndarray, np.ndarray]:
-        """x_r (N+1, 8) and w_ff (N+1, 3) from the preview (module docstring); the attitude
-        part comes from :meth:`prepare_reference` when that was given this acceleration."""
+        """x_r (N+1, 8) and w_ff (N+1, 3) from the preview (module docstring). The attitude
+        part depends on the preview's acceleration only: it is kept for the last two
+        accelerations seen (:meth:`prepare_reference`'s and the last tick's: over a fixed
+        target, TAKEOFF's, it is the same zeros every tick) and used while the acceleration
+        equals one of them exactly."""
         n = target.pos.shape[0]
-        prepared = self._prepared
-        if prepared is not None and prepared[0].shape == target.acc.shape \
-                and np.array_equal(prepared[0], target.acc):
-            phi, theta, w_ff = prepared[1:]
-        else:
-            phi, theta, w_ff = self._attitude_reference(target.acc)
+        phi, theta, w_ff = self._attitude_for(target.acc)
         xr = np.empty((n, NXA))
         xr[:, POS], xr[:, VEL] = target.pos, target.vel
         xr[:, 6], xr[:, 7] = phi, theta
@@ -141,15 +141,25 @@ class AttitudeMpc:
 
     def prepare_reference(self, acc: np.ndarray) -> None:
         """Compute the reference's attitude part for a preview with acceleration ``acc``
-        ahead of the tick that will need it (it depends on nothing else; see
-        :meth:`flightctl.loop.FlightLoop.fuse_ahead`). ``reference`` uses it while its
-        target's acceleration equals ``acc`` exactly."""
-        self._prepared = (np.array(acc, float), *self._attitude_reference(acc))
+        ahead of the tick that will need it (:meth:`flightctl.loop.FlightLoop.fuse_ahead`)."""
+        self._attitude_for(acc)
+
+    def _attitude_for(self, acc: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`_attitude_reference` of ``acc``, kept for the two accelerations used last."""
+        kept = self._attitudes
+        for i, entry in enumerate(kept):
+            if entry[0].shape == acc.shape and np.array_equal(entry[0], acc):
+                if i:
+                    kept.reverse()   # the most recently used first
+                return entry[1:]
+        entry = (np.array(acc, float), *self._attitude_reference(acc))
+        self._attitudes = [entry, *kept[:1]]
+        return entry[1:]
 
     def _attitude_reference(self, acc: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(phi_r, theta_r, w_ff) for the preview acceleration ``acc``: the flat attitude and
         w_ff = [phi_r + tau phi_r', theta_r + tau theta_r', a_z] (clipped to the tilt limit),
-        the angle rates by central differences (one-sided at the ends). w_ff is read-only."""
+        the angle rates by central differences (one-sided at the ends); read-only arrays."""
         phi, theta, _ = flat_attitude(acc, self.g, self.cfg.max_tilt_rad)
         n = acc.shape[0]
         ang = np.column_stack((phi, theta))
@@ -163,10 +173,9 @@ class AttitudeMpc:
         m = self.cfg.max_tilt_rad
         np.minimum(np.maximum(ang + self.loop.tau_s * rate, -m), m, out=w_ff[:, :2])
         w_ff[:, 2] = acc[:, 2]
-        w_ff.flags.writeable = False
+        for kept in (phi, theta, w_ff):   # shared by every tick that reuses them
+            kept.flags.writeable = False
         return phi, theta, w_ff
-
-    _prepared: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def step(self, x: np.ndarray, target: TargetPreview, force_failure: bool = False
              ) -> MpcResult:

@@ -153,23 +153,39 @@ def test_a_tick_uses_the_prepared_preview_moved_to_its_time_or_predicts_it_again
     assert (st.preview_reused, st.preview_shifted, st.preview_redone) == counts
 
 
-def test_the_prepared_attitude_reference_is_used_only_for_its_own_acceleration():
+def test_the_attitude_reference_is_reused_only_for_the_very_same_acceleration(monkeypatch):
+    """prepare_reference (fuse_ahead's) and each tick keep the attitude part of the reference
+    for the last two accelerations: a tick whose preview has one of them reuses it (a fixed
+    target, TAKEOFF's zeros, every tick, though fuse_ahead prepares the deck's in between);
+    any other acceleration is computed; the results equal a fresh MPC's bit for bit."""
     mpc = AttitudeMpc(VEHICLE, AttitudeLoopModel(), AttitudeMpcConfig())
     fresh = AttitudeMpc(VEHICLE, AttitudeLoopModel(), AttitudeMpcConfig())
+    computed: list[int] = []
+    real = mpc._attitude_reference
+    monkeypatch.setattr(mpc, "_attitude_reference",
+                        lambda acc: computed.append(1) or real(acc))
     n = mpc.N + 1
     rng = np.random.default_rng(3)
     pos, vel = rng.normal(size=(n, 3)), rng.normal(size=(n, 3))
-    acc = rng.normal(scale=2.0, size=(n, 3))
-    mpc.prepare_reference(acc)
-    assert mpc._prepared is not None
-    prepared_w = mpc._prepared[3]                        # (acc, phi, theta, w_ff)
-    target = TargetPreview(pos=pos, vel=vel, acc=acc.copy(), floor_z=np.zeros(n))
-    xr, w_ff = mpc.reference(target)
-    assert w_ff is prepared_w and not w_ff.flags.writeable
-    xr0, w0 = fresh.reference(target)
-    assert np.array_equal(xr, xr0) and np.array_equal(w_ff, w0)
-    other = TargetPreview(pos=pos, vel=vel, acc=acc * 0.5, floor_z=np.zeros(n))
-    xr1, w1 = mpc.reference(other)
-    assert w1 is not prepared_w
-    xr2, w2 = fresh.reference(other)
-    assert np.array_equal(xr1, xr2) and np.array_equal(w1, w2)
+
+    def target(acc: np.ndarray) -> TargetPreview:
+        return TargetPreview(pos=pos, vel=vel, acc=acc.copy(), floor_z=np.zeros(n))
+
+    deck = rng.normal(scale=2.0, size=(n, 3))
+    mpc.prepare_reference(deck)
+    xr, w_ff = mpc.reference(target(deck))
+    assert len(computed) == 1 and not w_ff.flags.writeable
+    assert all(np.array_equal(a, b) for a, b in zip((xr, w_ff), fresh.reference(target(deck)),
+                                                   strict=True))
+    zeros = np.zeros((n, 3))
+    for k in range(4):                      # TAKEOFF: the deck prepared, the zeros flown
+        mpc.prepare_reference(deck + k + 1)
+        xr, w_ff = mpc.reference(target(zeros))
+        assert all(np.array_equal(a, b) for a, b in
+                   zip((xr, w_ff), fresh.reference(target(zeros)), strict=True))
+    assert len(computed) == 1 + 4 + 1       # each new deck acceleration, the zeros once
+    other = deck * 0.5
+    xr, w_ff = mpc.reference(target(other))
+    assert len(computed) == 7
+    assert all(np.array_equal(a, b) for a, b in zip((xr, w_ff), fresh.reference(target(other)),
+                                                   strict=True))

@@ -189,6 +189,8 @@ class FlightLoop:
         else:
             self.platform = JerkPredictor(self.ts, cfg.platform_sigma_m, cfg.platform_sigma_mps)
         self.fuse_after_tick = not isinstance(self.platform, JerkPredictor)
+        # The jerk predictor's previews start on whole steps behind its fix (preview_start).
+        self._on_grid = isinstance(self.platform, JerkPredictor)
         self.monitor = SafetyMonitor(cfg.safety)
         self.mission: MissionState = initial_state(0.0)
         self.record = record or (lambda r: None)
@@ -296,10 +298,21 @@ class FlightLoop:
         self._fused_ahead = True
         if self._fix is not None:
             t_state = t_next + self._ahead
-            pp, pv, pa = self._platform_preview(t_state)
-            self._prepared = (self.platform.preview_start(t_state, self.ts), pp, pv, pa)
+            n = self.N + 1
+            if self._on_grid:
+                # Rows from a step earlier to a step later than expected: a tick whose time
+                # rounds to the next or the last step takes its rows from the same arrays.
+                start = self.platform.preview_start(t_state - self.ts, self.ts)
+                pp, pv, pa = self._platform_preview(t_state - self.ts, self.N + 2)
+                k = round((self.platform.preview_start(t_state, self.ts) - start) / self.ts)
+                expected_acc = pa[k:k + n]
+            else:
+                start = self.platform.preview_start(t_state, self.ts)
+                pp, pv, pa = self._platform_preview(t_state)
+                expected_acc = pa
+            self._prepared = (start, pp, pv, pa)
             if isinstance(self.mpc, AttitudeMpc):
-                self.mpc.prepare_reference(pa)   # used only if the tick does not shift
+                self.mpc.prepare_reference(expected_acc)   # unless the tick shifts it
             if self.mission.phase in DECK_ACC_PHASES:
                 steps = max(1, round(self.cfg.touchdown_window_s / DECK_ACC_STEP_S))
                 norms = horizontal_acc_norms(self.platform, t_state, steps, DECK_ACC_STEP_S)
@@ -307,16 +320,22 @@ class FlightLoop:
                                        np.maximum.accumulate(norms))
 
     def _tick_preview(self, t_state: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The deck's preview from ``t_state``: the one :meth:`fuse_ahead` prepared, moved to
-        this time if it starts up to MAX_SHIFT_S away, else predicted now."""
+        """The deck's preview from ``t_state``: the one :meth:`fuse_ahead` prepared (on the
+        jerk predictor's grid: its rows from this start), moved to this time if it starts up
+        to MAX_SHIFT_S away, else predicted now."""
         prepared, self._prepared = self._prepared, None
         if prepared is not None:
             start, pp, pv, pa = prepared
             dt = self.platform.preview_start(t_state, self.ts) - start
-            if dt == 0.0:
+            if self._on_grid:
+                k, n = round(dt / self.ts), self.N + 1
+                if abs(dt - k * self.ts) < 1e-9 and 0 <= k <= pp.shape[0] - n:
+                    self.stats.preview_reused += 1
+                    return pp[k:k + n], pv[k:k + n], pa[k:k + n]
+            elif dt == 0.0:
                 self.stats.preview_reused += 1
                 return pp, pv, pa
-            if abs(dt) <= MAX_SHIFT_S:
+            elif abs(dt) <= MAX_SHIFT_S:
                 self.stats.preview_shifted += 1
                 return shift_preview(pp, pv, pa, dt, self.ts)
             self.stats.preview_redone += 1
@@ -361,9 +380,12 @@ class FlightLoop:
             return float(prepared[1][steps])
         return float(np.max(horizontal_acc_norms(self.platform, now, steps, DECK_ACC_STEP_S)))
 
-    def _platform_preview(self, now: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The deck over the horizon from now, predicted by the turn model."""
-        pp, pv, pa = self.platform.predict(now, self.N, self.ts)
+    def _platform_preview(self, now: float, steps: int | None = None
+                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The deck over the horizon (or ``steps``) from now, predicted by the platform
+        model. Each row is capped on its own, so any rows of a longer preview are those of a
+        shorter one starting there."""
+        pp, pv, pa = self.platform.predict(now, self.N if steps is None else steps, self.ts)
         # A fix glitch or a jolt must not become a violent feedforward: cap |a|.
         cap = self.cfg.max_target_acc_mps2
         norm2 = (pa * pa).sum(axis=1)

@@ -122,9 +122,11 @@ class _EllipseFeed:
 @pytest.mark.parametrize("model", [PlatformModel.JERK, PlatformModel.TURN])
 def test_a_tick_uses_the_prepared_preview_moved_to_its_time_or_predicts_it_again(model):
     """fuse_ahead(t) prepares the preview for t plus the last latency lead; the tick at its
-    own clock reading uses it as made (same start), shifted (start up to MAX_SHIFT_S away),
-    or predicts it again (further): each time its deck row is the deck predicted at the
-    tick's time, and a tick that fused its own fix never reads a stale prepared one."""
+    own clock reading uses it as made (the jerk predictor's: its rows from a step before to a
+    step after the expected start, so a tick 12 ms late still finds its rows), shifted (turn
+    model: start up to MAX_SHIFT_S away), or predicts it again (further): each time its deck
+    row is the deck predicted at the tick's time, and a tick that fused its own fix never
+    reads a stale prepared one."""
     clock = [0.0]
     loop = FlightLoop(VEHICLE, _HoveringVehicle(clock), _EllipseFeed(clock),
                       FlightConfig(platform_model=model, platform_sigma_m=0.01,
@@ -132,7 +134,7 @@ def test_a_tick_uses_the_prepared_preview_moved_to_its_time_or_predicts_it_again
     for k in range(60):                      # lock-step ticks: the filter learns the deck
         clock[0] = k * TS
         loop.tick(clock[0])
-    late = {PlatformModel.JERK: (0.0, 0.0002, 0.012), PlatformModel.TURN: (0.0, 0.0015, 0.005)}
+    late = {PlatformModel.JERK: (0.0, 0.012, 0.03), PlatformModel.TURN: (0.0, 0.0015, 0.005)}
     for k, lateness in enumerate(late[model]):
         t_next = (60 + k) * TS
         clock[0] = t_next - 0.0015                 # the warm-up window
@@ -140,7 +142,10 @@ def test_a_tick_uses_the_prepared_preview_moved_to_its_time_or_predicts_it_again
         clock[0] = t_next + lateness
         rec = loop.tick(clock[0], lateness_s=lateness)
         want, _, _ = loop._platform_preview(clock[0] + loop._ahead)
-        np.testing.assert_allclose(rec.platform_pos, want[0], rtol=0, atol=1e-6)
+        if model == PlatformModel.JERK:
+            assert np.array_equal(rec.platform_pos, want[0])   # the very same rows
+        else:
+            np.testing.assert_allclose(rec.platform_pos, want[0], rtol=0, atol=1e-6)
     st = loop.stats
     counts = (st.preview_reused, st.preview_shifted, st.preview_redone)
     assert counts == ((2, 0, 1) if model == PlatformModel.JERK else (1, 1, 1))

@@ -23,7 +23,11 @@ from flightctl.control.attitude_mpc import AttitudeMpc
 from flightctl.control.mpc import Applied, MpcController, MpcResult
 from flightctl.control.reference import TargetPreview
 from flightctl.estimation.pipeline import SetpointPipeline
-from flightctl.estimation.platform import JerkPredictor, horizontal_acc_norms
+from flightctl.estimation.platform import (
+    JerkPredictor,
+    horizontal_acc_norms,
+    peak_horizontal_acc,
+)
 from flightctl.estimation.route import RoutePredictor
 from flightctl.estimation.shift import MAX_SHIFT_S, shift_preview
 from flightctl.estimation.turn import TurnFilterConfig, TurnPredictor
@@ -378,7 +382,7 @@ class FlightLoop:
         if prepared is not None and steps < prepared[1].size and abs(
                 self.platform.preview_start(now, DECK_ACC_STEP_S) - prepared[0]) <= MAX_SHIFT_S:
             return float(prepared[1][steps])
-        return float(np.max(horizontal_acc_norms(self.platform, now, steps, DECK_ACC_STEP_S)))
+        return peak_horizontal_acc(self.platform, now, steps, DECK_ACC_STEP_S)
 
     def _platform_preview(self, now: float, steps: int | None = None
                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -321,8 +321,9 @@ class JerkPredictor:
     def preview_start(self, t0_s: float, ts: float) -> float:
         """The time row 0 of ``predict(t0_s, _, ts)`` stands for: the newest fix plus the
         whole steps of ``ts`` nearest ``t0_s``."""
+        lag = self._lag(t0_s, ts)   # raises before any fix
         assert self.t_fix is not None
-        return self.t_fix + self._lag(t0_s, ts) * ts
+        return self.t_fix + lag * ts
 
     def horizontal_acc_norms(self, t0_s: float, steps: int, ts: float) -> np.ndarray:
         """|a_xy| at :meth:`predict`'s k = 0..steps, from the turn's closed form."""

@@ -83,14 +83,16 @@ def test_warm_up_before_every_tick_leaves_the_flight_identical(monkeypatch, plat
     fix_hz, seconds = (100.0, 6.0) if platform_model == PlatformModel.JERK else (10.0, 12.0)
     cfg = LandingRunConfig(noise="seed", seed=2, fix_hz=fix_hz, duration_s=seconds)
     flight = FlightConfig().with_(platform_model=platform_model)
-    real_norms = loop_module.horizontal_acc_norms
-    norms_calls = [0]
+    norms_calls = [0]   # the calm-deck peaks predicted: ahead (norms) or by the tick (peak)
 
-    def counted_norms(*args):
-        norms_calls[0] += 1
-        return real_norms(*args)
+    def counting(real):
+        def counted(*args):
+            norms_calls[0] += 1
+            return real(*args)
+        return counted
 
-    monkeypatch.setattr(loop_module, "horizontal_acc_norms", counted_norms)
+    for name in ("horizontal_acc_norms", "peak_horizontal_acc"):
+        monkeypatch.setattr(loop_module, name, counting(getattr(loop_module, name)))
     cold = _Ticks()
     run_landing_firmware(VEHICLE, "ellipse", flight, cfg, recorder=cold)
     cold_calls, norms_calls[0] = norms_calls[0], 0

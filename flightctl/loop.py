@@ -290,8 +290,9 @@ class FlightLoop:
         """Fuse the newest platform fix now, before the tick at ``t_next``, which then does not
         (a fix arriving in between waits for the next tick), predict the deck's preview for
         the time that tick will need (``t_next`` plus the last latency lead; the tick shifts
-        it to its own time, :mod:`flightctl.estimation.shift`), the attitude MPC's reference
-        attitude for it and, descending, the calm-deck check's peaks (:meth:`_deck_acc`).
+        it to its own time, :mod:`flightctl.estimation.shift`), on the jerk path the attitude
+        MPC's reference attitude for it and, descending, the calm-deck check's peaks
+        (:meth:`_deck_acc`).
         None of these depends on the vehicle's telemetry, so this takes the platform filter's
         update (the 10 Hz path's turn UKF and route refit: 1-2 ms), the preview (0.3 ms), the
         flat attitude (0.1 ms) and the peaks (0.2 ms) off the path from telemetry to
@@ -302,21 +303,20 @@ class FlightLoop:
         self._fused_ahead = True
         if self._fix is not None:
             t_state = t_next + self._ahead
-            n = self.N + 1
             if self._on_grid:
                 # Rows from a step earlier to a step later than expected: a tick whose time
                 # rounds to the next or the last step takes its rows from the same arrays.
                 start = self.platform.preview_start(t_state - self.ts, self.ts)
                 pp, pv, pa = self._platform_preview(t_state - self.ts, self.N + 2)
                 k = round((self.platform.preview_start(t_state, self.ts) - start) / self.ts)
-                expected_acc = pa[k:k + n]
+                if isinstance(self.mpc, AttitudeMpc):
+                    self.mpc.prepare_reference(pa[k:k + self.N + 1])
             else:
+                # Not the reference: a real-time tick's time is never the expected one to the
+                # bit, and a shifted preview's acceleration is another one.
                 start = self.platform.preview_start(t_state, self.ts)
                 pp, pv, pa = self._platform_preview(t_state)
-                expected_acc = pa
             self._prepared = (start, pp, pv, pa)
-            if isinstance(self.mpc, AttitudeMpc):
-                self.mpc.prepare_reference(expected_acc)   # unless the tick shifts it
             if self.mission.phase in DECK_ACC_PHASES:
                 steps = max(1, round(self.cfg.touchdown_window_s / DECK_ACC_STEP_S))
                 norms = horizontal_acc_norms(self.platform, t_state, steps, DECK_ACC_STEP_S)

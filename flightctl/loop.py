@@ -282,6 +282,8 @@ class FlightLoop:
         if self._fused_ahead:
             self._fused_ahead = False
         else:
+            # The one place that drops what fuse_ahead prepared: it was made before this
+            # fusion (or by a fuse_ahead that raised) and is not this tick's.
             self._prepared = self._prepared_deck = None
             self._fuse_newest_fix(now)
         return now - self._fix.t_s if self._fix is not None else math.inf
@@ -788,7 +790,6 @@ class FlightLoop:
     def _warm_up_off(self, clock: Clock, exc: Exception) -> None:
         self.warm_up_lead_s = 0.0
         self._fused_ahead = False
-        self._prepared = self._prepared_deck = None
         self.event(clock.now(), "warm_up_failed", {"error": f"{type(exc).__name__}: {exc}"})
 
     fuse_after_tick = False

@@ -13,12 +13,54 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import Any
 
 READY = re.compile(r"SITL ready on (udp://[\d.]+:(\d+))")
+
+STARVED_MAX_LATE_MS = 50.0
+"""A world physics step run this long after its scheduled time [ms] means the host held the
+world's CPU long enough, with the radio's latency, to trip the loop's 100 ms stale-telemetry
+rule: the simulated drone froze, not the flight stack. (240 SITL flights on 2026-12-17: the 3
+that did not land all had a step 67-162 ms late.)"""
+STARVED_P50_LATE_MS = 1.0
+"""A median step this late [ms] means the world could not keep real time at all (healthy
+worlds: median 0.06 ms, worst 0.09 ms over those 240 flights; on a starved host 6-11 ms)."""
+
+ReportListener = Callable[[dict[str, Any]], None]
+_listeners: list[ReportListener] = []
+
+
+def add_report_listener(listener: ReportListener) -> None:
+    """Call ``listener(report)`` with every world report a :class:`Sitl` loads (tests use it
+    to tell a starved host from a failing flight stack)."""
+    _listeners.append(listener)
+
+
+def remove_report_listener(listener: ReportListener) -> None:
+    _listeners.remove(listener)
+
+
+def realtime_shortfall(report: dict[str, Any] | None) -> str | None:
+    """Why the world did not run its physics in real time (host CPU starvation), or None.
+
+    Judged on the world's own step lateness (wall-clock time of each 1 ms physics step minus
+    its schedule): median above :data:`STARVED_P50_LATE_MS` or worst above
+    :data:`STARVED_MAX_LATE_MS`. The world is a separate process under SCHED_FIFO, so its
+    lateness measures the host, not the ground station's code.
+    """
+    late = (report or {}).get("lateness_ms") or {}
+    p50, worst = float(late.get("p50", 0.0)), float(late.get("max", 0.0))
+    reasons = []
+    if p50 > STARVED_P50_LATE_MS:
+        reasons.append(f"median step {p50:.1f} ms late (> {STARVED_P50_LATE_MS:g})")
+    if worst > STARVED_MAX_LATE_MS:
+        reasons.append(f"a step {worst:.0f} ms late (> {STARVED_MAX_LATE_MS:g})")
+    if not reasons:
+        return None
+    return "the SITL world could not keep real time on this host: " + ", ".join(reasons)
 
 
 class SitlError(RuntimeError):
@@ -72,6 +114,8 @@ class Sitl:
         self.exit_line = out.strip()
         if self.report_path.exists():
             self.report = json.loads(self.report_path.read_text())
+            for listener in list(_listeners):
+                listener(self.report)
         self.proc = None
         return self.report
 

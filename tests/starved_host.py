@@ -1,0 +1,99 @@
+"""The one allowance the real-time tests get for a starved host.
+
+The SITL tests fly in real time on a shared 2-core VM. When the hypervisor takes the CPU
+(2026-12-17: 35-45 % steal whenever both cores were busy, world steps 6-11 ms late at the
+median and up to 250 ms late), the simulated drone itself stops in mid-air and a test fails
+for the host, not for the flight stack. Every world a test starts reports its own step
+lateness (:func:`flightctl.sitl.realtime_shortfall`); a test that fails while a world it
+started could not keep real time runs once more (at most ``STARVED_RERUNS`` such reruns per
+session). If that attempt fails starved too, or the budget is spent, the test is skipped with
+the measured lateness and the failure it had, and the terminal summary lists it. A failure
+with every world in real time fails at once, as does any failure outside the SITL.
+"""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from flightctl.sitl import add_report_listener, realtime_shortfall, remove_report_listener
+
+STARVED_RERUNS = 6
+
+_starved: list[tuple[str, str]] = []   # (test, what happened), for the terminal summary
+_reruns_left = [STARVED_RERUNS]
+
+
+def _attempt(fn: Any, kwargs: dict[str, Any]) -> tuple[BaseException | None, list[str]]:
+    """Run the test once; its exception (None if it passed) and the shortfalls of every
+    world it started."""
+    shortfalls: list[str] = []
+
+    def listen(report: dict[str, Any]) -> None:
+        why = realtime_shortfall(report)
+        if why:
+            shortfalls.append(why)
+
+    add_report_listener(listen)
+    try:
+        fn(**kwargs)
+        return None, shortfalls
+    except (Exception, pytest.fail.Exception) as exc:  # judged by the caller; re-raised
+        return exc, shortfalls                             # unless a starved world explains it
+    finally:
+        remove_report_listener(listen)
+
+
+def _fresh(kwargs: dict[str, Any], attempt: int) -> dict[str, Any]:
+    """The next attempt's arguments: its own tmp_path, and no captured output of the last."""
+    out = dict(kwargs)
+    if isinstance(out.get("tmp_path"), Path):
+        out["tmp_path"] = out["tmp_path"] / f"attempt{attempt}"
+        out["tmp_path"].mkdir()
+    if "capsys" in out:
+        out["capsys"].readouterr()
+    return out
+
+
+def _rerun_when_starved(fn: Any, nodeid: str) -> Any:
+    @functools.wraps(fn)
+    def run(**kwargs: Any) -> None:
+        exc, shortfalls = _attempt(fn, kwargs)
+        if exc is None:
+            return
+        if not shortfalls:
+            raise exc
+        first = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+        if _reruns_left[0] > 0:
+            _reruns_left[0] -= 1
+            exc2, shortfalls2 = _attempt(fn, _fresh(kwargs, 2))
+            if exc2 is None:
+                _starved.append((nodeid, f"passed on its rerun; first attempt: {shortfalls[0]}"
+                                         f" -> {first}"))
+                return
+            if not shortfalls2:
+                raise exc2
+            shortfalls = shortfalls2
+            first = f"{type(exc2).__name__}: {str(exc2).splitlines()[0] if str(exc2) else ''}"
+        why = f"{shortfalls[0]}; the failure it caused: {first[:300]}"
+        _starved.append((nodeid, "skipped: " + why))
+        pytest.skip(why)
+
+    return run
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        if isinstance(item, pytest.Function):
+            item.obj = _rerun_when_starved(item.obj, item.nodeid)
+
+
+def pytest_terminal_summary(terminalreporter: Any) -> None:
+    if not _starved:
+        return
+    terminalreporter.section("tests the host starved (SITL world not in real time)")
+    for nodeid, what in _starved:
+        terminalreporter.write_line(f"{nodeid}: {what}")

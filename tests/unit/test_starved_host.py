@@ -1,0 +1,71 @@
+"""The starved-host allowance (tests/starved_host.py) reruns and skips only what a world that
+could not keep real time explains; every other failure still fails."""
+
+from __future__ import annotations
+
+from flightctl.sitl import realtime_shortfall
+from tests import starved_host
+
+pytest_plugins = ["pytester"]
+
+HEALTHY = {"lateness_ms": {"p50": 0.06, "p99": 0.9, "max": 3.4}}
+STARVED = {"lateness_ms": {"p50": 6.4, "p99": 59.0, "max": 79.0}}
+
+INNER = '''
+from flightctl import sitl
+
+def world(report):
+    for listener in list(sitl._listeners):
+        listener(report)
+
+HEALTHY = {healthy!r}
+STARVED = {starved!r}
+calls = {{"flaky": 0}}
+
+def test_fails_with_a_starved_world():
+    world(STARVED)
+    assert False, "drone froze"
+
+def test_fails_with_a_healthy_world():
+    world(HEALTHY)
+    assert False, "a real bug"
+
+def test_fails_without_a_world():
+    assert False, "a unit bug"
+
+def test_starved_once_then_passes(tmp_path):
+    calls["flaky"] += 1
+    assert tmp_path.name == ("attempt2" if calls["flaky"] == 2 else tmp_path.name)
+    if calls["flaky"] == 1:
+        world(STARVED)
+        assert False, "drone froze"
+
+def test_passes_with_a_starved_world():
+    world(STARVED)
+'''
+
+
+def test_the_shortfall_names_the_lateness_that_shows_it():
+    assert realtime_shortfall(HEALTHY) is None
+    assert realtime_shortfall(None) is None
+    why = realtime_shortfall(STARVED)
+    assert why is not None and "6.4 ms" in why and "79 ms" in why
+    only_spike = realtime_shortfall({"lateness_ms": {"p50": 0.05, "max": 120.0}})
+    assert only_spike is not None and "120 ms" in only_spike and "median" not in only_spike
+
+
+def test_only_failures_a_starved_world_explains_are_rerun_then_skipped(pytester, monkeypatch):
+    monkeypatch.setattr(starved_host, "_starved", [])     # the inner run's, not this session's
+    monkeypatch.setattr(starved_host, "_reruns_left", [starved_host.STARVED_RERUNS])
+    pytester.makeconftest("from tests.starved_host import pytest_collection_modifyitems, "
+                          "pytest_terminal_summary\n")
+    pytester.makepyfile(INNER.format(healthy=HEALTHY, starved=STARVED))
+    result = pytester.runpytest_inprocess("-rs")
+    result.assert_outcomes(passed=2, failed=2, skipped=1)
+    out = result.stdout.str()
+    assert "a real bug" in out and "a unit bug" in out
+    assert "median step 6.4 ms late" in out and "drone froze" in out
+    assert "tests the host starved" in out
+    assert "test_starved_once_then_passes: passed on its rerun" in out
+    assert "test_passes_with_a_starved_world" not in out.split("tests the host starved")[1]
+    assert starved_host._reruns_left == [starved_host.STARVED_RERUNS - 2]

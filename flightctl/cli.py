@@ -127,6 +127,12 @@ def _scheduling(prio: dict[str, Any]) -> str:
 def _print_landing(s: dict[str, Any]) -> None:
     verdict = "LANDED on the deck" if s["landed"] else f"NOT landed (ended in {s['final_phase']})"
     print(verdict)
+    shortfall = (s.get("sitl") or {}).get("realtime_shortfall")
+    if shortfall:
+        print(f"  WARNING: {shortfall}; the simulated drone stalled with it, so this run says "
+              "more about the host than the flight stack (rerun on an idle machine)")
+    if s.get("preflight_failed"):
+        print("  preflight gave up; still failing: " + ", ".join(s["preflight_failed"]))
     if s["touchdown_offset_m"] is not None:
         dx, dy = s["touchdown_offset_m"]
         h, v = s["rel_speed_mps"]

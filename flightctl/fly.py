@@ -42,7 +42,7 @@ from flightctl.realtime import (
     realtime_priority,
     single_threaded_blas,
 )
-from flightctl.sitl import Sitl
+from flightctl.sitl import Sitl, realtime_shortfall
 from flightctl.summary import summarise
 from flightctl.vehicle import Vehicle, load_vehicle
 
@@ -252,6 +252,7 @@ def demo(scenario: str = "ellipse", speed_mps: float = 1.0, out_dir: str | Path 
         summary["sitl"] = {k: report.get(k) for k in (
             "lateness_ms", "cpu_percent", "scheduling", "gc", "malformed", "supervisor_state",
             "uplink", "downlink", "estop", "epoch_monotonic_s")}
+        summary["sitl"]["realtime_shortfall"] = realtime_shortfall(report)
         summary["clock_t0_monotonic_s"] = clock.t0
         summary["beacon"] = {"bridge": bridge.stats(), "sent": report.get("beacon")}
         summary["log"] = str(log_path)

@@ -204,6 +204,10 @@ class FlightLoop:
         self.safety_events: list[SafetyEvent] = []
         self.aborts = 0
         self.landing: LandingEstimate | None = None
+        self.preflight_failed: tuple[str, ...] = ()
+        """The preflight checks failing at the last tick (empty once they pass)."""
+        self.preflight_gave_up_on: tuple[str, ...] = ()
+        """The checks still failing when PREFLIGHT timed out (empty unless it did)."""
         self._obs: VehicleObservation | None = None
         self._obs_seq = -1
         self._frozen_since: float | None = None
@@ -439,7 +443,8 @@ class FlightLoop:
         for ev in events:
             self.safety_events.append(ev)
             self.event(now, "safety", {"action": ev.action.name, "reason": ev.reason})
-        preflight_ok = not preflight_checks(sin, self.cfg.safety)
+        self.preflight_failed = tuple(preflight_checks(sin, self.cfg.safety))
+        preflight_ok = not self.preflight_failed
         platform_ok = have_platform and plat_age < self.cfg.safety.platform_land_s
         mi = MissionInputs(
             t_s=now, vehicle_pos_m=pos, vehicle_vel_mps=vel,
@@ -533,8 +538,12 @@ class FlightLoop:
         self._phase_t = now
         if target == Phase.ABORT:
             self.aborts += 1
-        self.event(now, "phase", {"from": source.name, "to": target.name,
-                                  "condition": condition})
+        detail: dict[str, Any] = {"from": source.name, "to": target.name,
+                                  "condition": condition}
+        if condition == "preflight_timeout":
+            self.preflight_gave_up_on = self.preflight_failed
+            detail["failed_checks"] = list(self.preflight_failed)
+        self.event(now, "phase", detail)
         if target == Phase.TOUCHDOWN and x is not None and pp is not None and pv is not None:
             heading = math.atan2(pv[0][1], pv[0][0]) if math.hypot(pv[0][0], pv[0][1]) > 1e-3 \
                 else 0.0

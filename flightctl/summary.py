@@ -59,6 +59,7 @@ def summarise(loop: FlightLoop, touchdowns: list[dict[str, Any]],
                            if td and approach is not None else None),
         "phases": phases,
         "aborts": loop.aborts,
+        "preflight_failed": list(loop.preflight_gave_up_on),
         "safety_events": [{"t_s": round(e.t_s, 3), "action": e.action.name, "reason": e.reason}
                           for e in loop.safety_events],
         "tick_ms": {"p50": float(np.percentile(comp, 50)) if comp.size else 0.0,

@@ -49,3 +49,33 @@ def test_fly_flies_past_preflight_when_the_params_match(tmp_path, capsys):
     assert header["firmware_params"]["verified"] is True
     assert header["firmware_params"]["file"] == str(DEFAULT_PARAMS)
     assert len(header["firmware_params"]["sha256"]) == 64
+
+
+def test_a_preflight_that_times_out_names_the_checks_still_failing(tmp_path):
+    # No beacon fix ever arrives: PREFLIGHT gives up and says it was the platform feed, in
+    # the summary and in the log's phase event.
+    from dataclasses import replace
+
+    from flightctl.beacon.bridge import BeaconBridge, BridgeConfig
+    from flightctl.flightconfig import FlightConfig
+    from flightctl.flightlog.recorder import open_log
+    from flightctl.fly import fly_uri
+    from flightctl.loop import WallClock
+    from flightctl.vehicle import load_vehicle
+
+    base = FlightConfig()
+    cfg = base.with_(mission=replace(base.mission, preflight_timeout_s=1.0))
+    clock = WallClock()
+    bridge = BeaconBridge(BridgeConfig("udpin:127.0.0.1:0", None, insecure=True),
+                          lambda m: m - clock.t0)
+    log = tmp_path / "flight.mcap"
+    stop_at = clock.now() + 8.0   # a bound, in case PREFLIGHT never gave up
+    with bridge, Sitl(["--params", str(DEFAULT_PARAMS)]) as sitl:
+        _, summary = fly_uri(sitl.uri, bridge, clock, cfg, load_vehicle(), log,
+                             params_file=DEFAULT_PARAMS,
+                             operator_stop=lambda: clock.now() > stop_at)
+    assert [p["name"] for p in summary["phases"]] == ["PREFLIGHT", "STOPPED"]
+    # (a telemetry gap at that very tick on a busy host adds "telemetry" to the list)
+    assert "platform_feed" in summary["preflight_failed"]
+    gave_up = [e for e in open_log(log).events if e.get("condition") == "preflight_timeout"]
+    assert len(gave_up) == 1 and gave_up[0]["failed_checks"] == summary["preflight_failed"]

@@ -58,6 +58,11 @@ def _fresh(kwargs: dict[str, Any], attempt: int) -> dict[str, Any]:
     return out
 
 
+def _one_line(exc: BaseException) -> str:
+    text = str(exc)
+    return f"{type(exc).__name__}: {text.splitlines()[0] if text else ''}"[:300]
+
+
 def _rerun_when_starved(fn: Any, nodeid: str) -> Any:
     @functools.wraps(fn)
     def run(**kwargs: Any) -> None:
@@ -66,19 +71,16 @@ def _rerun_when_starved(fn: Any, nodeid: str) -> Any:
             return
         if not shortfalls:
             raise exc
-        first = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
         if _reruns_left[0] > 0:
             _reruns_left[0] -= 1
-            exc2, shortfalls2 = _attempt(fn, _fresh(kwargs, 2))
-            if exc2 is None:
-                _starved.append((nodeid, f"passed on its rerun; first attempt: {shortfalls[0]}"
-                                         f" -> {first}"))
+            first = f"{shortfalls[0]} -> {_one_line(exc)}"
+            exc, shortfalls = _attempt(fn, _fresh(kwargs, 2))
+            if exc is None:
+                _starved.append((nodeid, f"passed on its rerun; first attempt: {first}"))
                 return
-            if not shortfalls2:
-                raise exc2
-            shortfalls = shortfalls2
-            first = f"{type(exc2).__name__}: {str(exc2).splitlines()[0] if str(exc2) else ''}"
-        why = f"{shortfalls[0]}; the failure it caused: {first[:300]}"
+            if not shortfalls:
+                raise exc
+        why = f"{shortfalls[0]}; the failure it caused: {_one_line(exc)}"
         _starved.append((nodeid, "skipped: " + why))
         pytest.skip(why)
 

@@ -26,7 +26,7 @@ from flightctl.vehicle import Vehicle
 
 def quat_to_euler_zyx(q: np.ndarray) -> tuple[float, float, float]:
     """(roll, pitch, yaw) [rad] of a unit quaternion [w, x, y, z], ZYX convention."""
-    w, x, y, z = (float(v) for v in q)
+    w, x, y, z = q.tolist() if isinstance(q, np.ndarray) else (float(v) for v in q)
     roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
     pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
     yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))

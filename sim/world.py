@@ -321,7 +321,7 @@ class World:
         s = self.plant.state
         acc_world = (s.vel - self._prev_vel) / DT_S
         self._prev_vel = s.vel.copy()
-        w, x, y, z = (float(q) for q in s.quat)
+        w, x, y, z = s.quat.tolist()
         # Specific force in the body frame: R^T (a + g e3) / g, written out (scalar arithmetic
         # at 1 kHz: a 3 x 3 numpy product costs more than it saves at this size).
         g = self.vehicle.gravity_mps2

@@ -1,12 +1,14 @@
 """What one SITL world step (1 ms: firmware tick, plant, deck, truth) costs in CPU, without
 sockets or real time.
 
-    .venv/bin/python tools/world_step_cost.py [--batches 15] [--steps 1000]
+    .venv/bin/python tools/world_step_cost.py [--batches 15] [--steps 1000] [--state-noise M]
 
-Steps a default world (the demo's ellipse deck, drone at rest) and prints the thread-CPU time
-per step over batches of ``--steps``: min and median (the min is the machine's best case, the
-median what a busy VM gives). Measured 2026-12-16 on the slow VM: min 270 us per step before
-the scalar rewrite of the step, 134-141 us after.
+Steps a default world (the demo's ellipse deck, drone at rest, the demo's onboard-estimate
+noise unless ``--state-noise 0``) and prints the thread-CPU time per step over batches of
+``--steps``: min and median (the min is the machine's best case, the median what a busy VM
+gives). Measured 2026-12-16 on the slow VM: min 270 us per step before the scalar rewrite of
+the step, 134-141 us after. 2026-12-17 on a quiet VM, with the demo's noise: median 100-102 us
+before the estimate noise was drawn in blocks, 86-87 us after (interleaved A/B, 3 runs each).
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from __future__ import annotations
 import argparse
 import time
 
+from flightctl.fly import DEMO_STATE_NOISE_M
 from sim.world import World, WorldConfig
 
 
@@ -21,8 +24,10 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--batches", type=int, default=15)
     p.add_argument("--steps", type=int, default=1000)
+    p.add_argument("--state-noise", type=float, default=DEMO_STATE_NOISE_M,
+                   help="onboard-estimate position noise [m] (velocity 10x per s, as the demo)")
     a = p.parse_args()
-    world = World(WorldConfig())
+    world = World(WorldConfig(state_noise_m=a.state_noise, state_noise_mps=10 * a.state_noise))
     k = 0
     for k in range(200):  # past the start-up transients
         world.step(k)

@@ -38,6 +38,12 @@ PROTOCOL_VERSION = 12
 LINK_SOURCE = b"Bitcraze Crazyflie"
 ESTOP_WATCHDOG_MS = 1000
 G = 9.81
+GM_DECAY = math.exp(-1.0 / 20.0)
+"""The estimate noise's Gauss-Markov decay per 1 ms step (20 ms correlation time)."""
+GM_GAIN = math.sqrt(1 - GM_DECAY * GM_DECAY)
+"""Its driving-noise gain, so that the stationary std is the configured sigma."""
+NOISE_BLOCK = 1024
+"""Steps of estimate noise drawn from the generator at once."""
 
 
 @dataclass
@@ -98,8 +104,10 @@ class SimulatedCrazyflie:
         self.last_rx_ms = 0
         self.now_ms = 0
         self.counters = FirmwareCounters()
-        self._noise_p = np.zeros(3)
-        self._noise_v = np.zeros(3)
+        self._noise_p: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self._noise_v: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self._draws: list[list[float]] = []
+        self._draw_i = 0
 
     # ---- radio side -------------------------------------------------------------------
     def receive(self, datagram: bytes, now_ms: int) -> list[bytes]:
@@ -280,20 +288,33 @@ class SimulatedCrazyflie:
 
     def _estimate(self, s: Sensors) -> None:
         """Onboard estimate = truth + first-order Gauss-Markov noise (20 ms correlation), as
-        a mocap or Lighthouse deck would give."""
+        a mocap or Lighthouse deck would give:
+        n_k = a n_{k-1} + sqrt(1 - a^2) sigma w_k, a = exp(-1 ms / 20 ms), w_k ~ N(0, I_3),
+        for position then velocity each step. The w_k are drawn NOISE_BLOCK steps at a time
+        (the generator is the firmware's own, so the numbers are the very ones drawn a step
+        at a time) and the update runs on Python floats (the same IEEE operations as the
+        3-vector numpy form, without its per-call cost at 1 kHz)."""
+        n_p, n_v = self._noise_p, self._noise_v
         if self.noise_m > 0 or self.noise_mps > 0:
-            a = math.exp(-1.0 / 20.0)
-            k = math.sqrt(1 - a * a)
-            self._noise_p = a * self._noise_p + k * self.noise_m * self.rng.standard_normal(3)
-            self._noise_v = a * self._noise_v + k * self.noise_mps * self.rng.standard_normal(3)
-        p, v = s.pos + self._noise_p, s.vel + self._noise_v
+            if self._draw_i == len(self._draws):
+                self._draws = self.rng.standard_normal((NOISE_BLOCK, 6)).tolist()
+                self._draw_i = 0
+            w = self._draws[self._draw_i]
+            self._draw_i += 1
+            kp, kv = GM_GAIN * self.noise_m, GM_GAIN * self.noise_mps
+            a = GM_DECAY
+            n_p = (a * n_p[0] + kp * w[0], a * n_p[1] + kp * w[1], a * n_p[2] + kp * w[2])
+            n_v = (a * n_v[0] + kv * w[3], a * n_v[1] + kv * w[4], a * n_v[2] + kv * w[5])
+            self._noise_p, self._noise_v = n_p, n_v
+        px, py, pz = s.pos.tolist()
+        vx, vy, vz = s.vel.tolist()
         e = self.est
-        e.pos = (float(p[0]), float(p[1]), float(p[2]))
-        e.vel = (float(v[0]), float(v[1]), float(v[2]))
-        e.quat_wxyz = tuple(float(q) for q in s.quat)  # type: ignore[assignment]
+        e.pos = (px + n_p[0], py + n_p[1], pz + n_p[2])
+        e.vel = (vx + n_v[0], vy + n_v[1], vz + n_v[2])
+        e.quat_wxyz = tuple(s.quat.tolist())
         e.euler = quat_to_euler_zyx(s.quat)
-        e.rates = (float(s.rates[0]), float(s.rates[1]), float(s.rates[2]))
-        e.acc_world = (float(s.acc_world[0]), float(s.acc_world[1]), float(s.acc_world[2]))
+        e.rates = tuple(s.rates.tolist())
+        e.acc_world = tuple(s.acc_world.tolist())
         e.acc_body_g = s.acc_body_g
 
     def _supervise(self, now_ms: int) -> None:

@@ -160,6 +160,11 @@ def _print_landing(s: dict[str, Any]) -> None:
         line = "  loop thread: " + _scheduling(prio)
         if prio.get("companions"):
             line += "; link and beacon threads: " + _scheduling(prio["companions"])
+        pinned = prio.get("one_cpu") or {}
+        if pinned.get("applied"):
+            line += f"; all on CPU {pinned['cpu']}"
+        elif pinned.get("reason") and pinned["reason"] != "not requested":
+            line += f"; not on one CPU ({pinned['reason']})"
         if (s.get("sitl") or {}).get("scheduling"):
             line += f"; world: {s['sitl']['scheduling']}"
         print(line)

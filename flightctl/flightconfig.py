@@ -79,6 +79,10 @@ class FlightConfig:
     # beacon reader) while the loop runs: below the loop's, so a thread holding the
     # interpreter lock is never preempted by another process while the loop waits for it.
     companion_priority: int | None = 5
+    # With both priorities applied, run the process's threads on one CPU while the loop runs
+    # (flightctl.realtime.one_cpu): a companion then runs only while the loop waits, and can
+    # no longer hold the interpreter lock while the loop computes.
+    one_cpu: bool = True
 
     def with_(self, **changes: object) -> FlightConfig:
         return replace(self, **changes)  # type: ignore[arg-type]

@@ -39,6 +39,8 @@ from flightctl.loop import FlightLoop, PlatformFeed, WallClock
 from flightctl.realtime import (
     CollectorPauses,
     companion_priority,
+    loop_cpu,
+    one_cpu,
     realtime_priority,
     single_threaded_blas,
 )
@@ -134,12 +136,16 @@ def fly_uri(uri: str, feed: PlatformFeed, clock: WallClock, cfg: FlightConfig,
             time.sleep(0.01)
         with _Interrupt() as intr, single_threaded_blas(), CollectorPauses() as collector, \
                 realtime_priority(cfg.realtime_priority) as prio, \
-                companion_priority(cfg.companion_priority) as others:
+                companion_priority(cfg.companion_priority) as others, \
+                one_cpu(loop_cpu() if cfg.one_cpu and prio.applied and others.applied
+                        else None) as pinned:
             loop.realtime_priority = {"applied": prio.applied, "priority": prio.priority,
                                       "reason": prio.reason,
                                       "companions": {"applied": others.applied,
                                                      "priority": others.priority,
-                                                     "reason": others.reason}}
+                                                     "reason": others.reason},
+                                      "one_cpu": {"applied": pinned.applied, "cpu": pinned.cpu,
+                                                  "reason": pinned.reason}}
             loop.event(clock.now(), "realtime_priority", loop.realtime_priority)
             loop.run(clock, should_stop=lambda: intr.requested or operator_stop(),
                      should_land=lambda: intr.land_requested)
@@ -171,6 +177,13 @@ system allows it): it stands in for a drone, which no ground-station load can sl
 the slow 2-core VM of 2026-12-16 the normally scheduled world, 60-70 % of a core, was late by
 up to 30-85 ms and its telemetry with it (line batch 6/10 landings; with the loop's companion
 threads raised 9/10; with the world raised too 10/10, overruns 395 -> 22)."""
+
+
+def _world_cpus(cfg: FlightConfig | None) -> tuple[str, ...]:
+    """``--avoid-cpu N`` for the dry run's world when the loop will run on CPU N
+    (``FlightConfig.one_cpu``): the world then never competes with the loop's companions."""
+    cpu = loop_cpu() if (cfg or FlightConfig()).one_cpu else None
+    return ("--avoid-cpu", str(cpu)) if cpu is not None else ()
 
 
 def link_summary(link: CrazyflieLink) -> dict[str, Any]:
@@ -239,7 +252,7 @@ def demo(scenario: str = "ellipse", speed_mps: float = 1.0, out_dir: str | Path 
             "--beacon-vel-noise", str(beacon_vel_noise_mps), "--beacon-follow-target",
             "--beacon-latency-ms", str(beacon_latency_ms), "--truth-log", str(truth_path),
             "--params", str(DEFAULT_PARAMS), "--state-noise", str(DEMO_STATE_NOISE_M),
-            "--realtime", str(DEMO_WORLD_PRIORITY), *sitl_args]
+            "--realtime", str(DEMO_WORLD_PRIORITY), *_world_cpus(cfg), *sitl_args]
     info: dict[str, Any] = {}
 
     def with_ground_truth(loop: FlightLoop) -> dict[str, Any]:

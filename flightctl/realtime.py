@@ -17,6 +17,15 @@ waits for a thread that is not running (priority inversion: 10-40 ms tick latene
 threads SCHED_FIFO below the loop's: they block on their sockets and queues, so they cannot
 starve the machine either.
 
+A raised loop still waits for the interpreter lock: the tick lets go of it inside OSQP's solve
+(compiled code), a companion woken by a packet on the other core takes it, and the tick waits
+for that thread to give it back (0.3-0.4 ms per tick over whole SITL flights on 2026-12-17,
+the wall clock over the thread's CPU clock with no steal on the machine). :func:`one_cpu`
+runs every thread of the process on one CPU: a companion there is runnable only when the
+loop thread, above it in SCHED_FIFO, waits, so it can no longer hold the lock while the loop
+computes. The price: a packet that arrives while the loop works is read when it waits (the
+telemetry's age at the tick 1.1 ms older at the median).
+
 Compute time is measured twice: on the thread's CPU clock (the work the tick did) and on the
 wall clock (what the loop experienced). On a virtual machine the two differ: a pure-Python spin
 on this 2-core VM sees the wall clock jump by up to ~80 ms a few times a minute, with no work
@@ -179,3 +188,72 @@ class CollectorPauses:
         pauses = self.pauses_s
         return {"collections": len(pauses), "total_ms": round(sum(pauses) * 1e3, 2),
                 "max_ms": round(max(pauses, default=0.0) * 1e3, 3)}
+
+
+@dataclass(frozen=True)
+class AffinityOutcome:
+    """What :func:`one_cpu` did: ``applied`` on ``cpu`` and, when not, why."""
+
+    applied: bool
+    cpu: int | None
+    reason: str = ""
+
+
+def loop_cpu() -> int | None:
+    """The CPU :func:`one_cpu` gives the flight loop's process: the last this process may
+    use, or None when it may use only one (nothing to separate)."""
+    if not hasattr(os, "sched_getaffinity"):
+        return None
+    allowed = sorted(os.sched_getaffinity(0))
+    return allowed[-1] if len(allowed) > 1 else None
+
+
+def other_cpus(cpu: int) -> set[int]:
+    """The CPUs this process may use except ``cpu`` (empty if none are left)."""
+    return set(os.sched_getaffinity(0)) - {cpu} if hasattr(os, "sched_getaffinity") else set()
+
+
+def _thread_ids() -> list[int]:
+    try:
+        return [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:   # no /proc: the Python threads are what there is to move
+        return [t.native_id for t in threading.enumerate() if t.native_id is not None]
+
+
+@contextmanager
+def one_cpu(cpu: int | None) -> Iterator[AffinityOutcome]:
+    """Run every thread of this process (the loop's, cflib's, the beacon reader's, and any
+    started inside the block, which inherit it) on ``cpu`` inside the block, restoring each
+    thread's own set of CPUs after. ``None`` asks for nothing; a refusal leaves the threads as
+    they were and says why, it never raises. Only worth it with the loop under SCHED_FIFO
+    above its companions (module docstring): otherwise they would share one CPU by time
+    slices."""
+    if cpu is None:
+        yield AffinityOutcome(False, None, "not requested")
+        return
+    if not hasattr(os, "sched_setaffinity"):
+        yield AffinityOutcome(False, cpu, "no CPU affinity on this platform")
+        return
+    saved: list[tuple[int, set[int]]] = []
+    reason = ""
+    for tid in _thread_ids():
+        try:
+            before = os.sched_getaffinity(tid)
+            os.sched_setaffinity(tid, {cpu})
+        except ProcessLookupError:
+            continue   # it ended between listing and here
+        except OSError as exc:
+            reason = f"CPU affinity refused: {exc.strerror}"
+            break
+        saved.append((tid, before))
+    if reason:
+        for tid, before in saved:
+            with contextlib.suppress(OSError):
+                os.sched_setaffinity(tid, before)
+        saved = []
+    try:
+        yield AffinityOutcome(not reason, cpu, reason)
+    finally:
+        for tid, before in saved:
+            with contextlib.suppress(OSError):   # ended meanwhile: nothing to restore
+                os.sched_setaffinity(tid, before)

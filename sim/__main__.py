@@ -90,7 +90,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--vehicle", help="vehicle TOML (default: the Crazyflie 2.0 file)")
     p.add_argument("--realtime", type=int, default=0, metavar="PRIO",
                    help="SCHED_FIFO priority 1-99 for the world (needs root or CAP_SYS_NICE)")
+    p.add_argument("--avoid-cpu", type=int, metavar="CPU",
+                   help="keep the world off this CPU (the flight loop's, with its one_cpu)")
     return p
+
+
+def _avoid_cpu(cpu: int) -> str:
+    """Move this process off ``cpu`` if another CPU is left; what was done, for the report."""
+    left = set(os.sched_getaffinity(0)) - {cpu}
+    if not left:
+        return f", on CPU {cpu} (no other)"
+    try:
+        os.sched_setaffinity(0, left)
+    except OSError as exc:
+        return f", CPU affinity refused ({exc.strerror})"
+    return f", CPUs {','.join(map(str, sorted(left)))}"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -125,6 +139,8 @@ def main(argv: list[str] | None = None) -> int:
             world.scheduling = f"normal (SCHED_FIFO refused: {exc})"
             print(f"sim: warning: real-time scheduling refused ({exc}); running normally",
                   file=sys.stderr)
+    if args.avoid_cpu is not None:
+        world.scheduling += _avoid_cpu(args.avoid_cpu)
     print(f"SITL ready on udp://{cfg.host}:{port}", flush=True)
     report = world.run()
     summary = {k: report[k] for k in ("sim_time_s", "lateness_ms", "cpu_percent", "malformed",

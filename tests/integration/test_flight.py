@@ -12,6 +12,7 @@ import pytest
 from flightctl.flightconfig import FlightConfig, PlatformModel
 from flightctl.flightlog.recorder import read_log
 from flightctl.fly import demo
+from flightctl.realtime import loop_cpu, other_cpus
 from flightctl.vehicle import load_vehicle
 from sim.lockstep_landing import LandingRunConfig, run_landing, run_landing_firmware
 from sim.paths import make_path
@@ -215,8 +216,16 @@ def test_full_landing_over_udp_through_cflib(tmp_path):
     assert companions["priority"] == FlightConfig().companion_priority < prio["priority"]
     assert companions["applied"] or companions["reason"]
     # The world stands in for the drone: real-time too, or it says why not.
-    assert s["sitl"]["scheduling"] == "SCHED_FIFO 5" if prio["applied"] \
+    assert s["sitl"]["scheduling"].startswith("SCHED_FIFO 5") if prio["applied"] \
         else s["sitl"]["scheduling"].startswith("normal")
+    # Both raised: the loop's process on one CPU, the world kept off it.
+    pinned, cpu = prio["one_cpu"], loop_cpu()
+    if prio["applied"] and companions["applied"] and cpu is not None:
+        assert pinned == {"applied": True, "cpu": cpu, "reason": ""}
+        others = ",".join(map(str, sorted(other_cpus(cpu))))
+        assert s["sitl"]["scheduling"].endswith(f", CPUs {others}"), s["sitl"]["scheduling"]
+    else:
+        assert not pinned["applied"] and pinned["reason"]
     meta, cols = read_log(s["log"])
     assert meta["schema_version"] == 2 and meta["mode"] == "sitl"
     assert meta["firmware_params"]["verified"] is True

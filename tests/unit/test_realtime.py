@@ -6,7 +6,7 @@ import threading
 
 import pytest
 
-from flightctl.realtime import companion_priority, realtime_priority
+from flightctl.realtime import companion_priority, loop_cpu, one_cpu, other_cpus, realtime_priority
 
 
 def test_fifo_is_applied_to_the_calling_thread_and_restored_or_refused_with_a_reason():
@@ -72,3 +72,44 @@ def test_a_companion_that_ended_inside_the_block_is_skipped_on_restore():
 def test_an_out_of_range_companion_priority_is_an_error_naming_it(bad):
     with pytest.raises(ValueError, match=str(bad)), companion_priority(bad):
         pass
+
+
+def test_one_cpu_runs_every_thread_there_and_gives_each_its_own_cpus_back():
+    started, release = threading.Event(), threading.Event()
+    thread = threading.Thread(target=lambda: (started.set(), release.wait(10)))
+    thread.start()
+    started.wait(10)
+    tid = thread.native_id
+    mine, theirs = os.sched_getaffinity(0), os.sched_getaffinity(tid)
+    cpu = loop_cpu()
+    try:
+        if cpu is None:
+            pytest.skip("one CPU: nothing to separate")
+        with one_cpu(cpu) as pinned:
+            assert pinned.applied and pinned.cpu == cpu, pinned
+            assert os.sched_getaffinity(0) == {cpu} == os.sched_getaffinity(tid)
+            late = threading.Thread(target=lambda: None)   # a reconnect's thread: inherits
+            late.start()
+            late.join(10)
+        assert os.sched_getaffinity(0) == mine and os.sched_getaffinity(tid) == theirs
+    finally:
+        release.set()
+        thread.join(10)
+
+
+def test_one_cpu_is_the_last_allowed_and_the_world_gets_the_rest():
+    allowed = sorted(os.sched_getaffinity(0))
+    if len(allowed) < 2:
+        assert loop_cpu() is None
+        return
+    assert loop_cpu() == allowed[-1]
+    assert other_cpus(allowed[-1]) == set(allowed[:-1])
+
+
+def test_one_cpu_none_asks_for_nothing_and_a_refusal_says_why_without_raising():
+    with one_cpu(None) as pinned:
+        assert not pinned.applied and pinned.reason == "not requested"
+    before = os.sched_getaffinity(0)
+    with one_cpu(4096) as pinned:        # no such CPU: refused, nothing moved
+        assert not pinned.applied and "refused" in pinned.reason
+        assert os.sched_getaffinity(0) == before

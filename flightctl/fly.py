@@ -179,7 +179,7 @@ up to 30-85 ms and its telemetry with it (line batch 6/10 landings; with the loo
 threads raised 9/10; with the world raised too 10/10, overruns 395 -> 22)."""
 
 
-def _world_cpus(cfg: FlightConfig | None) -> tuple[str, ...]:
+def world_cpu_args(cfg: FlightConfig | None) -> tuple[str, ...]:
     """``--avoid-cpu N`` for the dry run's world when the loop will run on CPU N
     (``FlightConfig.one_cpu``): the world then never competes with the loop's companions."""
     cpu = loop_cpu() if (cfg or FlightConfig()).one_cpu else None
@@ -252,7 +252,7 @@ def demo(scenario: str = "ellipse", speed_mps: float = 1.0, out_dir: str | Path 
             "--beacon-vel-noise", str(beacon_vel_noise_mps), "--beacon-follow-target",
             "--beacon-latency-ms", str(beacon_latency_ms), "--truth-log", str(truth_path),
             "--params", str(DEFAULT_PARAMS), "--state-noise", str(DEMO_STATE_NOISE_M),
-            "--realtime", str(DEMO_WORLD_PRIORITY), *_world_cpus(cfg), *sitl_args]
+            "--realtime", str(DEMO_WORLD_PRIORITY), *world_cpu_args(cfg), *sitl_args]
     info: dict[str, Any] = {}
 
     def with_ground_truth(loop: FlightLoop) -> dict[str, Any]:

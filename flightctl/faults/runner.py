@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from flightctl.beacon.signing import generate_key_file
-from flightctl.fly import DEFAULT_PARAMS, DEMO_STATE_NOISE_M, DEMO_WORLD_PRIORITY
+from flightctl.fly import DEFAULT_PARAMS, DEMO_STATE_NOISE_M, DEMO_WORLD_PRIORITY, world_cpu_args
 from flightctl.landing import judge_touchdown
 from flightctl.sitl import Sitl
 
@@ -170,7 +170,7 @@ def sitl_args(key_path: Path, bridge_port: int, control_port: int,
             "--beacon-rate", "100", "--beacon-noise", "0.005", "--beacon-vel-noise", "0",
             "--beacon-follow-target", "--beacon-latency-ms", "20",
             "--params", str(DEFAULT_PARAMS), "--state-noise", str(DEMO_STATE_NOISE_M),
-            "--realtime", str(DEMO_WORLD_PRIORITY),
+            "--realtime", str(DEMO_WORLD_PRIORITY), *world_cpu_args(None),
             "--fault-control", f"127.0.0.1:{control_port}", *extra]
 
 

@@ -180,8 +180,9 @@ threads raised 9/10; with the world raised too 10/10, overruns 395 -> 22)."""
 
 
 def world_cpu_args(cfg: FlightConfig | None) -> tuple[str, ...]:
-    """``--avoid-cpu N`` for the dry run's world when the loop will run on CPU N
-    (``FlightConfig.one_cpu``): the world then never competes with the loop's companions."""
+    """``--avoid-cpu N`` for the dry run's world, N the CPU the loop runs on when
+    ``FlightConfig.one_cpu`` applies (both priorities granted): the world then never competes
+    with the loop's companions (if they are refused, it merely keeps off a CPU)."""
     cpu = loop_cpu() if (cfg or FlightConfig()).one_cpu else None
     return ("--avoid-cpu", str(cpu)) if cpu is not None else ()
 

@@ -9,6 +9,7 @@ import sys
 
 from flightctl.beacon.signing import load_key_file
 from flightctl.errors import ConfigError
+from flightctl.realtime import other_cpus
 from sim.beacon import add_beacon_arguments, beacon_config, hostport
 from sim.impair import Impairments
 from sim.path_options import SPEED_HELP, platform_speed
@@ -97,7 +98,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _avoid_cpu(cpu: int) -> str:
     """Move this process off ``cpu`` if another CPU is left; what was done, for the report."""
-    left = set(os.sched_getaffinity(0)) - {cpu}
+    left = other_cpus(cpu)
     if not left:
         return f", on CPU {cpu} (no other)"
     try:

@@ -88,9 +88,11 @@ def test_one_cpu_runs_every_thread_there_and_gives_each_its_own_cpus_back():
         with one_cpu(cpu) as pinned:
             assert pinned.applied and pinned.cpu == cpu, pinned
             assert os.sched_getaffinity(0) == {cpu} == os.sched_getaffinity(tid)
-            late = threading.Thread(target=lambda: None)   # a reconnect's thread: inherits
+            seen: list[set[int]] = []   # a thread started inside (a reconnect's) inherits it
+            late = threading.Thread(target=lambda: seen.append(os.sched_getaffinity(0)))
             late.start()
             late.join(10)
+            assert seen == [{cpu}]
         assert os.sched_getaffinity(0) == mine and os.sched_getaffinity(tid) == theirs
     finally:
         release.set()

@@ -712,7 +712,11 @@ class FlightLoop:
                 self.stage_failures += 1
                 self.event(now, "stage_exception", {"error": f"{type(exc).__name__}: {exc}",
                                                     "in_a_row": failed})
-                self.io.send(self._level_hold() if failed < MAX_FAILED_TICKS else STOP_COMMAND)
+                # On the ground (PREFLIGHT, LANDED, STOPPED) a failed tick must not start the
+                # motors: a hover setpoint there would lift the drone off unguided.
+                on_ground = self.mission.phase not in AIRBORNE_PHASES
+                self.io.send(STOP_COMMAND if on_ground or failed >= MAX_FAILED_TICKS
+                             else self._level_hold())
             t_next += self.ts
             if clock.now() > t_next + 5 * self.ts:  # a long stall: do not try to catch up
                 t_next = clock.now()

@@ -19,7 +19,8 @@ from flightctl.identify import fit_attitude_loop, simulate_first_order
 from flightctl.landing import judge_touchdown
 from flightctl.link.telemetry import decode_state
 from flightctl.link.units import thrust_command
-from flightctl.loop import WARM_UP_LEAD_S, FlightLoop
+from flightctl.loop import MAX_FAILED_TICKS, WARM_UP_LEAD_S, FlightLoop
+from flightctl.mission import AIRBORNE_PHASES, Phase
 from flightctl.types import Command, CommandKind, PlatformFix, VehicleObservation
 from flightctl.vehicle import load_vehicle
 from sim.paths import make_path
@@ -155,15 +156,42 @@ class _StepClock:
         self.t = max(self.t, t)
 
 
-def test_a_raising_stage_never_ends_the_loop_and_degrades_to_hold_then_stop():
+def test_a_raising_stage_on_the_ground_never_ends_the_loop_and_never_starts_the_motors():
     events = []
     io = _StillVehicle()
     loop = FlightLoop(VEHICLE, io, _RaisingFeed(), FlightConfig(max_duration_s=1.0),
                       event=lambda t, kind, data: events.append(kind))
     loop.run(_StepClock())
     assert loop.stage_failures >= 99 and events.count("stage_exception") == loop.stage_failures
-    assert io.sent[0].kind == CommandKind.ATTITUDE and io.sent[0].thrust_n > 0   # level hold
-    assert io.sent[-1].kind == CommandKind.STOP                               # then stop
+    assert loop.mission.phase == Phase.PREFLIGHT
+    assert {c.kind for c in io.sent} == {CommandKind.STOP}   # a hover setpoint would lift off
+
+
+class _FeedThatBreaksInTheAir:
+    """A still deck 1 m away until the loop is airborne, then the parser raises."""
+
+    def __init__(self, clock: _StepClock) -> None:
+        self.clock, self.loop, self.seq = clock, None, 0
+
+    def latest(self) -> PlatformFix | None:
+        if self.loop is not None and self.loop.mission.phase in AIRBORNE_PHASES:
+            raise RuntimeError("feed parser broke")
+        self.seq += 1
+        return PlatformFix(self.seq, self.clock.now(), (1.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+
+
+def test_a_raising_stage_in_the_air_degrades_to_a_level_hold_then_stops():
+    clock = _StepClock()
+    io, feed = _StillVehicle(), _FeedThatBreaksInTheAir(clock)
+    loop = FlightLoop(VEHICLE, io, feed, FlightConfig(max_duration_s=1.5))
+    feed.loop = loop
+    loop.run(clock)
+    took_off = next(i for i, c in enumerate(io.sent) if c.kind == CommandKind.ATTITUDE)
+    assert loop.stage_failures >= MAX_FAILED_TICKS
+    held = io.sent[took_off + 1:took_off + MAX_FAILED_TICKS]
+    assert held and all(c.kind == CommandKind.ATTITUDE and c.roll_rad == c.pitch_rad == 0.0
+                        and c.thrust_n > 0 for c in held)            # level hold
+    assert io.sent[-1].kind == CommandKind.STOP                       # then stop
 
 
 class _LateClock(_StepClock):
@@ -342,3 +370,4 @@ def test_the_deck_acceleration_fed_forward_is_capped_in_size_not_direction():
                                        rel=1e-12, abs=1e-12)
             seen["capped"] += 1
     assert min(seen.values()) > 50, seen
+

@@ -43,6 +43,7 @@ from flightctl.mission import (
     Phase,
     deck_frame_offset,
     initial_state,
+    takeoff_guidance,
 )
 from flightctl.mission import step as mission_step
 from flightctl.model.dynamics import thrust_axis
@@ -438,7 +439,7 @@ class FlightLoop:
             solver_failures_in_row=self.mpc.failures_in_row, operator_stop=self._operator_stop,
             operator_land=self._operator_land,
             airborne=airborne, link_ok=self.io.link_ok, params_verified=self.params_verified,
-            position_std_m=std)
+            position_std_m=std, takeoff_plan_ok=self._takeoff_plan_ok)
         action, events = self.monitor.update(sin)
         for ev in events:
             self.safety_events.append(ev)
@@ -464,6 +465,8 @@ class FlightLoop:
         if self.faults is not None:  # fault injection only (flightctl faults); None in flight
             self.faults.before_control(now, self.mission.phase.name)
         result, cmd = self._control(guidance, x, pp, pv, pa, now)
+        if self.mission.phase is Phase.PREFLIGHT:
+            self._plan_takeoff(now, x, mi, pp, pv, pa)
         cmd = self._override(cmd, action)
         if self.pipeline is not None:
             # In real time the setpoint leaves after this tick's compute; in lock-step at once.
@@ -514,6 +517,29 @@ class FlightLoop:
 
     _operator_stop = False
     _operator_land = False
+    _takeoff_plan_ok = False
+    """The last PREFLIGHT tick's takeoff plan solved (:meth:`_plan_takeoff`)."""
+    _takeoff_plan_status: str | None = None
+
+    def _plan_takeoff(self, now: float, x: np.ndarray | None, mi: MissionInputs,
+                      pp: np.ndarray | None, pv: np.ndarray | None, pa: np.ndarray | None
+                      ) -> None:
+        """PREFLIGHT: solve the takeoff the vehicle would fly if the next tick took off (the
+        mission's takeoff guidance from here, the same ``u_prev``), apply nothing, and let the
+        next tick's preflight check read whether it solved. The first airborne tick then starts
+        from this solution (about 10 ADMM iterations instead of 95 from zero) with its code
+        warm, and the motors never start under a planner that cannot solve that tick."""
+        ok = False
+        status = "no_state"
+        if x is not None:
+            target = self._preview(takeoff_guidance(self.mission, mi, self.cfg.mission),
+                                   pp, pv, pa)
+            self._warm_target = target
+            sol = self.mpc.rehearse(x, target)
+            ok, status = sol.ok, sol.status
+        if not ok and status != self._takeoff_plan_status:  # once per cause, not per tick
+            self.event(now, "takeoff_plan_failed", {"status": status})
+        self._takeoff_plan_ok, self._takeoff_plan_status = ok, status
 
     def _position_std(self, obs: VehicleObservation | None) -> float:
         """1-sigma position uncertainty: the vehicle filter's when it runs, else telemetry's."""

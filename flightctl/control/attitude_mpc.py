@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.linalg import expm
 
-from flightctl.control.condensed import CondensedQP, SolverSettings, StateRows
+from flightctl.control.condensed import CondensedQP, QpSolution, SolverSettings, StateRows
 from flightctl.control.config import default_move_blocks
 from flightctl.control.mpc import Applied, MpcResult, _lqr
 from flightctl.control.reference import TargetPreview, flat_attitude
@@ -177,8 +177,10 @@ class AttitudeMpc:
             kept.flags.writeable = False
         return phi, theta, w_ff
 
-    def step(self, x: np.ndarray, target: TargetPreview, force_failure: bool = False
-             ) -> MpcResult:
+    def _problem(self, x: np.ndarray, target: TargetPreview
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(xa, Z0, D, lo, xr) of this tick's QP: the error state Z0 = [xa - xr_0 ;
+        u_prev - w_ff,0], the feedforward drift D and the floor rows' lower bounds."""
         if target.steps != self.N:
             raise ValueError(f"preview has {target.steps} steps, the MPC horizon is {self.N}")
         xr, w_ff = self.reference(target)
@@ -194,6 +196,19 @@ class AttitudeMpc:
         np.subtract(w_ff[:-2], w_ff[1:-1], out=drift[1:])
         D = drift.ravel()
         lo = (target.floor_z[1:] - xr[1:, IZ]).reshape(self.N, 1)
+        return xa, Z0, D, lo, xr
+
+    def rehearse(self, x: np.ndarray, target: TargetPreview) -> QpSolution:
+        """Solve the QP :meth:`step` would solve now and apply nothing: the inputs, the
+        failure counters and ``u_prev`` stay as they were. The solver keeps the answer as
+        its next warm start (PREFLIGHT plans the takeoff this way, see
+        :meth:`flightctl.loop.FlightLoop.tick`)."""
+        _, Z0, D, lo, _ = self._problem(x, target)
+        return self.qp.solve(Z0, D, self.u_prev, lo, self._no_upper)
+
+    def step(self, x: np.ndarray, target: TargetPreview, force_failure: bool = False
+             ) -> MpcResult:
+        xa, Z0, D, lo, xr = self._problem(x, target)
         sol = self.qp.solve(Z0, D, self.u_prev, lo, self._no_upper)
         ok = sol.ok and not force_failure
         if ok:

@@ -16,7 +16,7 @@ from enum import Enum
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
-from flightctl.control.condensed import CondensedQP, StateRows
+from flightctl.control.condensed import CondensedQP, QpSolution, StateRows
 from flightctl.control.config import Formulation, MpcConfig, Terminal, default_move_blocks
 from flightctl.control.reference import FeedforwardBuilder, TargetPreview
 from flightctl.model.layout import IPHI, ITHETA, IZ, NU, NX, POS, VEL
@@ -245,19 +245,34 @@ class MpcController:
         du = np.minimum(np.maximum(du, -self.du_max), self.du_max)
         return np.minimum(np.maximum(self.u_prev + du, self.u_min), self.u_max) - self.u_prev
 
-    def step(self, x: np.ndarray, target: TargetPreview, force_failure: bool = False
-             ) -> MpcResult:
-        """One control tick from the state estimate ``x`` (12) and the target preview."""
+    def _problem(self, x: np.ndarray, x_prev: np.ndarray, target: TargetPreview
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                            np.ndarray]:
+        """(Z0, D, lo, hi, xr, u_ff) of this tick's QP (the formulation's ``stage``)."""
         if target.steps != self.N:
             raise ValueError(f"preview has {target.steps} steps, the MPC horizon is {self.N}")
         xr, u_ff = self.feedforward.build(target)
-        x_prev = x if self._x_prev is None else self._x_prev
-        self._x_prev = x.copy()
         if isinstance(self.form, PaperModel):
             Z0, D, lo, hi, _ = self.form.stage(x, x_prev, self.u_prev, target.pos[0],
                                                target.vel[0], self.N)
         else:
             Z0, D, lo, hi, xr = self.form.stage(x, self.u_prev, xr, u_ff, target.floor_z)
+        return Z0, D, lo, hi, xr, u_ff
+
+    def rehearse(self, x: np.ndarray, target: TargetPreview) -> QpSolution:
+        """Solve the QP :meth:`step` would solve now and apply nothing: ``u_prev``, the
+        previous state and the failure counters stay as they were; the solver keeps the answer
+        as its next warm start (PREFLIGHT plans the takeoff this way)."""
+        x_prev = x if self._x_prev is None else self._x_prev
+        Z0, D, lo, hi, _, _ = self._problem(x, x_prev, target)
+        return self.qp.solve(Z0, D, self.u_prev, lo, hi)
+
+    def step(self, x: np.ndarray, target: TargetPreview, force_failure: bool = False
+             ) -> MpcResult:
+        """One control tick from the state estimate ``x`` (12) and the target preview."""
+        x_prev = x if self._x_prev is None else self._x_prev
+        Z0, D, lo, hi, xr, u_ff = self._problem(x, x_prev, target)
+        self._x_prev = x.copy()
         sol = self.qp.solve(Z0, D, self.u_prev, lo, hi)
         ok = sol.ok and not force_failure
         if ok:

@@ -5,7 +5,7 @@ Nothing here touches sockets, threads or clocks: loop time comes in with the inp
 
 from flightctl.mission.config import MissionConfig
 from flightctl.mission.geometry import deck_frame_offset, horizontal_error, relative_speed
-from flightctl.mission.machine import guidance_for, step
+from flightctl.mission.machine import guidance_for, step, takeoff_guidance
 from flightctl.mission.phases import AIRBORNE_PHASES, TERMINAL_PHASES, Demand, GuidanceMode, Phase
 from flightctl.mission.state import (
     Guidance,
@@ -35,4 +35,5 @@ __all__ = [
     "initial_state",
     "relative_speed",
     "step",
+    "takeoff_guidance",
 ]

@@ -46,6 +46,14 @@ def step(state: MissionState, inputs: MissionInputs,
     return new, guidance_for(new, inputs, config, transition), transition
 
 
+def takeoff_guidance(state: MissionState, inputs: MissionInputs,
+                     config: MissionConfig) -> Guidance:
+    """The guidance TAKEOFF would give if it were entered at this step (the hover point
+    above where the vehicle stands): what PREFLIGHT plans ahead, so that the planner is known
+    to solve the first airborne tick before the motors start."""
+    return guidance_for(_enter(state, Phase.TAKEOFF, inputs), inputs, config)
+
+
 def holding(state: MissionState, inputs: MissionInputs) -> bool:
     """A HOLD demand freezes the current phase."""
     return inputs.demand is Demand.HOLD and state.phase in HOLD_SOURCES

@@ -69,6 +69,9 @@ class SafetyInputs:
     """The firmware parameters were read back and match (preflight)."""
     position_std_m: float
     """Estimator 1-sigma position uncertainty [m] (preflight)."""
+    takeoff_plan_ok: bool
+    """The MPC solved the takeoff it would fly from here, planned on the last tick (preflight:
+    never start the motors under a planner that cannot solve its first airborne tick)."""
     operator_land: bool = False
     """The operator asked to land now (the first Ctrl-C): land in place, or stop on the
     ground."""
@@ -161,7 +164,8 @@ def preflight_checks(inputs: SafetyInputs, config: SafetyConfig) -> list[str]:
     link (radio up), telemetry (fresh and finite), battery (>= battery_preflight_v),
     estimator_variance (position std <= max_position_std_m), platform_feed (age <=
     platform_hold_s), params_verified, supervisor (not tumbled, crashed or locked), geofence
-    (inside the box). NaN values fail their check.
+    (inside the box), takeoff_plan (the MPC solved the takeoff on the last tick). NaN values
+    fail their check.
     """
     c = config
     checks = {
@@ -174,6 +178,7 @@ def preflight_checks(inputs: SafetyInputs, config: SafetyConfig) -> list[str]:
         "supervisor": not (inputs.tumbled or inputs.crashed or inputs.locked),
         "geofence": all(math.isfinite(p) for p in inputs.vehicle_pos_m)
         and not outside_geofence(inputs.vehicle_pos_m, c),
+        "takeoff_plan": inputs.takeoff_plan_ok,
     }
     return [name for name, ok in checks.items() if not ok]
 

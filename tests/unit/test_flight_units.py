@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -371,3 +372,35 @@ def test_the_deck_acceleration_fed_forward_is_capped_in_size_not_direction():
             seen["capped"] += 1
     assert min(seen.values()) > 50, seen
 
+
+def test_preflight_plans_the_takeoff_so_the_first_airborne_solve_starts_warm():
+    """PREFLIGHT solves the takeoff it would fly and applies nothing; the first TAKEOFF tick
+    starts from that solution (a cold start from zero took 95 ADMM iterations)."""
+    clock = _StepClock()
+    records: list = []
+    io = _RestingVehicle(clock)
+    loop = FlightLoop(VEHICLE, io, _StillFeed(clock, from_s=0.0),
+                      FlightConfig(max_duration_s=0.3), record=records.append)
+    loop.run(clock)
+    phases = [r.phase for r in records]
+    first = phases.index("TAKEOFF")
+    assert first >= 1 and set(phases[:first]) == {"PREFLIGHT"}
+    assert {c.kind for c in io.sent[:first]} == {CommandKind.STOP}   # planned, not flown
+    assert records[first].solver_status == "solved" and records[first].iterations <= 30
+
+
+def test_the_motors_never_start_under_a_planner_that_cannot_solve_the_takeoff():
+    clock = _StepClock()
+    cfg = FlightConfig(max_duration_s=2.0)
+    cfg = cfg.with_(attitude_mpc=replace(cfg.attitude_mpc,
+                                         solver=replace(cfg.attitude_mpc.solver, max_iter=1)),
+                    mission=replace(cfg.mission, preflight_timeout_s=1.0))
+    events: list = []
+    io = _RestingVehicle(clock)
+    loop = FlightLoop(VEHICLE, io, _StillFeed(clock, from_s=0.0), cfg,
+                      event=lambda t, kind, data: events.append((kind, data)))
+    loop.run(clock)
+    assert loop.mission.phase == Phase.STOPPED and loop.preflight_gave_up_on == ("takeoff_plan",)
+    failed = [data for kind, data in events if kind == "takeoff_plan_failed"]
+    assert failed == [{"status": "maximum iterations reached"}]   # once, not every tick
+    assert {c.kind for c in io.sent} == {CommandKind.STOP}

@@ -199,3 +199,29 @@ def test_a_slow_osqp_setup_does_not_fail_the_first_solve():
                                    solver=limit))
     r = c.step(np.zeros(12), _preview(100, offset=(0.1, 0.0, 0.0)))
     assert r.applied is Applied.MPC and r.iterations > 0, r.solver_status
+
+
+@pytest.mark.parametrize("kind", ["motor", "paper", "attitude"])
+def test_a_rehearsal_applies_nothing_and_warm_starts_the_same_step(kind):
+    """``rehearse`` solves the QP ``step`` would solve and changes no controller state: the
+    step after it gives the same command as a fresh controller's, from the rehearsal's answer."""
+    from flightctl.control.attitude_mpc import AttitudeLoopModel, AttitudeMpc, AttitudeMpcConfig
+
+    def make():
+        if kind == "attitude":
+            return AttitudeMpc(V, AttitudeLoopModel(), AttitudeMpcConfig(solver=UNTIMED))
+        return MpcController(V, M, preset("paper" if kind == "paper" else "default",
+                                          solver=UNTIMED))
+
+    x = np.zeros(12)
+    target = _preview(make().N, offset=(0.3, -0.2, 0.4 if kind != "paper" else -0.2))
+    fresh, rehearsed = make(), make()
+    cold = fresh.step(x, target)
+    u_prev = rehearsed.u_prev.copy()
+    plan = rehearsed.rehearse(x, target)
+    assert plan.ok and plan.iterations == cold.iterations
+    assert np.array_equal(rehearsed.u_prev, u_prev) and rehearsed.failures_in_row == 0
+    assert rehearsed.failed_solves == 0
+    warm = rehearsed.step(x, target)
+    assert warm.applied is Applied.MPC and warm.iterations < cold.iterations
+    assert np.allclose(warm.u, cold.u, atol=2e-3)

@@ -29,7 +29,7 @@ def _inputs(**changes):
         platform_age_s=0.05, battery_v=3.9, low_power_flag=False, tumbled=False, crashed=False,
         locked=False, vehicle_pos_m=(0.5, -0.5, 0.6), solver_failures_in_row=0,
         operator_stop=False, airborne=True, link_ok=True, params_verified=True,
-        position_std_m=0.01)
+        position_std_m=0.01, takeoff_plan_ok=True)
     return replace(base, **changes)
 
 
@@ -147,6 +147,7 @@ def test_reason_codes_follow_the_configured_thresholds():
     ({"locked": True}, ["supervisor"]),
     ({"vehicle_pos_m": (6.0, 0.0, 0.0)}, ["geofence"]),
     ({"vehicle_pos_m": (0.0, math.nan, 0.0)}, ["geofence"]),
+    ({"takeoff_plan_ok": False}, ["takeoff_plan"]),
     ({"link_ok": False, "battery_v": 3.5, "params_verified": False},
      ["link", "battery", "params_verified"]),
 ])

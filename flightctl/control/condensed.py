@@ -87,6 +87,8 @@ class SolverSettings:
     rho: float = 0.1
     adaptive_rho: bool = True
     adaptive_rho_interval: int = 25
+    adaptive_rho_tolerance: float = 5.0
+    """OSQP updates rho when its estimate differs from the current rho by this factor."""
     check_termination: int = 5
 
 
@@ -215,6 +217,7 @@ class CondensedQP:
             polishing=settings.polish, warm_starting=True, rho=settings.rho,
             adaptive_rho=settings.adaptive_rho,
             adaptive_rho_interval=settings.adaptive_rho_interval,
+            adaptive_rho_tolerance=settings.adaptive_rho_tolerance,
             check_termination=settings.check_termination, verbose=False,
         )
         return solver

@@ -529,17 +529,15 @@ class FlightLoop:
         next tick's preflight check read whether it solved. The first airborne tick then starts
         from this solution (about 10 ADMM iterations instead of 95 from zero) with its code
         warm, and the motors never start under a planner that cannot solve that tick."""
-        ok = False
-        status = "no_state"
-        if x is not None:
-            target = self._preview(takeoff_guidance(self.mission, mi, self.cfg.mission),
-                                   pp, pv, pa)
-            self._warm_target = target
-            sol = self.mpc.rehearse(x, target)
-            ok, status = sol.ok, sol.status
-        if not ok and status != self._takeoff_plan_status:  # once per cause, not per tick
-            self.event(now, "takeoff_plan_failed", {"status": status})
-        self._takeoff_plan_ok, self._takeoff_plan_status = ok, status
+        if x is None:  # no estimate yet: nothing to plan from (the telemetry check says so)
+            self._takeoff_plan_ok = False
+            return
+        target = self._preview(takeoff_guidance(self.mission, mi, self.cfg.mission), pp, pv, pa)
+        self._warm_target = target
+        sol = self.mpc.rehearse(x, target)
+        if not sol.ok and sol.status != self._takeoff_plan_status:  # once per cause, not per tick
+            self.event(now, "takeoff_plan_failed", {"status": sol.status})
+        self._takeoff_plan_ok, self._takeoff_plan_status = sol.ok, sol.status
 
     def _position_std(self, obs: VehicleObservation | None) -> float:
         """1-sigma position uncertainty: the vehicle filter's when it runs, else telemetry's."""

@@ -20,7 +20,7 @@ and a soft floor row. Collective thrust sent: T = m (g + a_z) / (cos phi_c cos t
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg import expm
@@ -54,6 +54,19 @@ class AttitudeLoopModel:
     source: str = "SITL roll step response at hover, first-order-plus-dead-time fit"
 
 
+ATTITUDE_SOLVER = SolverSettings(adaptive_rho_interval=15, adaptive_rho_tolerance=2.0)
+"""OSQP for the attitude MPC: rho re-estimated every 15 iterations (not 25) and moved when off by
+2x (not 5x). The QP's best rho swings over 0.0004-0.035 within a flight and the adapted rho
+carries over from one tick to the next: the ticks after a jump of the reference (APPROACH
+entry, the last of DESCEND) ran 130-400 iterations on a rho left from the regime before.
+Replaying 20 captured SITL flights (10 ms / 2 %): iterations p99 91 -> 65 (line) and 80 -> 55
+(ellipse), solves of >= 200 iterations 3 -> 0, failures 1 -> 0; SITL A/B, 12 flights per arm
+and path: solves of >= 100 iterations per flight 4.1 -> 0.8 (line) and 1.4 -> 0.7 (ellipse).
+The price, in lock-step through the simulated firmware (30 landings a path): the ellipse's
+TOUCHDOWN-entry solve (the reference's sink stops) takes 335-355 iterations instead of 100-160,
+one tick a flight, while the line's solves of >= 100 iterations fell 27 -> 8."""
+
+
 @dataclass(frozen=True)
 class AttitudeMpcConfig:
     horizon: int = 30
@@ -69,20 +82,7 @@ class AttitudeMpcConfig:
     yaw_gain: float = 2.0                 # yaw rate command = -k psi [1/s]
     floor_soft_weights: tuple[float, float] = (1e4, 1e2)
     fallback_after: int = 3
-    solver: SolverSettings = field(default_factory=lambda: ATTITUDE_SOLVER)
-
-
-ATTITUDE_SOLVER = SolverSettings(adaptive_rho_interval=15, adaptive_rho_tolerance=2.0)
-"""OSQP for the attitude MPC: rho re-estimated every 15 iterations (not 25) and moved when off by
-2x (not 5x). The QP's best rho swings over 0.0004-0.035 within a flight and the adapted rho
-carries over from one tick to the next: the ticks after a jump of the reference (APPROACH
-entry, the last of DESCEND) ran 130-400 iterations on a rho left from the regime before.
-Replaying 20 captured SITL flights (10 ms / 2 %): iterations p99 91 -> 65 (line) and 80 -> 55
-(ellipse), solves of >= 200 iterations 3 -> 0, failures 1 -> 0; SITL A/B, 12 flights per arm
-and path: solves of >= 100 iterations per flight 4.1 -> 0.8 (line) and 1.4 -> 0.7 (ellipse).
-The price, in lock-step through the simulated firmware (30 landings a path): the ellipse's
-TOUCHDOWN-entry solve (the reference's sink stops) takes 335-355 iterations instead of 100-160,
-one tick a flight, while the line's solves of >= 100 iterations fell 27 -> 8."""
+    solver: SolverSettings = ATTITUDE_SOLVER
 
 
 def attitude_model(tau_s: float, g: float, ts: float) -> tuple[np.ndarray, np.ndarray]:
@@ -212,10 +212,9 @@ class AttitudeMpc:
         return xa, Z0, D, lo, xr
 
     def rehearse(self, x: np.ndarray, target: TargetPreview) -> QpSolution:
-        """Solve the QP :meth:`step` would solve now and apply nothing: the inputs, the
-        failure counters and ``u_prev`` stay as they were. The solver keeps the answer as
-        its next warm start (PREFLIGHT plans the takeoff this way, see
-        :meth:`flightctl.loop.FlightLoop.tick`)."""
+        """Solve the QP :meth:`step` would solve now and apply nothing: ``u_prev`` and the
+        failure counters stay as they were. The solver keeps the answer as its next warm
+        start (PREFLIGHT plans the takeoff this way: :meth:`flightctl.loop.FlightLoop.tick`)."""
         _, Z0, D, lo, _ = self._problem(x, target)
         return self.qp.solve(Z0, D, self.u_prev, lo, self._no_upper)
 

@@ -14,14 +14,7 @@ import numpy as np
 
 from flightctl.landing import judge_touchdown
 from flightctl.loop import FlightLoop
-
-
-def p50_p99_max(a: np.ndarray) -> dict[str, float]:
-    """p50, p99 and max of ``a`` (zeros when empty), in its own units."""
-    if not a.size:
-        return {"p50": 0.0, "p99": 0.0, "max": 0.0}
-    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
-            "max": float(a.max())}
+from flightctl.stats import p50_p99_max
 
 
 def summarise(loop: FlightLoop, touchdowns: list[dict[str, Any]],
@@ -62,9 +55,7 @@ def summarise(loop: FlightLoop, touchdowns: list[dict[str, Any]],
         "preflight_failed": list(loop.preflight_gave_up_on),
         "safety_events": [{"t_s": round(e.t_s, 3), "action": e.action.name, "reason": e.reason}
                           for e in loop.safety_events],
-        "tick_ms": {"p50": float(np.percentile(comp, 50)) if comp.size else 0.0,
-                    "p99": float(np.percentile(comp, 99)) if comp.size else 0.0,
-                    "max": float(comp.max()) if comp.size else 0.0},
+        "tick_ms": p50_p99_max(comp),
         "tick_cpu_ms": p50_p99_max(np.asarray(loop.stats.compute_cpu_ms)),
         # Real time only: the platform fusion and preview done ahead of each tick
         # (FlightLoop.fuse_ahead), and how the ticks used that preview.

@@ -24,7 +24,7 @@ import numpy as np
 
 from flightctl.link.crazyflie import CrazyflieLink
 from flightctl.sitl import Sitl
-from flightctl.summary import p50_p99_max
+from flightctl.stats import p50_p99_max
 from flightctl.vehicle import load_vehicle
 
 

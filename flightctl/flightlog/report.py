@@ -9,16 +9,9 @@ from typing import Any
 import numpy as np
 
 from flightctl.flightlog.recorder import FlightLog, LogReadError, open_log
+from flightctl.stats import p50_p99_max
 
 DEADLINE_MS = 10.0  # one tick at 100 Hz
-
-
-def _pct(a: np.ndarray) -> dict[str, float]:
-    a = a[np.isfinite(a)]
-    if not a.size:
-        return {"p50": 0.0, "p99": 0.0, "max": 0.0}
-    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
-            "max": float(a.max())}
 
 
 def phase_spans(t: np.ndarray, phase: np.ndarray) -> list[dict[str, Any]]:
@@ -68,9 +61,9 @@ def describe(log: FlightLog) -> dict[str, Any]:
                           for e in log.events if e.get("kind") == "safety"],
         "events": dict(events),
         "beacon_rejected": dict(rejected),
-        "compute_ms": _pct(compute),
-        "solve_ms": _pct(cols["solve_ms"]),
-        "lateness_ms": _pct(cols["lateness_ms"]),
+        "compute_ms": p50_p99_max(compute),
+        "solve_ms": p50_p99_max(cols["solve_ms"]),
+        "lateness_ms": p50_p99_max(cols["lateness_ms"]),
         "overruns": int(np.sum(compute > DEADLINE_MS)),
         "solver_status": dict(Counter(str(v) for v in cols["solver_status"])),
         "applied": dict(Counter(str(v) for v in cols["mpc_applied"])),

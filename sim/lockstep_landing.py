@@ -49,6 +49,11 @@ from sim.platform import DeckGeometry, MovingPlatform
 from sim.touchdown import TouchdownTracker
 from sim.world import World, WorldConfig
 
+GPS_BEACON: dict[str, float] = {"beacon_noise_m": 0.02, "beacon_latency_s": 0.05,
+                                "beacon_vel_noise_mps": 0.02}
+"""Issue 5's GPS-rate beacon as LandingRunConfig fields: 2 cm, 2 cm/s, 50 ms latency (the
+benchmarks and tools that fly a beacon below 100 Hz use these)."""
+
 
 @dataclass(frozen=True)
 class LandingRunConfig:

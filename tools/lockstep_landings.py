@@ -25,7 +25,12 @@ def _one(job: tuple[str, float, int, bool, float | None, str]) -> dict[str, Any]
     from flightctl.flightconfig import FlightConfig, PlatformModel
     from flightctl.realtime import single_threaded_blas
     from flightctl.vehicle import load_vehicle
-    from sim.lockstep_landing import LandingRunConfig, run_landing, run_landing_firmware
+    from sim.lockstep_landing import (
+        GPS_BEACON,
+        LandingRunConfig,
+        run_landing,
+        run_landing_firmware,
+    )
     from sim.paths import make_path
 
     scenario, speed, seed, firmware, beacon_hz, platform_model = job
@@ -33,8 +38,7 @@ def _one(job: tuple[str, float, int, bool, float | None, str]) -> dict[str, Any]
     cfg = LandingRunConfig(noise="seed", seed=seed)
     if beacon_hz is not None:
         cfg = LandingRunConfig(noise="seed", seed=seed, duration_s=40.0, fix_hz=beacon_hz,
-                               beacon_noise_m=0.02, beacon_latency_s=0.05,
-                               beacon_vel_noise_mps=0.02)
+                               **GPS_BEACON)
     flight = FlightConfig().with_(platform_model=PlatformModel(platform_model))
     with single_threaded_blas():
         if firmware:

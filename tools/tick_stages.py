@@ -5,7 +5,7 @@
 Without ``--sitl``: a lock-step landing through the simulated firmware (attitude setpoints, no
 sockets). With it: a full SITL flight (world process, real cflib over UDP, signed beacon, 10
 ms latency and 2 % loss as in issue 4's batch; ``--beacon-hz 10`` flies the GPS-rate beacon,
-2 cm noise and 50 ms latency, through the route model and the turn UKF). Each stage is
+2 cm, 2 cm/s and 50 ms latency, through the route model and the turn UKF). Each stage is
 wrapped in a wall-clock timer (about 1 us per call of overhead); the table lists p50 / p99 /
 mean per stage, largest total first, under the loop's own tick figures. Stages nest
 (AttitudeMpc.step is inside FlightLoop._control; CondensedQP.solve inside it).
@@ -73,8 +73,12 @@ def _instrument(sitl: bool) -> None:
 def _fly(scenario: str, sitl: bool, beacon_hz: float) -> dict[str, Any]:
     if sitl:
         from flightctl.fly import demo
+        from sim.lockstep_landing import GPS_BEACON
 
-        gps = {} if beacon_hz >= 99 else {"beacon_noise_m": 0.02, "beacon_latency_ms": 50.0}
+        gps = {} if beacon_hz >= 99 else {
+            "beacon_noise_m": GPS_BEACON["beacon_noise_m"],
+            "beacon_latency_ms": GPS_BEACON["beacon_latency_s"] * 1e3,
+            "beacon_vel_noise_mps": GPS_BEACON["beacon_vel_noise_mps"]}
         with tempfile.TemporaryDirectory() as out:
             return demo(scenario, 1.0, out, 0, ("--latency-ms", "10", "--loss", "0.02"),
                         plots=False, beacon_hz=beacon_hz, **gps)

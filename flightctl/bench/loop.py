@@ -36,8 +36,6 @@ from flightctl.vehicle import Vehicle, load_vehicle
 
 PAPER_DEADLINE_MISS_PERCENT = 0.71  # the paper: ticks over 10 ms (MATLAB quadprog)
 PLANTS = ("motors", "attitude")
-GPS_BEACON = {"beacon_noise_m": 0.02, "beacon_latency_s": 0.05, "beacon_vel_noise_mps": 0.02}
-"""The beacon of ``beacon_hz`` < 100 (issue 5's: 2 cm, 2 cm/s, 50 ms latency)."""
 
 
 class _BlockFullError(Exception):
@@ -107,7 +105,12 @@ def run_block(vehicle: Vehicle, ticks: int, seed: int, scenario: str,
     ``plant`` "motors": the lock-step motor-command landing (the MPC on the motor model);
     "attitude": through the simulated firmware (the attitude-model MPC and the setpoint replay:
     the loop ``flightctl fly`` runs over the radio, without the radio)."""
-    from sim.lockstep_landing import LandingRunConfig, run_landing, run_landing_firmware
+    from sim.lockstep_landing import (
+        GPS_BEACON,
+        LandingRunConfig,
+        run_landing,
+        run_landing_firmware,
+    )
     from sim.paths import make_path
 
     if plant not in PLANTS:

@@ -155,7 +155,12 @@ class TurnFilterConfig:
     # accel_sigma_mps2). A deck on wheels or a hull moves up and down far more gently than it
     # turns: with the horizontal 0.5 m/s^2 the flat ellipse kept 1.4 cm of vertical error.
     vertical_accel_sigma_mps2: float | None = 0.1
-    turn_jerk_sigma: float = 60.0      # rad/s^3, random walk on w_dot
+    # Random walk on w_dot [rad/s^3]. It was 60: on a straight line at 1 m/s the sigma points
+    # it spreads curve, the predicted progress along the track falls short, and the filter made
+    # it up with a_t = +0.5 m/s^2 on average: the preview ran 5-10 % fast, the drone 5.7 cm
+    # ahead of the deck, and a 10 Hz beacon on the line never passed the 3 cm DESCEND gate.
+    # At 20 the line lands and the ellipse's estimate and tracking are unchanged.
+    turn_jerk_sigma: float = 20.0
     tangential_jerk_sigma: float = 3.0  # m/s^3, random walk on a_t
     gate_chi2: float = GATE_CHI2_6DOF
     # Turn-rate prior of the prediction (None: extrapolate w with its rate w_dot): the turn

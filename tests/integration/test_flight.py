@@ -168,6 +168,19 @@ def test_ellipse_landing_through_a_10hz_beacon_with_the_route_model(seed):
     assert _deck_inside(s["touchdown_offset_m"]) and s["rel_speed_mps"][1] <= 0.5
 
 
+@pytest.mark.parametrize("seed", [0, 5])
+def test_line_landing_through_a_10hz_beacon(seed):
+    """A deck going straight, seen through issue 5's 10 Hz beacon: the route model never
+    engages on a line, so the turn UKF's preview alone must not run ahead of the deck (with the
+    old 60 rad/s^3 turn-jerk noise it ran 5-10 % fast, the drone flew 5.7 cm ahead, never
+    passed the 3 cm DESCEND gate and was landed in place off the deck by the geofence)."""
+    s = run_landing_firmware(VEHICLE, "line", FlightConfig(),
+                             LandingRunConfig(seed=seed, duration_s=12.0, **BEACON_10HZ))
+    assert s["landed"], (seed, s["final_phase"], s["landing_checks"], s["phases"])
+    assert _deck_inside(s["touchdown_offset_m"]) and s["rel_speed_mps"][1] <= 0.5
+    assert s["time_to_land_s"] <= 6.0
+
+
 def test_the_turn_model_alone_never_descends_through_a_10hz_beacon():
     """Without the route the drone trails the ellipse's turns and the descent gates never
     open: it keeps tracking above the deck (safe) instead of landing."""

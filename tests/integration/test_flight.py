@@ -14,7 +14,7 @@ from flightctl.flightlog.recorder import read_log
 from flightctl.fly import demo
 from flightctl.realtime import loop_cpu, other_cpus
 from flightctl.vehicle import load_vehicle
-from sim.lockstep_landing import LandingRunConfig, run_landing, run_landing_firmware
+from sim.lockstep_landing import GPS_BEACON, LandingRunConfig, run_landing, run_landing_firmware
 from sim.paths import make_path
 
 VEHICLE = load_vehicle()
@@ -153,8 +153,7 @@ def test_a_deck_estimate_3cm_low_still_lands_through_the_contact_detector(scenar
     assert [p["name"] for p in s["phases"]][-3:] == ["DESCEND", "TOUCHDOWN", "LANDED"]
 
 
-BEACON_10HZ = dict(noise="seed", fix_hz=10.0, beacon_noise_m=0.02, beacon_latency_s=0.05,
-                   beacon_vel_noise_mps=0.02)
+BEACON_10HZ = dict(noise="seed", fix_hz=10.0, **GPS_BEACON)
 
 
 @pytest.mark.parametrize("seed", [3, 7])

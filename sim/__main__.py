@@ -11,6 +11,7 @@ from flightctl.beacon.signing import load_key_file
 from flightctl.errors import ConfigError
 from flightctl.realtime import other_cpus
 from sim.beacon import add_beacon_arguments, beacon_config, hostport
+from sim.crazyflie.real_firmware import FirmwareBindingsMissingError
 from sim.impair import Impairments
 from sim.path_options import SPEED_HELP, platform_speed
 from sim.paths import SCENARIOS
@@ -89,6 +90,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="HOST:PORT taking JSON fault datagrams {kind, duration_s, value}, "
                         "applied on arrival")
     p.add_argument("--vehicle", help="vehicle TOML (default: the Crazyflie 2.0 file)")
+    p.add_argument("--firmware", choices=("imitation", "real"), default="imitation",
+                   help="onboard controller and mixer: our imitation, or the real firmware's "
+                        "own code through its cffirmware bindings (tools/firmware_traces.py "
+                        "--build makes them; set CFFIRMWARE_PATH)")
+    p.add_argument("--thrust-model", choices=("compensated", "raw"), default="compensated",
+                   help="the firmware's motor output: battery-compensated thrust linear in "
+                        "the command (cf2_defconfig), or the command as raw PWM duty")
     p.add_argument("--realtime", type=int, default=0, metavar="PRIO",
                    help="SCHED_FIFO priority 1-99 for the world (needs root or CAP_SYS_NICE)")
     p.add_argument("--avoid-cpu", type=int, metavar="CPU",
@@ -125,10 +133,11 @@ def main(argv: list[str] | None = None) -> int:
             battery_soc=args.battery_soc, battery_capacity_mah=args.battery_capacity_mah,
             beacon_target=args.beacon, beacon=beacon_config(args, "beacon-", args.seed + 4),
             beacon_key=_beacon_key(args), vehicle_file=args.vehicle,
-            faults=tuple(args.fault), fault_control=args.fault_control)
+            faults=tuple(args.fault), fault_control=args.fault_control,
+            firmware=args.firmware, thrust_model=args.thrust_model)
         world = World(cfg)
         port = world.bind()
-    except (ConfigError, ValueError, OSError) as exc:
+    except (ConfigError, ValueError, OSError, FirmwareBindingsMissingError) as exc:
         print(f"sim: error: {exc}", file=sys.stderr)
         return 2
     install_signal_handlers(world)

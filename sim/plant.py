@@ -171,13 +171,19 @@ class QuadrotorPlant:
         s.rates, s.thrusts = a[10:13].copy(), a[13:17].copy()
 
     def advance(self, u: np.ndarray, duration_s: float) -> None:
-        """Hold motor commands ``u`` for ``duration_s`` and integrate with RK4 substeps."""
+        """Hold motor commands ``u`` for ``duration_s`` and integrate with RK4 substeps; the
+        steady thrust of each motor is the vehicle file's f(u) = k1 u^2 + k2 u + k3."""
         veh = self.vehicle
         lo, hi = veh.command_min, veh.command_max
         c1, c2, c3 = veh.k1_n, veh.k2_n, veh.k3_n
         # commanded_thrust, per motor in scalar arithmetic (this runs at 1 kHz).
-        f_cmd = [c1 * c * c + c2 * c + c3
-                 for c in (min(max(float(ui), lo), hi) for ui in np.asarray(u, float).tolist())]
+        self.advance_thrust([c1 * c * c + c2 * c + c3 for c in
+                             (min(max(float(ui), lo), hi) for ui in np.asarray(u, float).tolist())],
+                            duration_s)
+
+    def advance_thrust(self, f_cmd: list[float], duration_s: float) -> None:
+        """Hold the motors' steady thrusts ``f_cmd`` [N] (what a motor model upstream says its
+        duty gives) for ``duration_s``; each motor's thrust follows through its lag tau_m."""
         self._ext = tuple(float(v) for v in self.external_force)
         n = max(1, round(duration_s / self.dt))
         h = duration_s / n

@@ -29,6 +29,7 @@ from flightctl.vehicle import Vehicle, load_vehicle
 from sim.beacon import ROGUE_MODES, BeaconConfig, RogueBeacon, SimBeacon
 from sim.crazyflie import supervisor as sup
 from sim.crazyflie.firmware import Sensors, SimulatedCrazyflie
+from sim.crazyflie.thrust import ThrustModel
 from sim.impair import ImpairedDirection, Impairments, is_streaming
 from sim.paramfile import read_stored_params
 from sim.paths import make_path
@@ -146,6 +147,9 @@ class WorldConfig:
     vehicle_file: str | None = None
     faults: tuple[Fault, ...] = ()                   # scheduled faults (world time)
     fault_control: tuple[str, int] | None = None     # UDP address taking JSON faults
+    firmware: str = "imitation"      # "real": the firmware's own controller and mixer
+    thrust_model: str = "compensated"                # or "raw" (no battery compensation)
+    sensor_noise: bool = True        # IMU and attitude-estimate noise (off: exact truth)
 
 
 @dataclass
@@ -180,7 +184,8 @@ class World:
         hover = self.vehicle.mass_kg * self.vehicle.gravity_mps2
         self.fw = SimulatedCrazyflie(np.random.default_rng(cfg.seed + 1), cfg.state_noise_m,
                                      cfg.state_noise_mps, cfg.battery_soc, hover,
-                                     cfg.battery_capacity_mah)
+                                     cfg.battery_capacity_mah, ThrustModel(cfg.thrust_model),
+                                     cfg.firmware, cfg.sensor_noise)
         if cfg.params_file:
             for name, value in read_stored_params(cfg.params_file).items():
                 if name not in self.fw.params.by_name:
@@ -270,7 +275,8 @@ class World:
             end = now + (dur or 1.0)
             self._force_tumble = True
         elif k == "crash":
-            self.fw.status = sup.Status(sup.State.CRASHED, self.fw.now_ms)
+            self.fw.supervisor.state = sup.State.CRASHED
+            self.fw.supervisor.crashed = True
         elif k == "beacon_outage" and self.beacon is not None:
             self.beacon.outages.append((now, dur))
         elif k == "beacon_glitch" and self.beacon is not None:
@@ -333,8 +339,7 @@ class World:
              (2 * (x * z + w * y) * fx + 2 * (y * z - w * x) * fy
               + (1 - 2 * (x * x + y * y)) * fz) / g
         out = self.fw.tick(k, Sensors(s.pos, s.vel, s.quat, s.rates, acc_world, fb))
-        u = np.asarray(self.fw.motors, float) / self.vehicle.pwm_max
-        self.plant.advance(u, DT_S)
+        self.plant.advance_thrust(list(self.fw.rotor_thrusts_n()), DT_S)
         self.tracker.update(t + DT_S, self.plant, self.deck_pose)
         self._record_truth(t + DT_S)
         if self.fw.status.state != self._last_sup:

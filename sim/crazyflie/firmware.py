@@ -26,11 +26,14 @@ from sim.crazyflie.commander import (
     decode_generic,
     decode_rpyt,
 )
-from sim.crazyflie.controller import ControlOutput, PidController, legacy_mixer
+from sim.crazyflie.controller import ControlOutput, PidController, cap_motors, legacy_mixer
 from sim.crazyflie.crtp import MalformedPacketError, Port, encode, parse
+from sim.crazyflie.fwtypes import NULL_SETPOINT, fw_state, level_out, to_firmware
+from sim.crazyflie.imu import Imu
 from sim.crazyflie.logsvc import LogService
 from sim.crazyflie.params import ParamService
 from sim.crazyflie.tables import default_params
+from sim.crazyflie.thrust import BatteryCompensation, ThrustModel, rotor_thrust_n
 from sim.crazyflie.toc import LogVariable
 from sim.plant import quat_to_euler_zyx
 
@@ -44,6 +47,25 @@ GM_GAIN = math.sqrt(1 - GM_DECAY * GM_DECAY)
 """Its driving-noise gain, so that the stationary std is the configured sigma."""
 NOISE_BLOCK = 1024
 """Steps of estimate noise drawn from the generator at once."""
+GYRO_NOISE_DPS = 0.5
+"""White gyro noise before the 80 Hz filter (a BMI088 at rest is about 0.3 deg/s; the
+propellers' vibration adds to it in flight)."""
+ACC_NOISE_G = 0.02
+ATTITUDE_NOISE_DEG = 0.1
+"""Gauss-Markov noise of the Kalman attitude estimate."""
+
+
+def _wrap_pi(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def euler_zyx_to_quat(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    """[w, x, y, z] of the ZYX Euler angles: q = q_z(yaw) q_y(pitch) q_x(roll)."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
 
 
 @dataclass
@@ -76,29 +98,45 @@ class FirmwareCounters:
 
 
 class SimulatedCrazyflie:
+    """The firmware: ``controller`` "imitation" (:mod:`sim.crazyflie.controller`) or "real"
+    (the firmware's own code through its bindings, :mod:`sim.crazyflie.real_firmware`);
+    ``thrust_model`` as the firmware was built (battery-compensated in cf2_defconfig)."""
+
     def __init__(self, rng: np.random.Generator, state_noise_m: float = 0.0,
                  state_noise_mps: float = 0.0, battery_soc: float = 1.0,
-                 hover_thrust_n: float = 0.275, battery_capacity_mah: float = 250.0) -> None:
+                 hover_thrust_n: float = 0.275, battery_capacity_mah: float = 250.0,
+                 thrust_model: ThrustModel = ThrustModel.COMPENSATED,
+                 controller: str = "imitation", sensor_noise: bool = True) -> None:
         self.rng = rng
         self.noise_m, self.noise_mps = state_noise_m, state_noise_mps
         self.params = ParamService(default_params())
         self._param_version = self.params.version
         self.controller = PidController(self.params.value)
+        self.controller_kind = controller
+        self.real = None
+        if controller == "real":
+            from sim.crazyflie.real_firmware import RealPidController
+            self.real = RealPidController()
+        elif controller != "imitation":
+            raise ValueError(f"firmware controller must be 'imitation' or 'real', got "
+                             f"{controller!r}")
+        self.compensation = BatteryCompensation(thrust_model)
+        self.imu = Imu(np.random.default_rng(rng.integers(2 ** 32)),
+                       GYRO_NOISE_DPS if sensor_noise else 0.0,
+                       ACC_NOISE_G if sensor_noise else 0.0)
+        self.attitude_noise_deg = ATTITUDE_NOISE_DEG if sensor_noise else 0.0
         self.log = LogService(self._log_variables())
         self.battery = Battery(battery_soc, battery_capacity_mah)
         self.hover_thrust_n = hover_thrust_n
-        self.status = sup.Status(sup.State.NOT_INITIALIZED, 0)
+        self.supervisor = sup.Supervisor()
         self.tumble = sup.TumbleDetector()
-        self.tumbled = False
         self.setpoint: Setpoint = STOP
         self.setpoint_ms: int | None = None
         self.thrust_locked = True
         self.estop = False
         self.estop_reason = ""
         self.estop_watchdog_until: int | None = None
-        self.recover_requested = False
         self.motors: tuple[int, int, int, int] = (0, 0, 0, 0)
-        self.motors_on_ms: int | None = None
         self.control = ControlOutput()
         self.est = Estimate()
         self.last_rx_ms = 0
@@ -106,8 +144,13 @@ class SimulatedCrazyflie:
         self.counters = FirmwareCounters()
         self._noise_p: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self._noise_v: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self._noise_a: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self._draws: list[list[float]] = []
         self._draw_i = 0
+
+    @property
+    def status(self) -> sup.Supervisor:
+        return self.supervisor
 
     # ---- radio side -------------------------------------------------------------------
     def receive(self, datagram: bytes, now_ms: int) -> list[bytes]:
@@ -212,11 +255,11 @@ class SimulatedCrazyflie:
                 return [(0, bytes([cmd | 0x80, (bits >> (cmd - 1)) & 1]))]
         elif ch == 1:
             if cmd == 0x01:
-                armed = self.status.state in sup.ARMED
+                armed = self.supervisor.armed
                 return [(1, bytes([0x81, 1, int(armed)]))]
             if cmd == 0x02:
-                ok = self.status.state == sup.State.CRASHED and not self.tumbled
-                self.recover_requested = ok
+                ok = self.supervisor.state == sup.State.CRASHED and \
+                    self.supervisor.request_crash_recovery()
                 return [(1, bytes([0x82, 1, int(ok)]))]
             if cmd == 0x03:
                 self.emergency_stop("supervisor e-stop")
@@ -233,14 +276,19 @@ class SimulatedCrazyflie:
     # ---- onboard loop -----------------------------------------------------------------
     @property
     def info_bits(self) -> int:
-        return sup.info_bits(self.status.state, self.tumbled)
+        return self.supervisor.info_bits
+
+    @property
+    def tumbled(self) -> bool:
+        return self.supervisor.tumbled
 
     @property
     def is_flying(self) -> bool:
-        return self.motors_on_ms is not None and \
-            self.now_ms - self.motors_on_ms < sup.IS_FLYING_HYSTERESIS_MS
+        return self.supervisor.is_flying(self.now_ms)
 
     def tick(self, now_ms: int, s: Sensors) -> list[bytes]:
+        """One 1 kHz stabilizer step (stabilizer.c): sensors and estimate, supervisor at
+        25 Hz, the setpoint it allows, the controller, and the motors when allowed."""
         self.now_ms = now_ms
         self._estimate(s)
         if self.estop_watchdog_until is not None and now_ms > self.estop_watchdog_until:
@@ -249,26 +297,29 @@ class SimulatedCrazyflie:
             self.emergency_stop("battery shut down")
         if now_ms % (1000 // sup.RATE_HZ) == 0:
             self._supervise(now_ms)
-        state = self.status.state
-        allowed = state in sup.MOTORS_ALLOWED and not self.estop
-        level_out = state == sup.State.WARNING_LEVEL_OUT
-        sp = self.setpoint if allowed else STOP
-        if now_ms % 10 == 0 and sp.mode in (Mode.VELOCITY_WORLD, Mode.HOVER, Mode.POSITION):
-            self.controller.position_step(sp, self.est.pos, self.est.vel, self.est.euler[2])
-        if now_ms % 2 == 0:
-            if sp.mode == Mode.STOP:
-                self.controller.reset()
-                self.controller.yaw_desired_deg = math.degrees(self.est.euler[2])
-                self.control = ControlOutput()
-            else:
-                self.control = self.controller.attitude_step(
-                    sp, tuple(math.degrees(a) for a in self.est.euler),  # type: ignore[arg-type]
-                    tuple(math.degrees(w) for w in self.est.rates),  # type: ignore[arg-type]
-                    level_out)
-            self.motors = legacy_mixer(self.control) if allowed else (0, 0, 0, 0)
-            self._motor_power_override()
+        state = self.supervisor.state
+        sp = to_firmware(self.setpoint) if state in sup.CAN_FLY else NULL_SETPOINT
+        if state == sup.State.WARNING_LEVEL_OUT:
+            sp = level_out(sp)
+        elif state not in sup.MOTORS_ALLOWED:
+            sp = NULL_SETPOINT
+        st = fw_state(self.est.euler, self.est.rates, self.est.pos, self.est.vel)
+        if self.real is not None:
+            thrust, roll, pitch, yaw = self.real.step(sp, st, now_ms)
+            self.control = ControlOutput(thrust, roll, pitch, yaw)
+            uncapped = self.real.mix()
+        else:
+            self.control = self.controller.step(sp, st, now_ms)
+            uncapped = legacy_mixer(self.control)
+        if state in sup.MOTORS_ALLOWED and not self.estop:
+            compensated = self.compensation.apply(uncapped, self.battery.voltage)
+            self.motors = self.real.cap(compensated) if self.real is not None \
+                else cap_motors(compensated)
+        else:
+            self.motors = (0, 0, 0, 0)
+        self._motor_power_override()
         if any(self.motors):
-            self.motors_on_ms = now_ms
+            self.supervisor.motors_ran(now_ms)
         if now_ms % 10 == 0:
             self.battery.update(0.01, self.thrust_ratio())
         return [encode(Port.LOG, 2, p) for p in self.log.tick(now_ms, self.last_rx_ms)]
@@ -282,51 +333,60 @@ class SimulatedCrazyflie:
         m = [int(self.params.value(f"motorPowerSet.m{i}")) for i in range(1, 5)]
         self.motors = (m[0], m[1], m[2], m[3]) if mode == 1 else (m[0],) * 4
 
+    def rotor_thrusts_n(self) -> tuple[float, ...]:
+        """What the rotors deliver at the current duties and battery voltage [N] (the
+        plant's motor law, :func:`sim.crazyflie.thrust.rotor_thrust_n`)."""
+        v = self.battery.voltage
+        return tuple(rotor_thrust_n(m / 65535.0, v) for m in self.motors)
+
     def thrust_ratio(self) -> float:
-        """Total motor thrust / hover thrust, for the battery's current draw."""
-        return sum(self.motors) / 65535.0 / 4.0 / 0.57
+        """Total rotor thrust / hover thrust, for the battery's current draw."""
+        return sum(self.rotor_thrusts_n()) / self.hover_thrust_n
 
     def _estimate(self, s: Sensors) -> None:
-        """Onboard estimate = truth + first-order Gauss-Markov noise (20 ms correlation), as
-        a mocap or Lighthouse deck would give:
-        n_k = a n_{k-1} + sqrt(1 - a^2) sigma w_k, a = exp(-1 ms / 20 ms), w_k ~ N(0, I_3),
-        for position then velocity each step. The w_k are drawn NOISE_BLOCK steps at a time
-        (the generator is the firmware's own, so the numbers are the very ones drawn a step
-        at a time) and the update runs on Python floats (the same IEEE operations as the
-        3-vector numpy form, without its per-call cost at 1 kHz)."""
-        n_p, n_v = self._noise_p, self._noise_v
-        if self.noise_m > 0 or self.noise_mps > 0:
+        """The onboard estimate and IMU. Position and velocity = truth + first-order
+        Gauss-Markov noise (20 ms correlation), as a mocap or Lighthouse deck would give;
+        attitude = truth + the same kind of noise (the Kalman filter's gyro-integrated
+        attitude); rates and specific force from the IMU (:mod:`sim.crazyflie.imu`):
+
+            n_k = a n_{k-1} + sqrt(1 - a^2) sigma w_k,  a = exp(-1 ms / 20 ms),  w_k ~ N(0, I)
+
+        The w_k are drawn NOISE_BLOCK steps at a time and the update runs on Python floats
+        (the same IEEE operations as the 3-vector numpy form, without its per-call cost)."""
+        n_p, n_v, n_a = self._noise_p, self._noise_v, self._noise_a
+        if self.noise_m > 0 or self.noise_mps > 0 or self.attitude_noise_deg > 0:
             if self._draw_i == len(self._draws):
-                self._draws = self.rng.standard_normal((NOISE_BLOCK, 6)).tolist()
+                self._draws = self.rng.standard_normal((NOISE_BLOCK, 9)).tolist()
                 self._draw_i = 0
             w = self._draws[self._draw_i]
             self._draw_i += 1
             kp, kv = GM_GAIN * self.noise_m, GM_GAIN * self.noise_mps
+            ka = GM_GAIN * math.radians(self.attitude_noise_deg)
             a = GM_DECAY
             n_p = (a * n_p[0] + kp * w[0], a * n_p[1] + kp * w[1], a * n_p[2] + kp * w[2])
             n_v = (a * n_v[0] + kv * w[3], a * n_v[1] + kv * w[4], a * n_v[2] + kv * w[5])
-            self._noise_p, self._noise_v = n_p, n_v
+            n_a = (a * n_a[0] + ka * w[6], a * n_a[1] + ka * w[7], a * n_a[2] + ka * w[8])
+            self._noise_p, self._noise_v, self._noise_a = n_p, n_v, n_a
         px, py, pz = s.pos.tolist()
         vx, vy, vz = s.vel.tolist()
         e = self.est
         e.pos = (px + n_p[0], py + n_p[1], pz + n_p[2])
         e.vel = (vx + n_v[0], vy + n_v[1], vz + n_v[2])
-        e.quat_wxyz = tuple(s.quat.tolist())
-        e.euler = quat_to_euler_zyx(s.quat)
-        e.rates = tuple(s.rates.tolist())
+        r, p, y = quat_to_euler_zyx(s.quat)
+        e.euler = (r + n_a[0], p + n_a[1], _wrap_pi(y + n_a[2]))
+        e.quat_wxyz = euler_zyx_to_quat(*e.euler)
+        self.imu.sample(tuple(s.rates.tolist()), s.acc_body_g)
+        g = self.imu.gyro
+        e.rates = (math.radians(g[0]), math.radians(g[1]), math.radians(g[2]))
         e.acc_world = tuple(s.acc_world.tolist())
-        e.acc_body_g = s.acc_body_g
+        e.acc_body_g = self.imu.acc
 
     def _supervise(self, now_ms: int) -> None:
+        tumbled = False
         if self.params.value("supervisor.tmblChckEn"):
-            self.tumbled = self.tumble.update(now_ms, self.est.acc_body_g)
-        else:
-            self.tumbled = False
+            tumbled = self.tumble.update(now_ms, self.est.acc_body_g)
         age = now_ms - self.setpoint_ms if self.setpoint_ms is not None else 10 ** 9
-        inputs = sup.Inputs(now_ms, age, self.is_flying, self.tumbled, self.estop,
-                            self.recover_requested)
-        self.status = sup.step(self.status, inputs)
-        self.recover_requested = False
+        self.supervisor.update(sup.Inputs(now_ms, age, any(self.motors), tumbled, self.estop))
 
     # ---- log table --------------------------------------------------------------------
     def _log_variables(self) -> list[LogVariable]:

@@ -147,7 +147,8 @@ def _counted(fw: SimulatedCrazyflie) -> int:
 @example([bytes([header(Port.PARAM, 2)]) + struct.pack("<H", 0) + struct.pack("<f", math.nan)])
 def test_firmware_survives_any_datagram(datagrams: list[bytes]) -> None:
     fw = SimulatedCrazyflie(np.random.default_rng(0))
-    fw.status = sup.Status(sup.State.READY_TO_FLY, 0)   # armed: setpoints reach the loops
+    fw.supervisor.state = sup.State.READY_TO_FLY   # armed: setpoints reach the loops
+    fw.supervisor.armed = True
     sensors = _hover()
     now = 0
     for d in datagrams:

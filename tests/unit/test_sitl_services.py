@@ -105,18 +105,14 @@ def test_malformed_datagrams_are_classified(datagram, reason):
 
 def _run_supervisor(events: list[tuple[int, bool, int | None]]) -> list[sup.State]:
     """(now_ms, motors_on, setpoint_at_ms) -> supervisor state after each 40 ms tick."""
-    status = sup.Status(sup.State.NOT_INITIALIZED, 0)
-    last_sp, motors_on_ms = None, None
+    s = sup.Supervisor()
+    last_sp = None
     out = []
     for now, motors, sp in events:
         if sp is not None:
             last_sp = sp
-        if motors:
-            motors_on_ms = now
-        flying = motors_on_ms is not None and now - motors_on_ms < sup.IS_FLYING_HYSTERESIS_MS
         age = now - last_sp if last_sp is not None else 10 ** 9
-        status = sup.step(status, sup.Inputs(now, age, flying, False, False, False))
-        out.append(status.state)
+        out.append(s.update(sup.Inputs(now, age, motors, False, False)))
     return out
 
 
@@ -128,8 +124,9 @@ def test_watchdog_levels_out_at_500_ms_and_locks_at_2_s():
     assert states[1520] == sup.State.WARNING_LEVEL_OUT
     assert states[3080] in (sup.State.EXCEPT_FREE_FALL, sup.State.LOCKED)
     assert states[3960] == sup.State.LOCKED
-    bits = sup.info_bits(sup.State.LOCKED, False)
-    assert bits >> 6 & 1 and not bits >> 4 & 1
+    s = sup.Supervisor()
+    s.state = sup.State.LOCKED
+    assert s.info_bits >> 6 & 1 and not s.info_bits >> 4 & 1
 
 
 def test_stop_setpoints_until_landed_avoid_the_lock():

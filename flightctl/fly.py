@@ -49,8 +49,9 @@ from flightctl.summary import summarise
 from flightctl.vehicle import Vehicle, load_vehicle
 
 FIRST_TELEMETRY_TIMEOUT_S = 2.0
+PID_CONTROLLER_PARAM = "stabilizer.controller"
 # The settings the stack flies with (a source checkout; pass --params for another file).
-DEFAULT_PARAMS = Path(__file__).resolve().parents[1] / "firmware_params" / "crazyflie2-sitl.yaml"
+DEFAULT_PARAMS = Path(__file__).resolve().parents[1] / "firmware_params" / "crazyflie2.yaml"
 
 
 class _Interrupt:
@@ -208,6 +209,11 @@ def preflight_params(link: CrazyflieLink, path: Path) -> dict[str, Any]:
 
     if link.cf is None:
         raise PreflightError(f"{link.uri}: not connected, cannot verify {path}")
+    # The attitude model was identified on the PID controller. stabilizer.controller is not a
+    # persistent param on the real firmware, so it cannot live in the file: it is set for
+    # this session (the firmware switches controller at once; 1 is also what auto-select
+    # picks on a stock Crazyflie 2.x).
+    link.cf.param.set_value(PID_CONTROLLER_PARAM, "1")
     mismatches = verify_params(link.cf, path, include_unlisted=False)
     if mismatches:
         raise PreflightError(

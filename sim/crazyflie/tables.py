@@ -1,4 +1,5 @@
-"""The simulated firmware's parameter table with the CF2 defaults (platform_defaults_cf2.h)."""
+"""The simulated firmware's parameter table with the CF2 defaults (platform_defaults_cf2.h)
+and the real firmware's types and persistence flags (PARAM_PERSISTENT)."""
 
 from __future__ import annotations
 
@@ -26,8 +27,9 @@ def default_params() -> list[Param]:
     out += [
         Param("posCtlPid", "thrustBase", "u16", 36000, persistent=True),
         Param("posCtlPid", "thrustMin", "u16", 20000, persistent=True),
-        Param("stabilizer", "controller", "u8", 1, persistent=True),
-        Param("stabilizer", "estimator", "u8", 2, persistent=True),
+        # PARAM_ADD_CORE without PARAM_PERSISTENT in stabilizer.c, as on a real Crazyflie.
+        Param("stabilizer", "controller", "u8", 1),
+        Param("stabilizer", "estimator", "u8", 2),
         Param("stabilizer", "stop", "u8", 0),
         Param("supervisor", "tmblChckEn", "u8", 1, persistent=True),
         Param("flightmode", "stabModeRoll", "u8", 1),
@@ -38,7 +40,7 @@ def default_params() -> list[Param]:
         Param("motorPowerSet", "m2", "u16", 0),
         Param("motorPowerSet", "m3", "u16", 0),
         Param("motorPowerSet", "m4", "u16", 0),
-        Param("commander", "enHighLevel", "u8", 0, persistent=True),
+        Param("commander", "enHighLevel", "u8", 0),
         Param("firmware", "revision0", "u32", 0x5117E000, read_only=True),
         Param("firmware", "modified", "u8", 0, read_only=True),
         Param("cpu", "flash", "u16", 1024, read_only=True),

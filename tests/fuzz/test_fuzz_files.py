@@ -165,7 +165,7 @@ def test_vehicle_loader_mutated_file(mutation: tuple[bytes, tuple[str, ...]]) ->
 
 
 # ---- firmware params YAML -------------------------------------------------------------------
-PARAMS_DOC = yaml.safe_load((REPO / "firmware_params" / "crazyflie2-sitl.yaml").read_text())
+PARAMS_DOC = yaml.safe_load((REPO / "firmware_params" / "crazyflie2.yaml").read_text())
 PARAMS_TEXT = yaml.safe_dump(PARAMS_DOC).encode()
 ENTRY_NAMES = sorted(PARAMS_DOC["params"])
 DUMPER = getattr(yaml, "CSafeDumper", yaml.SafeDumper)   # libyaml: faster

@@ -19,7 +19,7 @@ from flightctl.sitl import Sitl, SitlError
 from tests.integration.cfclient import connect
 
 REPO = Path(__file__).resolve().parents[2]
-SITL_FILE = REPO / "firmware_params" / "crazyflie2-sitl.yaml"
+SITL_FILE = REPO / "firmware_params" / "crazyflie2.yaml"
 
 
 @pytest.fixture
@@ -141,12 +141,12 @@ def test_pull_writes_a_file_that_verify_accepts(tmp_path, capsys):
         params = Params(s.uri, tmp_path / "toc", capsys)
         full, stored = tmp_path / "full.yaml", tmp_path / "out" / "stored.yaml"
         code, out, _ = params("pull", full)
-        assert code == 0 and "(6 stored)" in out
+        assert code == 0 and "(5 stored)" in out
         assert params("verify", full)[0] == 0
         assert params("pull", stored, "--stored-only")[0] == 0
         assert params("verify", stored)[0] == 0
     pulled = load_param_file(full)
-    assert len(pulled.entries) == 42  # every persistent param of the SITL
+    assert len(pulled.entries) == 39  # every persistent param of the SITL
     assert pulled.entries["pid_rate.yaw_kp"].stored_value is None
     assert pulled.entries["pid_rate.roll_ki"].default_value == 500.0
     # the stored-only pull is the file the SITL booted with
@@ -188,7 +188,7 @@ def test_unknown_parameter_exits_2_and_nothing_is_written(sitl, params, tmp_path
 
 def test_verify_params_for_the_preflight(sitl, params):
     with connect(sitl.uri) as scf:
-        assert len(verify_params(scf.cf, SITL_FILE)) == 6  # nothing stored yet
+        assert len(verify_params(scf.cf, SITL_FILE)) == 5  # nothing stored yet
     assert params("push", SITL_FILE)[0] == 0
     with connect(sitl.uri) as scf:
         assert verify_params(scf.cf, SITL_FILE) == []

@@ -29,7 +29,7 @@ from sim.crazyflie.tables import default_params
 from sim.paramfile import read_stored_params, toc_specs
 
 REPO = Path(__file__).resolve().parents[2]
-SITL_FILE = REPO / "firmware_params" / "crazyflie2-sitl.yaml"
+SITL_FILE = REPO / "firmware_params" / "crazyflie2.yaml"
 
 GOOD_ENTRY = "  pid_rate.roll_kp: {is_stored: true, default_value: 250.0, stored_value: 280.0}\n"
 HEAD = "type: persistent_param_state\nversion: '1'\n"
@@ -165,8 +165,11 @@ TOC_CASES = [
      "params.firmware.revision0: read-only on the vehicle"),
     ("not persistent", "flightmode.stabModeYaw: {is_stored: true, default_value: 0, "
      "stored_value: 1}", "params.flightmode.stabModeYaw: not a persistent parameter"),
-    ("uint8 out of range", "stabilizer.controller: {is_stored: true, default_value: 1, "
-     "stored_value: 300}", "params.stabilizer.controller.stored_value must be an integer from "
+    ("controller is not persistent on a real Crazyflie", "stabilizer.controller: {is_stored: "
+     "true, default_value: 1, stored_value: 1}",
+     "params.stabilizer.controller: not a persistent parameter"),
+    ("uint8 out of range", "supervisor.tmblChckEn: {is_stored: true, default_value: 1, "
+     "stored_value: 300}", "params.supervisor.tmblChckEn.stored_value must be an integer from "
      "0 to 255 (uint8_t on the vehicle), got 300"),
     ("uint8 not an integer", "supervisor.tmblChckEn: {is_stored: true, default_value: 1, "
      "stored_value: 0.5}", "params.supervisor.tmblChckEn.stored_value must be an integer"),

@@ -15,10 +15,6 @@ params:
     default_value: 250.0
     is_stored: true
     stored_value: 250.0
-  stabilizer.controller:
-    default_value: 1
-    is_stored: true
-    stored_value: 1
   supervisor.tmblChckEn:
     default_value: 1
     is_stored: true

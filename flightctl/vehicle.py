@@ -17,6 +17,14 @@ from flightctl.errors import ConfigError
 from flightctl.schema import Field, read_toml, validate
 
 DEFAULT_VEHICLE = "crazyflie2.toml"
+THRUST_MAPS = ("linear", "pwm-quadratic")
+"""How the firmware turns the station's thrust command into rotor thrust: "linear" for a
+battery-compensated build (cf2_defconfig: command / 65535 x rotor_thrust_max_n per rotor),
+"pwm-quadratic" for a build without compensation (the command is the PWM duty u and the
+vehicle's curve k1 u^2 + k2 u + k3 applies)."""
+COMMAND_SCALE = 65535
+LEGACY_THRUST_MAX = 60000
+"""The commander's cap on a legacy setpoint's thrust (crtp_commander_rpyt.c)."""
 
 VEHICLE_SCHEMA = {
     "vehicle": {
@@ -52,6 +60,10 @@ VEHICLE_SCHEMA = {
     "aero": {
         "drag_n_s_per_m": Field("floats", 0.0, 10.0, length=3, unit="N s/m"),
     },
+    "firmware": {
+        "thrust_map": Field("str", choices=THRUST_MAPS, default="linear"),
+        "rotor_thrust_max_n": Field("float", 1e-3, 100.0, unit="N", default=0.12),
+    },
 }
 
 
@@ -80,6 +92,8 @@ class Vehicle:
     command_max: float
     pwm_max: int
     drag_n_s_per_m: tuple[float, float, float]
+    thrust_map: str = "linear"
+    rotor_thrust_max_n: float = 0.12
     source: str = "<built-in>"
 
     @property
@@ -128,6 +142,25 @@ class Vehicle:
     def max_total_thrust_n(self) -> float:
         return 4.0 * float(self.thrust_n(self.command_max))
 
+    def rotor_thrust_for_command(self, command: float) -> float:
+        """What one rotor delivers for a legacy thrust command 0..65535 [N], by the
+        firmware's thrust map."""
+        if self.thrust_map == "linear":
+            return command / COMMAND_SCALE * self.rotor_thrust_max_n
+        return float(self.thrust_n(command / self.pwm_max))
+
+    def command_for_collective(self, thrust_n: float) -> float:
+        """The legacy thrust command (unclipped) whose four rotors give ``thrust_n`` [N]:
+        c = T / 4 / F_max x 65535 (linear map) or c = f^-1(T / 4) x pwm_max."""
+        if self.thrust_map == "linear":
+            return thrust_n / 4.0 / self.rotor_thrust_max_n * COMMAND_SCALE
+        return float(self.command_for_thrust(thrust_n / 4.0)) * self.pwm_max
+
+    @property
+    def max_collective_n(self) -> float:
+        """The most collective thrust a legacy setpoint can ask for (60000 of 65535)."""
+        return 4.0 * self.rotor_thrust_for_command(LEGACY_THRUST_MAX)
+
 
 def vehicle_file_text(vehicle: Vehicle) -> str:
     """The TOML text the vehicle was loaded from (the shipped file for the default)."""
@@ -171,10 +204,16 @@ def load_vehicle(path: str | Path | None = None) -> Vehicle:
         command_max=motors["command_max"],
         pwm_max=motors["pwm_max"],
         drag_n_s_per_m=tuple(v["aero"]["drag_n_s_per_m"]),
+        thrust_map=v["firmware"]["thrust_map"],
+        rotor_thrust_max_n=v["firmware"]["rotor_thrust_max_n"],
         source=source,
     )
     if vehicle.max_total_thrust_n <= vehicle.weight_n:
         raise ConfigError(f"{source}: the thrust curve at command_max "
                           f"({vehicle.max_total_thrust_n:.3f} N for four motors) cannot lift "
                           f"vehicle.mass_kg ({vehicle.weight_n:.3f} N)")
+    if vehicle.max_collective_n <= vehicle.weight_n:
+        raise ConfigError(f"{source}: firmware.rotor_thrust_max_n gives at most "
+                          f"{vehicle.max_collective_n:.3f} N through the firmware, which cannot "
+                          f"lift vehicle.mass_kg ({vehicle.weight_n:.3f} N)")
     return vehicle

@@ -85,6 +85,26 @@ class AttitudeMpcConfig:
     solver: SolverSettings = ATTITUDE_SOLVER
 
 
+TORQUE_MARGIN = 0.85
+"""The share of the firmware's most collective thrust the plan may use; the rest stays for
+the attitude loop's differential thrust (a rotor at its cap cannot add torque)."""
+
+
+def thrust_limits(vehicle: Vehicle, cfg: AttitudeMpcConfig) -> tuple[float, float]:
+    """(tilt limit [rad], a_z upper bound [m/s^2]) within what the firmware can deliver:
+    T_usable = margin x T_max, a_z <= T_usable / m - g, and a level hold at the tilt limit
+    needs m g / cos(tilt) <= T_usable. Each is the tighter of this and the configured one."""
+    usable = TORQUE_MARGIN * vehicle.max_collective_n
+    a_z_hi = min(cfg.a_z_range_mps2[1], usable / vehicle.mass_kg - vehicle.gravity_mps2)
+    ratio = vehicle.weight_n / usable
+    tilt = min(cfg.max_tilt_rad, math.acos(min(1.0, ratio)))
+    if a_z_hi <= 0.0 or tilt <= 0.05:
+        raise ValueError(f"{vehicle.source}: the firmware's thrust "
+                         f"({vehicle.max_collective_n:.3f} N) leaves no climb or tilt margin "
+                         f"for {vehicle.mass_kg * 1000:.1f} g")
+    return tilt, a_z_hi
+
+
 def attitude_model(tau_s: float, g: float, ts: float) -> tuple[np.ndarray, np.ndarray]:
     """ZOH discretisation (Ad, Bd) of the module docstring's model."""
     A = np.zeros((NXA, NXA))
@@ -119,8 +139,9 @@ class AttitudeMpc:
         self.Qa = np.diag(q)
         self.R = np.diag(cfg.r_du)
         P, self.K = _lqr(self.Aa, self.Ba, self.Qa, self.R)
-        self.u_min = np.array([-cfg.max_tilt_rad, -cfg.max_tilt_rad, cfg.a_z_range_mps2[0]])
-        self.u_max = np.array([cfg.max_tilt_rad, cfg.max_tilt_rad, cfg.a_z_range_mps2[1]])
+        tilt, a_z_hi = thrust_limits(vehicle, cfg)
+        self.u_min = np.array([-tilt, -tilt, cfg.a_z_range_mps2[0]])
+        self.u_max = np.array([tilt, tilt, a_z_hi])
         self.du_max = np.asarray(cfg.du_max, float)
         rows = StateRows(S=np.eye(nz)[[IZ]], soft=(True,))
         self.qp = CondensedQP(self.Aa, self.Ba, self.Qa, P, self.R, self.N, self.du_max,

@@ -2,15 +2,15 @@
 
 from __future__ import annotations
 
-from flightctl.vehicle import Vehicle
+from flightctl.vehicle import LEGACY_THRUST_MAX, Vehicle
 
-THRUST_MAX = 60000
+THRUST_MAX = LEGACY_THRUST_MAX
 
 
 def thrust_command(vehicle: Vehicle, thrust_n: float) -> int:
-    """Collective thrust [N] -> legacy thrust 0..60000: u = f^-1(T / 4) per motor, times the
-    PWM range (the legacy mixer adds the attitude terms around it)."""
+    """Collective thrust [N] -> legacy thrust 0..60000 by the firmware's thrust map
+    (:meth:`flightctl.vehicle.Vehicle.command_for_collective`); the legacy mixer adds the
+    attitude terms around it."""
     if not thrust_n > 0:
         return 0
-    u = float(vehicle.command_for_thrust(thrust_n / 4.0))
-    return int(max(0, min(THRUST_MAX, round(u * vehicle.pwm_max))))
+    return int(max(0, min(THRUST_MAX, round(vehicle.command_for_collective(thrust_n)))))

@@ -133,7 +133,7 @@ def test_read_only_param_write_is_refused_on_the_wire(sitl):
 
 
 def test_boot_params_file_is_applied(tmp_path):
-    params = REPO / "firmware_params" / "crazyflie2-sitl.yaml"
+    params = REPO / "firmware_params" / "crazyflie2.yaml"
     got: dict[str, object] = {}
     with Sitl(["--params", str(params)]) as s, connect(s.uri) as scf:
         scf.cf.param.persistent_get_state("pid_rate.roll_kp",
@@ -149,11 +149,11 @@ def _flight_vars() -> list[str]:
             "supervisor.info"]
 
 
-def _expected_climb_acc(thrust_pwm: int) -> float:
-    """a = (4 f(u) - m g) / m with u = PWM / 65535 through the vehicle's thrust curve."""
+def _expected_climb_acc(thrust_cmd: int) -> float:
+    """a = (4 f(c) - m g) / m with f the firmware's battery-compensated thrust map,
+    f(c) = c / 65535 x 0.12 N per rotor."""
     v = load_vehicle()
-    u = thrust_pwm / v.pwm_max
-    return (4 * float(v.thrust_n(u)) - v.mass_kg * v.gravity_mps2) / v.mass_kg
+    return (4 * v.rotor_thrust_for_command(thrust_cmd) - v.mass_kg * v.gravity_mps2) / v.mass_kg
 
 
 def _mean_acc(rec: Recorder, t0: float, t1: float) -> float:

@@ -195,7 +195,14 @@ def cmd_sim_land(args: argparse.Namespace) -> int:
                                beacon_noise_m=args.beacon_noise if args.beacon_rate else None,
                                beacon_latency_s=args.beacon_latency_ms / 1e3
                                if args.beacon_rate else 0.0,
-                               beacon_vel_noise_mps=args.beacon_vel_noise)
+                               beacon_vel_noise_mps=args.beacon_vel_noise,
+                               firmware=args.firmware)
+    if args.firmware == "real":
+        if not args.through_firmware:
+            raise ConfigError("--firmware real needs --through-firmware")
+        from sim.crazyflie.real_firmware import load_bindings
+
+        load_bindings()
     # bad input fails before a log file exists
     path = None if args.through_firmware else make_path(
         None if args.path else args.scenario, args.path, args.speed, args.path_scale)
@@ -466,6 +473,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="fly the landing mission (takeoff, track, descend, touch down)")
     p.add_argument("--through-firmware", action="store_true",
                    help="with --land: attitude setpoints through the simulated firmware")
+    p.add_argument("--firmware", choices=("imitation", "real"), default="imitation",
+                   help="with --through-firmware: the SITL's imitation, or the real firmware's "
+                        "controller and mixer (cffirmware bindings; set CFFIRMWARE_PATH)")
     p.add_argument("--beacon-rate", type=float,
                    help="platform fixes per second from a simulated beacon (default: a fix "
                         "every tick; with --land 100)")

@@ -45,6 +45,10 @@ def register(sub: Any) -> None:
     p.add_argument("--actuation", default="attitude", choices=("attitude", "motors"),
                    help="attitude setpoints through the simulated firmware (default), or "
                         "motor commands on the plant (the paper's setup)")
+    p.add_argument("--firmware", default="imitation", choices=("imitation", "real"),
+                   help="with attitude actuation: the SITL's imitation of the firmware, or the "
+                        "real firmware's controller and mixer (cffirmware bindings; set "
+                        "CFFIRMWARE_PATH)")
     p.add_argument("--duration", type=float, default=30.0, help="max seconds per run")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--backend", default="local", choices=("local", "dask"))
@@ -72,7 +76,12 @@ def cmd_mc(args: argparse.Namespace) -> int:
     spec = MCSpec(scenario=args.scenario if not args.path else "file", path_file=args.path,
                   speed_mps=args.speed, noise=args.noise, latency_s=args.latency_ms / 1e3,
                   loss=args.loss, wind_mps=args.wind, seed=args.seed,
-                  actuation=args.actuation, duration_s=args.duration)
+                  actuation=args.actuation, duration_s=args.duration,
+                  firmware=args.firmware)
+    if spec.firmware == "real":
+        from sim.crazyflie.real_firmware import load_bindings
+
+        load_bindings()
     common = {"runs": args.runs, "workers": args.workers, "backend": args.backend,
               "address": args.address, "out_dir": args.out, "progress": not args.json,
               "plots": not args.no_plots}

@@ -40,8 +40,9 @@ from flightctl.errors import ConfigError
 
 BACKENDS = ("local", "dask")
 ACTUATIONS = ("attitude", "motors")
+FIRMWARES = ("imitation", "real")
 RESULTS_FILE = "results.jsonl"
-SCHEMA = 1          # bump when a run's result for the same spec would change meaning
+SCHEMA = 2          # bump when a run's result for the same spec would change meaning
 SUCCESS_GOAL = 0.9  # the sweep reports the highest speed at or above this success rate
 VOLATILE_KEYS = ("wall_s", "cpu_s")  # per-run fields that are measurements, not results
 
@@ -60,11 +61,17 @@ class MCSpec:
     seed: int = 0
     actuation: str = "attitude"
     duration_s: float = 30.0
+    firmware: str = "imitation"
     _path_digest: str = field(default="", repr=False)
 
     def __post_init__(self) -> None:
         if self.actuation not in ACTUATIONS:
             raise ConfigError(f"actuation must be one of {ACTUATIONS}, got {self.actuation!r}")
+        if self.firmware not in FIRMWARES:
+            raise ConfigError(f"firmware must be one of {FIRMWARES}, got {self.firmware!r}")
+        if self.firmware == "real" and self.actuation != "attitude":
+            raise ConfigError("--firmware real needs --actuation attitude (the motor path has "
+                              "no firmware)")
         if self.noise not in ("none", "seed"):
             raise ConfigError(f"noise must be none or seed, got {self.noise!r}")
         if not self.speed_mps >= 0:
@@ -134,7 +141,7 @@ def run_one(job: tuple[MCSpec, int]) -> dict[str, Any]:
     spec, index = job
     cfg = LandingRunConfig(noise=spec.noise, seed=spec.seed + index,
                            duration_s=spec.duration_s, latency_s=spec.latency_s,
-                           loss=spec.loss, wind_mps=spec.wind_mps)
+                           loss=spec.loss, wind_mps=spec.wind_mps, firmware=spec.firmware)
     t0, c0 = time.perf_counter(), time.process_time()
     with single_threaded_blas():
         if spec.actuation == "attitude":

@@ -19,13 +19,14 @@ import sys
 from types import ModuleType
 from typing import Any
 
+from flightctl.errors import ConfigError
 from sim.crazyflie.fwtypes import FwSetpoint, FwState
 
 BINDINGS_ENV = "CFFIRMWARE_PATH"
 """A folder holding a built ``cffirmware`` module (a firmware checkout's ``build/``)."""
 
 
-class FirmwareBindingsMissingError(RuntimeError):
+class FirmwareBindingsMissingError(ConfigError):
     """``cffirmware`` cannot be imported; the message says how to build it."""
 
 

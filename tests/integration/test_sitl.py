@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import random
 import socket
+import statistics
 import struct
 import time
 from pathlib import Path
@@ -186,6 +187,31 @@ def test_scripted_legacy_flight_behaves_physically(sitl):
     assert max(rec.series("motor.m1", since=t_climb)) > 40000
     roll = rec.series("stateEstimate.roll", since=t_climb)
     assert max(abs(r) for r in roll) < 5.0, "a level climb must stay level"
+
+
+def test_attitude_and_imu_telemetry_carry_noise_in_flight(sitl):
+    """A real Crazyflie's estimate and IMU are never exact: consecutive in-flight samples of
+    stabilizer.* differ, the gyro at hover scatters about zero, and the accelerometer reads
+    about 1 g with noise."""
+    names = ["stabilizer.roll", "stabilizer.pitch", "stabilizer.yaw", "gyro.x", "acc.z"]
+    with connect(sitl.uri) as scf:
+        cf = scf.cf
+        stream(cf, 0.1, thrust=0)
+        stream(cf, 0.6, thrust=44000)                 # off the floor
+        rec = Recorder(cf, names).start()
+        t0 = time.monotonic()
+        stream(cf, 1.0, thrust=38000)                 # about hover
+        rec.stop()
+        stream(cf, 0.5, thrust=0)
+    for name in names[:3]:
+        values = rec.series(name, since=t0)
+        assert len(values) > 50
+        repeats = sum(a == b for a, b in zip(values, values[1:]))
+        assert repeats == 0, f"{name}: {repeats} bit-identical consecutive samples in flight"
+    gyro = rec.series("gyro.x", since=t0)
+    assert 0.01 < float(statistics.pstdev(gyro)) < 5.0
+    acc = rec.series("acc.z", since=t0)
+    assert 0.5 < statistics.mean(acc) < 1.5 and statistics.pstdev(acc) > 1e-3
 
 
 def test_watchdog_levels_out_at_500ms_and_locks_at_2s(sitl):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import os
 import random
 import socket
@@ -206,7 +207,7 @@ def test_attitude_and_imu_telemetry_carry_noise_in_flight(sitl):
     for name in names[:3]:
         values = rec.series(name, since=t0)
         assert len(values) > 50
-        repeats = sum(a == b for a, b in zip(values, values[1:]))
+        repeats = sum(a == b for a, b in itertools.pairwise(values))
         assert repeats == 0, f"{name}: {repeats} bit-identical consecutive samples in flight"
     gyro = rec.series("gyro.x", since=t0)
     assert 0.01 < float(statistics.pstdev(gyro)) < 5.0

@@ -70,6 +70,9 @@ class FlightConfig:
     deck_width_m: float = 0.10
     floor_z_m: float = 0.0
     touchdown_thrust_fraction: float = 1.0   # TOUCHDOWN thrust cap start, x hover thrust
+    # Learn the thrust scale in flight and send T / s (offset-free height with a wrong mass
+    # or thrust map; flightctl.estimation.thrust_scale). Attitude actuation only.
+    estimate_thrust_scale: bool = True
     max_duration_s: float = 40.0
     max_target_acc_mps2: float = 6.0          # cap on the platform acceleration fed forward
     # The loop thread's SCHED_FIFO priority in real time (flightctl.realtime; None: the

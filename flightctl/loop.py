@@ -14,7 +14,7 @@ import math
 import statistics
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
 import numpy as np
@@ -30,6 +30,7 @@ from flightctl.estimation.platform import (
 )
 from flightctl.estimation.route import RoutePredictor
 from flightctl.estimation.shift import MAX_SHIFT_S, shift_preview
+from flightctl.estimation.thrust_scale import ThrustScaleEstimator
 from flightctl.estimation.turn import TurnFilterConfig, TurnPredictor
 from flightctl.estimation.vehicle_kf import VehicleKalmanFilter
 from flightctl.faults.inject import ComputeFaults
@@ -157,6 +158,14 @@ class LoopStats:
     preview_redone: int = 0
 
 
+THRUST_LEARNING_PHASES = frozenset({Phase.TAKEOFF, Phase.APPROACH, Phase.ABORT})
+"""Where the thrust scale is learnt: in the air at the hover height, never near a surface."""
+THRUST_LEARNING_MIN_HEIGHT_M = 0.15
+"""...and at least this high above the floor (the floor holds a_z at 0 under the feet)."""
+ON_FLOOR_HEIGHT_M, ON_FLOOR_CLIMB_MPS = 0.02, 0.05
+"""Taking off but below this height and climbing slower: still resting on the floor."""
+
+
 class FlightLoop:
     def __init__(self, vehicle: Vehicle, io: VehicleIO, feed: PlatformFeed, cfg: FlightConfig,
                  record: Callable[[TickRecord], None] | None = None,
@@ -181,6 +190,10 @@ class FlightLoop:
                                           cfg.attitude_loop.fit_dead_time_s, vehicle.mass_kg,
                                           vehicle.gravity_mps2)
                          if self.attitude_model else None)
+        self.thrust_scale = (ThrustScaleEstimator(vehicle.mass_kg, vehicle.gravity_mps2,
+                                                  vehicle.max_collective_n)
+                             if cfg.actuation == Actuation.ATTITUDE and cfg.estimate_thrust_scale
+                             else None)
         self.kf = (VehicleKalmanFilter(vehicle, self.ts, cfg.telemetry_sigma_m,
                                        cfg.telemetry_sigma_mps)
                    if cfg.telemetry_sigma_m > 0 else None)
@@ -239,6 +252,15 @@ class FlightLoop:
                 # Frozen since the first sample that carried these values, not since the
                 # repeat arrived (a late repeat must not hide how long they have been frozen).
                 self._frozen_since = min(now, self._values_since)
+            if self.thrust_scale is not None:
+                s = obs.state
+                height = float(s[2]) - self.cfg.floor_z_m
+                clear = self.mission.phase in THRUST_LEARNING_PHASES and \
+                    height > THRUST_LEARNING_MIN_HEIGHT_M
+                stuck = self.mission.phase is Phase.TAKEOFF and height < ON_FLOOR_HEIGHT_M \
+                    and float(s[5]) < ON_FLOOR_CLIMB_MPS
+                self.thrust_scale.observe(obs.sample_t_s, float(s[5]), float(s[6]),
+                                          float(s[7]), clear, stuck)
             if obs.finite:
                 meas = obs.state
                 x = self.kf.update(meas, self._u_applied) if self.kf is not None else meas.copy()
@@ -263,6 +285,16 @@ class FlightLoop:
         age = now - self._obs.sample_t_s if self._obs is not None else math.inf
         frozen = now - self._frozen_since if self._frozen_since is not None else 0.0
         return self._x_est, age, frozen
+
+    def _on_the_wire(self, cmd: Command, now: float, t_cpu: float) -> Command:
+        """The command as sent: an attitude command's thrust divided by the estimated thrust
+        scale (:mod:`flightctl.estimation.thrust_scale`); the loop plans in effective thrust."""
+        if self.thrust_scale is None or cmd.kind != CommandKind.ATTITUDE:
+            return cmd
+        wire = replace(cmd, thrust_n=self.thrust_scale.correct(cmd.thrust_n))
+        sent = now + (time.perf_counter() - t_cpu) if self._realtime else now
+        self.thrust_scale.sent(sent + self._uplink_s, wire.thrust_n)
+        return wire
 
     def _propagate(self, x: np.ndarray, dt: float) -> np.ndarray:
         """Predict the 12-state forward by ``dt`` with the last command's thrust:
@@ -475,7 +507,7 @@ class FlightLoop:
                 self.pipeline.record(sent, cmd.roll_rad, cmd.pitch_rad, cmd.thrust_n)
             else:
                 self.pipeline.record(sent, None, None, 0.0)
-        self.io.send(cmd)
+        self.io.send(self._on_the_wire(cmd, now, t_cpu))
         self._last_cmd = cmd
         if self.mission.phase in (Phase.LANDED, Phase.STOPPED):
             self.done = True

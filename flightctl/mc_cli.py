@@ -49,6 +49,11 @@ def register(sub: Any) -> None:
                    help="with attitude actuation: the SITL's imitation of the firmware, or the "
                         "real firmware's controller and mixer (cffirmware bindings; set "
                         "CFFIRMWARE_PATH)")
+    p.add_argument("--mass-scale", type=float, default=1.0,
+                   help="the simulated vehicle's mass / the vehicle file's (e.g. 1.15: a "
+                        "positioning deck the file does not know)")
+    p.add_argument("--thrust-scale", type=float, default=1.0,
+                   help="the simulated rotors' thrust / what the firmware's map promises")
     p.add_argument("--duration", type=float, default=30.0, help="max seconds per run")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--backend", default="local", choices=("local", "dask"))
@@ -77,7 +82,8 @@ def cmd_mc(args: argparse.Namespace) -> int:
                   speed_mps=args.speed, noise=args.noise, latency_s=args.latency_ms / 1e3,
                   loss=args.loss, wind_mps=args.wind, seed=args.seed,
                   actuation=args.actuation, duration_s=args.duration,
-                  firmware=args.firmware)
+                  firmware=args.firmware, mass_scale=args.mass_scale,
+                  thrust_scale=args.thrust_scale)
     if spec.firmware == "real":
         from sim.crazyflie.real_firmware import load_bindings
 

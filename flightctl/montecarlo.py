@@ -62,6 +62,8 @@ class MCSpec:
     actuation: str = "attitude"
     duration_s: float = 30.0
     firmware: str = "imitation"
+    mass_scale: float = 1.0
+    thrust_scale: float = 1.0
     _path_digest: str = field(default="", repr=False)
 
     def __post_init__(self) -> None:
@@ -72,6 +74,13 @@ class MCSpec:
         if self.firmware == "real" and self.actuation != "attitude":
             raise ConfigError("--firmware real needs --actuation attitude (the motor path has "
                               "no firmware)")
+        for name in ("mass_scale", "thrust_scale"):
+            value = getattr(self, name)
+            if not 0.3 <= value <= 3.0:
+                raise ConfigError(f"--{name.replace('_', '-')} must be within [0.3, 3], got "
+                                  f"{value}")
+            if value != 1.0 and self.actuation != "attitude":
+                raise ConfigError(f"--{name.replace('_', '-')} needs --actuation attitude")
         if self.noise not in ("none", "seed"):
             raise ConfigError(f"noise must be none or seed, got {self.noise!r}")
         if not self.speed_mps >= 0:
@@ -141,7 +150,8 @@ def run_one(job: tuple[MCSpec, int]) -> dict[str, Any]:
     spec, index = job
     cfg = LandingRunConfig(noise=spec.noise, seed=spec.seed + index,
                            duration_s=spec.duration_s, latency_s=spec.latency_s,
-                           loss=spec.loss, wind_mps=spec.wind_mps, firmware=spec.firmware)
+                           loss=spec.loss, wind_mps=spec.wind_mps, firmware=spec.firmware,
+                           mass_scale=spec.mass_scale, thrust_scale=spec.thrust_scale)
     t0, c0 = time.perf_counter(), time.process_time()
     with single_threaded_blas():
         if spec.actuation == "attitude":

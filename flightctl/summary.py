@@ -72,6 +72,11 @@ def summarise(loop: FlightLoop, touchdowns: list[dict[str, Any]],
         "late_ticks": int(np.sum(late > loop.ts * 1e3)),
         "ticks": loop.stats.ticks,
         "mpc_failed_solves": loop.mpc.failed_solves,
+        # What the station learnt of the vehicle (None: not estimated on this actuation).
+        "thrust_scale": {"value": round(loop.thrust_scale.scale, 4),
+                         "sigma": round(math.sqrt(loop.thrust_scale.var), 4),
+                         "updates": loop.thrust_scale.updates}
+        if loop.thrust_scale is not None else None,
         "touchdowns": touchdowns,
     }
     if loop.realtime_priority is not None:

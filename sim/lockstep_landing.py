@@ -82,6 +82,8 @@ class LandingRunConfig:
     # 0.2 ms solve can take 5 ms and be refused). max_iter still bounds every solve.
     solver_time_limit: bool = False
     firmware: str = "imitation"        # through-firmware runs: "real" flies cffirmware's code
+    mass_scale: float = 1.0            # through-firmware runs: true mass / the file's
+    thrust_scale: float = 1.0          # through-firmware runs: true rotor thrust / the map's
 
     def __post_init__(self) -> None:
         if self.latency_s < 0:
@@ -463,7 +465,8 @@ def run_landing_firmware(vehicle: Vehicle, scenario: str, flight: FlightConfig,
     world = World(WorldConfig(port=0, scenario=scenario, path_file=path_file,
                               speed_mps=speed_mps, seed=cfg.seed,
                               start_xy_m=cfg.start_xy_m, platform_start_s=cfg.platform_start_s,
-                              deck=cfg.deck, firmware=cfg.firmware), vehicle)
+                              deck=cfg.deck, firmware=cfg.firmware,
+                              mass_scale=cfg.mass_scale, thrust_scale=cfg.thrust_scale), vehicle)
     world.fw.thrust_locked = False
     sp, sv = NOISE_PROFILES[cfg.noise]
     io = _FirmwareIO(world, vehicle, cfg)

@@ -150,6 +150,10 @@ class WorldConfig:
     firmware: str = "imitation"      # "real": the firmware's own controller and mixer
     thrust_model: str = "compensated"                # or "raw" (no battery compensation)
     sensor_noise: bool = True        # IMU and attitude-estimate noise (off: exact truth)
+    # The real vehicle against its file: mass x mass_scale (a deck the file does not know),
+    # every rotor's thrust x thrust_scale (props, motors, a thrust map that is off).
+    mass_scale: float = 1.0
+    thrust_scale: float = 1.0
 
 
 @dataclass
@@ -177,15 +181,19 @@ class World:
         self.platform = MovingPlatform(path, cfg.deck, cfg.platform_start_s)
         self.deck_pose = self.platform.pose(0.0)
         floor = float(path.sample(0.0).pos[2])
-        self.plant = QuadrotorPlant(self.vehicle, DT_S, floor_z_m=floor)
+        if not (0.3 <= cfg.mass_scale <= 3.0 and 0.3 <= cfg.thrust_scale <= 3.0):
+            raise ValueError(f"mass and thrust scales must be within [0.3, 3], got "
+                             f"{cfg.mass_scale} and {cfg.thrust_scale}")
+        body = replace(self.vehicle, mass_kg=self.vehicle.mass_kg * cfg.mass_scale)
+        self.plant = QuadrotorPlant(body, DT_S, floor_z_m=floor)
         x0, y0, _ = self.deck_pose.pos
         self.plant.state.pos = np.array([x0 + cfg.start_xy_m[0], y0 + cfg.start_xy_m[1], floor])
         self.plant.support = self._deck_support
-        hover = self.vehicle.mass_kg * self.vehicle.gravity_mps2
+        hover = body.mass_kg * body.gravity_mps2
         self.fw = SimulatedCrazyflie(np.random.default_rng(cfg.seed + 1), cfg.state_noise_m,
                                      cfg.state_noise_mps, cfg.battery_soc, hover,
                                      cfg.battery_capacity_mah, ThrustModel(cfg.thrust_model),
-                                     cfg.firmware, cfg.sensor_noise)
+                                     cfg.firmware, cfg.sensor_noise, cfg.thrust_scale)
         if cfg.params_file:
             for name, value in read_stored_params(cfg.params_file).items():
                 if name not in self.fw.params.by_name:

@@ -84,6 +84,10 @@ class MissionConfig:
     """LAND_IN_PLACE lasts at least this long before it may count as LANDED [s]."""
     preflight_timeout_s: float = 10.0
     """Preflight not ok for this long after start: STOPPED [s]."""
+    takeoff_timeout_s: float = 8.0
+    """TAKEOFF not settled at the hover height for this long: LAND_IN_PLACE [s]. A vehicle
+    that cannot reach or hold the height (heavier than its vehicle file, a weak battery, a
+    thrust map that is off) lands where it is instead of hovering on."""
 
     def __post_init__(self) -> None:
         for f in fields(self):

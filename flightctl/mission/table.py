@@ -95,6 +95,12 @@ def takeoff_reached(state: MissionState, inputs: MissionInputs, config: MissionC
             and math.hypot(*inputs.vehicle_vel_mps) <= config.takeoff_speed_tolerance_mps)
 
 
+def takeoff_timed_out(state: MissionState, inputs: MissionInputs,
+                      config: MissionConfig) -> bool:
+    """TAKEOFF has lasted takeoff_timeout_s (this row comes after takeoff_reached)."""
+    return elapsed(state.phase_since_s, inputs.t_s, config.takeoff_timeout_s)
+
+
 def gates_held(state: MissionState, inputs: MissionInputs, config: MissionConfig) -> bool:
     """The descent gates have held continuously for gate_hold_s."""
     return elapsed(state.gates_ok_since_s, inputs.t_s, config.gate_hold_s)
@@ -223,6 +229,7 @@ TRANSITIONS: tuple[Row, ...] = (
     Row(Phase.PREFLIGHT, "preflight_ok", preflight_passed, Phase.TAKEOFF),
     Row(Phase.PREFLIGHT, "preflight_timeout", preflight_timed_out, Phase.STOPPED),
     Row(Phase.TAKEOFF, "takeoff_reached", takeoff_reached, Phase.APPROACH),
+    Row(Phase.TAKEOFF, "takeoff_timeout", takeoff_timed_out, Phase.LAND_IN_PLACE),
     Row(Phase.APPROACH, "gates_held", gates_held, Phase.DESCEND),
     Row(Phase.DESCEND, "feed_lost", feed_lost, Phase.ABORT),
     Row(Phase.DESCEND, "abort_horizontal", horizontal_exceeded, Phase.ABORT),

@@ -106,7 +106,8 @@ class SimulatedCrazyflie:
                  state_noise_mps: float = 0.0, battery_soc: float = 1.0,
                  hover_thrust_n: float = 0.275, battery_capacity_mah: float = 250.0,
                  thrust_model: ThrustModel = ThrustModel.COMPENSATED,
-                 controller: str = "imitation", sensor_noise: bool = True) -> None:
+                 controller: str = "imitation", sensor_noise: bool = True,
+                 rotor_scale: float = 1.0) -> None:
         self.rng = rng
         self.noise_m, self.noise_mps = state_noise_m, state_noise_mps
         self.params = ParamService(default_params())
@@ -128,6 +129,7 @@ class SimulatedCrazyflie:
         self.log = LogService(self._log_variables())
         self.battery = Battery(battery_soc, battery_capacity_mah)
         self.hover_thrust_n = hover_thrust_n
+        self.rotor_scale = rotor_scale
         self.supervisor = sup.Supervisor()
         self.tumble = sup.TumbleDetector()
         self.setpoint: Setpoint = STOP
@@ -336,8 +338,8 @@ class SimulatedCrazyflie:
     def rotor_thrusts_n(self) -> tuple[float, ...]:
         """What the rotors deliver at the current duties and battery voltage [N] (the
         plant's motor law, :func:`sim.crazyflie.thrust.rotor_thrust_n`)."""
-        v = self.battery.voltage
-        return tuple(rotor_thrust_n(m / 65535.0, v) for m in self.motors)
+        v, k = self.battery.voltage, self.rotor_scale
+        return tuple(k * rotor_thrust_n(m / 65535.0, v) for m in self.motors)
 
     def thrust_ratio(self) -> float:
         """Total rotor thrust / hover thrust, for the battery's current draw."""

@@ -539,3 +539,17 @@ def test_relative_speed_gate_is_looser_above_the_wait_height():
     assert tr is None
     _, _, tr = step(_state(P.DESCEND), _inputs(pos=low, vel=fast), CFG)
     assert tr is not None and tr.condition == "abort_rel_speed"
+
+
+def test_takeoff_that_never_settles_lands_in_place_and_says_why():
+    """A vehicle that sags below the takeoff tolerance (heavier than its file) lands where it
+    is after takeoff_timeout_s instead of hovering on."""
+    sagging = (DECK[0], DECK[1], HOVER_Z - CFG.takeoff_tolerance_m - 0.002)
+    state = _state(P.TAKEOFF)
+    early, _, _ = step(state, _inputs(t=T0 + CFG.takeoff_timeout_s - 0.1, pos=sagging), CFG)
+    assert early.phase is P.TAKEOFF
+    late, _, transition = step(state, _inputs(t=T0 + CFG.takeoff_timeout_s, pos=sagging), CFG)
+    assert late.phase is P.LAND_IN_PLACE
+    assert transition is not None and transition.condition == "takeoff_timeout"
+    settled, _, _ = step(state, _inputs(t=T0 + CFG.takeoff_timeout_s), CFG)
+    assert settled.phase is P.APPROACH

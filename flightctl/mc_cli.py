@@ -54,6 +54,9 @@ def register(sub: Any) -> None:
                         "positioning deck the file does not know)")
     p.add_argument("--thrust-scale", type=float, default=1.0,
                    help="the simulated rotors' thrust / what the firmware's map promises")
+    p.add_argument("--actuation-delay-ms", type=float, default=0.0,
+                   help="dead time every setpoint adds on top of the link latency, unknown to "
+                        "the loop (an attitude loop slower than the one identified) [ms]")
     p.add_argument("--duration", type=float, default=30.0, help="max seconds per run")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--backend", default="local", choices=("local", "dask"))
@@ -62,6 +65,9 @@ def register(sub: Any) -> None:
     p.add_argument("--seed", type=int, default=0, help="base seed: run i uses seed + i")
     p.add_argument("--sweep", type=_sweep, metavar="speed=LO:HI:STEP",
                    help="success against platform speed")
+    p.add_argument("--grid", action="store_true",
+                   help="the robustness grid: --runs runs in each of 27 cells, dead time "
+                        "{10, 23, 35} ms x thrust scale {0.7, 1, 1.3} x mass {0.9, 1, 1.15}")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--out", default="out/mc", help="results file, summaries and plots")
     p.add_argument("--json", action="store_true")
@@ -83,7 +89,8 @@ def cmd_mc(args: argparse.Namespace) -> int:
                   loss=args.loss, wind_mps=args.wind, seed=args.seed,
                   actuation=args.actuation, duration_s=args.duration,
                   firmware=args.firmware, mass_scale=args.mass_scale,
-                  thrust_scale=args.thrust_scale)
+                  thrust_scale=args.thrust_scale,
+                  actuation_delay_s=args.actuation_delay_ms / 1e3)
     if spec.firmware == "real":
         from sim.crazyflie.real_firmware import load_bindings
 
@@ -91,6 +98,16 @@ def cmd_mc(args: argparse.Namespace) -> int:
     common = {"runs": args.runs, "workers": args.workers, "backend": args.backend,
               "address": args.address, "out_dir": args.out, "progress": not args.json,
               "plots": not args.no_plots}
+    if args.grid:
+        from flightctl.montecarlo import run_grid
+
+        result = run_grid(spec, args.runs, args.workers, args.backend, args.address, args.out,
+                          not args.json)
+        if args.json:
+            print(json.dumps(result))
+        else:
+            _print_grid(result)
+        return EXIT_OK
     if args.sweep:
         name, lo, hi, step = args.sweep
         result = run_sweep(spec, name, sweep_values(lo, hi, step), **common)
@@ -134,6 +151,19 @@ def _print_mc(r: dict[str, Any]) -> None:
           f"{r['backend']} x {r['workers']}; results {r['results']}")
     if r.get("plots"):
         print(f"  plots: {', '.join(r['plots'])}")
+
+
+def _print_grid(result: dict[str, Any]) -> None:
+    print("delay ms  thrust  mass   T/W   landed        95 % CI     time to land p50")
+    for c in result["cells"]:
+        lo, hi = c["ci95"]
+        p50 = c["time_to_land_s"]["p50"]
+        print(f"{c['delay_ms']:8g}  {c['thrust_scale']:6g}  {c['mass_scale']:4g}  "
+              f"{c['thrust_to_weight']:4.2f}  {c['landed']:4d}/{c['runs']:<4d}  "
+              f"{lo:6.1%}-{hi:6.1%}   {'-' if p50 is None else f'{p50:.2f} s'}")
+    w = result["worst"]
+    print(f"worst cell: delay {w['delay_ms']:g} ms, thrust x{w['thrust_scale']:g}, mass "
+          f"x{w['mass_scale']:g}: {w['success_rate']:.1%} ({w['failures']})")
 
 
 def _print_sweep(r: dict[str, Any]) -> None:

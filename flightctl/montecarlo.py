@@ -64,6 +64,7 @@ class MCSpec:
     firmware: str = "imitation"
     mass_scale: float = 1.0
     thrust_scale: float = 1.0
+    actuation_delay_s: float = 0.0
     _path_digest: str = field(default="", repr=False)
 
     def __post_init__(self) -> None:
@@ -81,6 +82,9 @@ class MCSpec:
                                   f"{value}")
             if value != 1.0 and self.actuation != "attitude":
                 raise ConfigError(f"--{name.replace('_', '-')} needs --actuation attitude")
+        if not 0.0 <= self.actuation_delay_s <= 0.5:
+            raise ConfigError(f"--actuation-delay-ms must be within [0, 500], got "
+                              f"{self.actuation_delay_s * 1e3:g}")
         if self.noise not in ("none", "seed"):
             raise ConfigError(f"noise must be none or seed, got {self.noise!r}")
         if not self.speed_mps >= 0:
@@ -151,7 +155,8 @@ def run_one(job: tuple[MCSpec, int]) -> dict[str, Any]:
     cfg = LandingRunConfig(noise=spec.noise, seed=spec.seed + index,
                            duration_s=spec.duration_s, latency_s=spec.latency_s,
                            loss=spec.loss, wind_mps=spec.wind_mps, firmware=spec.firmware,
-                           mass_scale=spec.mass_scale, thrust_scale=spec.thrust_scale)
+                           mass_scale=spec.mass_scale, thrust_scale=spec.thrust_scale,
+                           actuation_delay_s=spec.actuation_delay_s)
     t0, c0 = time.perf_counter(), time.process_time()
     with single_threaded_blas():
         if spec.actuation == "attitude":
@@ -434,6 +439,50 @@ def run_sweep(spec: MCSpec, param: str, values: Iterable[float], runs: int, work
             else "sweep.png"
         summary["plots"] = [str(sweep_plot(points, out / name, spec))]
     return summary
+
+
+GRID_AXES = {"delay_ms": (10.0, 23.0, 35.0), "thrust_scale": (0.7, 1.0, 1.3),
+             "mass_scale": (0.9, 1.0, 1.15)}
+"""The robustness grid: dead time added to every setpoint, true rotor thrust / the map's,
+true mass / the vehicle file's (a positioning deck adds 15 %)."""
+
+
+def grid_specs(spec: MCSpec) -> list[MCSpec]:
+    """Every cell of :data:`GRID_AXES` on top of ``spec``."""
+    return [replace(spec, actuation_delay_s=d / 1e3, thrust_scale=k, mass_scale=m)
+            for d in GRID_AXES["delay_ms"] for k in GRID_AXES["thrust_scale"]
+            for m in GRID_AXES["mass_scale"]]
+
+
+def thrust_to_weight(spec: MCSpec) -> float:
+    """The simulated vehicle's thrust-to-weight through the firmware: the shipped vehicle's
+    1.60 (60000/65535 x 4 x 0.12 N over 28 g) x thrust_scale / mass_scale."""
+    from flightctl.vehicle import load_vehicle
+
+    v = load_vehicle()
+    return v.max_collective_n / v.weight_n * spec.thrust_scale / spec.mass_scale
+
+
+def run_grid(spec: MCSpec, runs: int, workers: int = 2, backend: str = "local",
+             address: str | None = None, out_dir: str | Path = "out/mc",
+             progress: bool = True) -> dict[str, Any]:
+    """``runs`` runs in every grid cell, all on one pool; each cell's success with its
+    interval, time to land and thrust-to-weight, and the worst cell."""
+    out = Path(out_dir)
+    specs = grid_specs(spec)
+    per_spec, computed, wall = _execute(specs, runs, backend, workers, address, out, progress,
+                                        run_one)
+    cells = []
+    for s in specs:
+        agg = aggregate(per_spec[s.key()])
+        cells.append({"delay_ms": round(s.actuation_delay_s * 1e3, 3),
+                      "thrust_scale": s.thrust_scale, "mass_scale": s.mass_scale,
+                      "thrust_to_weight": round(thrust_to_weight(s), 3), "spec_key": s.key(),
+                      **{k: agg[k] for k in ("runs", "landed", "success_rate", "ci95",
+                                             "time_to_land_s", "failures")}})
+    worst = min(cells, key=lambda c: c["success_rate"])
+    return {"spec": spec.describe(), "cells": cells, "worst": worst, "computed": computed,
+            "wall_s": round(wall, 2)}
 
 
 # ---- plots --------------------------------------------------------------------------------

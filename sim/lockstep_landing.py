@@ -83,6 +83,7 @@ class LandingRunConfig:
     solver_time_limit: bool = False
     firmware: str = "imitation"        # through-firmware runs: "real" flies cffirmware's code
     mass_scale: float = 1.0            # through-firmware runs: true mass / the file's
+    actuation_delay_s: float = 0.0     # dead time setpoints add on top, unknown to the loop
     thrust_scale: float = 1.0          # through-firmware runs: true rotor thrust / the map's
 
     def __post_init__(self) -> None:
@@ -92,6 +93,9 @@ class LandingRunConfig:
             raise ValueError(f"loss must be in [0, 1), got {self.loss}")
         if self.wind_mps < 0:
             raise ValueError(f"wind_mps must be >= 0, got {self.wind_mps}")
+        if not 0.0 <= self.actuation_delay_s <= 0.5:
+            raise ValueError(f"actuation_delay_s must be in [0, 0.5], got "
+                             f"{self.actuation_delay_s}")
 
 
 # Independent random streams per impairment: np.random.default_rng((seed, stream)).
@@ -109,6 +113,7 @@ class _Link:
 
     def __init__(self, cfg: LandingRunConfig) -> None:
         self.latency, self.loss = cfg.latency_s, cfg.loss
+        self.actuation_delay = cfg.actuation_delay_s
         self._tel_rng = _stream(cfg, _TELEMETRY_LOSS)
         self._cmd_rng = _stream(cfg, _SETPOINT_LOSS)
         self.t = 0.0
@@ -138,7 +143,7 @@ class _Link:
         if self.loss > 0 and self._cmd_rng.random() < self.loss:
             self.setpoints_lost += 1
             return
-        self._commands.append((self.t + self.latency, cmd))
+        self._commands.append((self.t + self.latency + self.actuation_delay, cmd))
 
     def arrived(self, t: float) -> list[tuple[float, Command]]:
         """The setpoints that have reached the vehicle by ``t``, oldest first."""

@@ -251,3 +251,15 @@ def test_sweep_reports_success_against_speed_and_the_90_percent_speed(tmp_path):
     again = run_sweep(MCSpec(), "speed", [1.0, 1.5, 1.6, 1.8, 2.0], 20, workers=1,
                       out_dir=tmp_path, progress=False, plots=False, run_fn=_speed_limited)
     assert again["computed"] == 0 and again["sweep"] == r["sweep"]
+
+
+def test_the_robustness_grid_covers_27_cells_and_names_the_infeasible_ones():
+    from flightctl.montecarlo import MCSpec, grid_specs, thrust_to_weight
+
+    cells = grid_specs(MCSpec(scenario="line", latency_s=0.01, loss=0.02))
+    assert len(cells) == 27 and len({c.key() for c in cells}) == 27
+    assert {round(c.actuation_delay_s * 1e3) for c in cells} == {10, 23, 35}
+    tw = {(c.thrust_scale, c.mass_scale): thrust_to_weight(c) for c in cells}
+    assert tw[(1.0, 1.0)] == pytest.approx(1.60, abs=0.01)
+    # a 30 % weaker rotor on a 15 % heavier vehicle cannot hover through the firmware
+    assert tw[(0.7, 1.15)] < 1.0 < tw[(0.7, 1.0)]

@@ -38,19 +38,18 @@ IZ = 2
 
 @dataclass(frozen=True)
 class AttitudeLoopModel:
-    """The identified closed attitude loop (``flightctl identify`` on the SITL)."""
+    """The identified closed attitude loop (``tools/identify_attitude.py`` on the SITL, whose
+    controller matches the firmware's own code step by step, see docs/firmware.md): a roll
+    step of 10 deg at hover, the estimate fitted with a first order plus dead time. The real
+    firmware's controller in the same world gives the same fit (tau 0.1257 s, 27.7 ms)."""
 
-    tau_s: float = 0.135
-    # The first-order fit's own dead time is 12 ms; predicting 45 ms ahead tracked the
-    # ellipse best in the firmware lock-step sweep (the loop has more phase lag than a first
-    # order), see the README.
+    tau_s: float = 0.126
+    # Predicting 45 ms ahead tracked the ellipse best in a firmware lock-step sweep (the loop
+    # has more phase lag than a first order).
     dead_time_s: float = 0.045
-    fit_dead_time_s: float = 0.012
+    fit_dead_time_s: float = 0.028
     """The fit's own dead time: the setpoints already in flight are replayed with it
-    (:mod:`flightctl.estimation.pipeline`). On a SITL ellipse flight at 10 ms / 2 % loss,
-    ``tools/prediction_replay.py DIR --dead-time-ms D``: D = 12 gave the attitude 1.63 deg rms
-    (p99 3.97) and the velocity 2.00 cm/s rms at the acting time; 0: 1.54 (4.27), 2.17; 25: 1.90
-    (4.56), 2.10; 45: 2.87 (7.00), 2.98."""
+    (:mod:`flightctl.estimation.pipeline`)."""
     source: str = "SITL roll step response at hover, first-order-plus-dead-time fit"
 
 

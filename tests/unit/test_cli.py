@@ -136,3 +136,26 @@ def test_the_landing_summary_prints_the_link_round_trip(capsys):
     _print_landing({**LANDING_SUMMARY, "link": {"pings": 0, "round_trip_ms": {
         "p50": None, "p95": None, "max": None}}})   # no ping answered: no line, no crash
     assert "round trip" not in capsys.readouterr().out
+
+
+def test_vehicle_errors_and_firmware_choices_are_refused_with_one_line(tmp_path, capsys,
+                                                                       monkeypatch):
+    monkeypatch.delenv("CFFIRMWARE_PATH", raising=False)
+    out = tmp_path / "mc"
+    cases = [
+        (["mc", "--runs", "1", "--mass-scale", "5", "--out", str(out)], "--mass-scale must be"),
+        (["mc", "--runs", "1", "--thrust-scale", "0.1", "--out", str(out)],
+         "--thrust-scale must be"),
+        (["mc", "--runs", "1", "--actuation", "motors", "--mass-scale", "1.1", "--out",
+          str(out)], "--mass-scale needs --actuation attitude"),
+        (["mc", "--runs", "1", "--actuation-delay-ms", "900", "--out", str(out)],
+         "--actuation-delay-ms must be within"),
+        (["mc", "--runs", "1", "--actuation", "motors", "--firmware", "real", "--out",
+          str(out)], "--firmware real needs --actuation attitude"),
+        (["sim", "--land", "--firmware", "real"], "--firmware real needs --through-firmware"),
+    ]
+    for argv, expected in cases:
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and expected in err[0], (argv, err)
+    assert not (out / "results.jsonl").exists()

@@ -521,7 +521,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_beacon_options(p)
     p.add_argument("--log", default="out/fly/flight.mcap", help="flight log (MCAP)")
     p.add_argument("--params", help="firmware_params YAML verified before takeoff (default: "
-                                    "firmware_params/crazyflie2.yaml)")
+                                    "the package's data/firmware_params/crazyflie2.yaml)")
     p.add_argument("--no-params-check", action="store_true",
                    help="skip the firmware params preflight (warns)")
     p.add_argument("--vehicle", help="vehicle TOML file")

@@ -50,8 +50,9 @@ from flightctl.vehicle import Vehicle, load_vehicle
 
 FIRST_TELEMETRY_TIMEOUT_S = 2.0
 PID_CONTROLLER_PARAM = "stabilizer.controller"
-# The settings the stack flies with (a source checkout; pass --params for another file).
-DEFAULT_PARAMS = Path(__file__).resolve().parents[1] / "firmware_params" / "crazyflie2.yaml"
+# The settings the stack flies with (package data, so a wheel install has them too; pass
+# --params for another file).
+DEFAULT_PARAMS = Path(__file__).resolve().parent / "data" / "firmware_params" / "crazyflie2.yaml"
 
 
 class _Interrupt:

@@ -27,6 +27,7 @@ from hypothesis import example, given
 from hypothesis import strategies as st
 
 from flightctl.errors import ConfigError
+from flightctl.fly import DEFAULT_PARAMS
 from flightctl.vehicle import load_vehicle
 from sim.paramfile import read_stored_params
 from sim.paths import make_path
@@ -165,7 +166,7 @@ def test_vehicle_loader_mutated_file(mutation: tuple[bytes, tuple[str, ...]]) ->
 
 
 # ---- firmware params YAML -------------------------------------------------------------------
-PARAMS_DOC = yaml.safe_load((REPO / "firmware_params" / "crazyflie2.yaml").read_text())
+PARAMS_DOC = yaml.safe_load((DEFAULT_PARAMS).read_text())
 PARAMS_TEXT = yaml.safe_dump(PARAMS_DOC).encode()
 ENTRY_NAMES = sorted(PARAMS_DOC["params"])
 DUMPER = getattr(yaml, "CSafeDumper", yaml.SafeDumper)   # libyaml: faster

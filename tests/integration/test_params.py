@@ -12,6 +12,7 @@ import yaml
 from cflib.crazyflie import Crazyflie
 from cflib.localization.param_io import ParamFileManager
 
+from flightctl.fly import DEFAULT_PARAMS
 from flightctl.link.params import verify_params
 from flightctl.params import cli
 from flightctl.params.file import load_param_file
@@ -19,7 +20,7 @@ from flightctl.sitl import Sitl, SitlError
 from tests.integration.cfclient import connect
 
 REPO = Path(__file__).resolve().parents[2]
-SITL_FILE = REPO / "firmware_params" / "crazyflie2.yaml"
+SITL_FILE = DEFAULT_PARAMS
 
 
 @pytest.fixture

@@ -16,6 +16,7 @@ import yaml
 from cflib.localization.param_io import ParamFileManager
 from cflib.utils.param_file_helper import ParamFileHelper
 
+from flightctl.fly import DEFAULT_PARAMS
 from flightctl.sitl import Sitl
 from flightctl.vehicle import load_vehicle
 from tests.integration.cfclient import (
@@ -135,7 +136,7 @@ def test_read_only_param_write_is_refused_on_the_wire(sitl):
 
 
 def test_boot_params_file_is_applied(tmp_path):
-    params = REPO / "firmware_params" / "crazyflie2.yaml"
+    params = DEFAULT_PARAMS
     got: dict[str, object] = {}
     with Sitl(["--params", str(params)]) as s, connect(s.uri) as scf:
         scf.cf.param.persistent_get_state("pid_rate.roll_kp",

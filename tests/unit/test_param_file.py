@@ -13,6 +13,7 @@ from cflib.crazyflie.param import PersistentParamState
 from cflib.localization.param_io import ParamFileManager
 
 from flightctl.errors import ConfigError
+from flightctl.fly import DEFAULT_PARAMS
 from flightctl.params import cli
 from flightctl.params.file import (
     FILE_TYPE,
@@ -29,7 +30,7 @@ from sim.crazyflie.tables import default_params
 from sim.paramfile import read_stored_params, toc_specs
 
 REPO = Path(__file__).resolve().parents[2]
-SITL_FILE = REPO / "firmware_params" / "crazyflie2.yaml"
+SITL_FILE = DEFAULT_PARAMS
 
 GOOD_ENTRY = "  pid_rate.roll_kp: {is_stored: true, default_value: 250.0, stored_value: 280.0}\n"
 HEAD = "type: persistent_param_state\nversion: '1'\n"

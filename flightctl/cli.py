@@ -322,6 +322,15 @@ def cmd_fly(args: argparse.Namespace) -> int:
     from flightctl.vehicle import load_vehicle
 
     cfg = _flight_config(args.config)
+    if args.attitude_loop:
+        from dataclasses import replace
+
+        from flightctl.identify_link import load_attitude_loop
+
+        fit = load_attitude_loop(args.attitude_loop)
+        cfg = cfg.with_(attitude_loop=replace(cfg.attitude_loop, tau_s=fit["tau_s"],
+                                              fit_dead_time_s=fit["dead_time_s"],
+                                              source=f"flightctl identify: {args.attitude_loop}"))
     params = None
     if args.no_params_check:
         print("flightctl fly: WARNING: --no-params-check: the firmware params are not verified",
@@ -370,6 +379,35 @@ def _bridge_config(args: argparse.Namespace, listen: str) -> Any:
     origin = GeoOrigin.parse(args.origin) if args.origin else DEFAULT_ORIGIN
     return BridgeConfig(listen, key, args.insecure, origin, args.sysid,
                         latency_s=args.beacon_latency_ms / 1e3)
+
+
+def cmd_identify(args: argparse.Namespace) -> int:
+    from flightctl.identify_link import IdentifyConfig, identify, write_fit
+    from flightctl.link.crazyflie import LinkError
+    from flightctl.vehicle import load_vehicle
+
+    cfg = IdentifyConfig(hover_z_m=args.hover_z, step_deg=args.step_deg, repeats=args.repeats)
+    out = Path(args.out)
+    if out.is_dir():
+        raise ConfigError(f"--out {out}: is a directory, give a file name")
+    vehicle = load_vehicle(args.vehicle)
+    try:
+        result = identify(args.uri, vehicle, cfg,
+                          progress=(lambda m: None) if args.json else print)
+    except LinkError as exc:
+        print(f"flightctl identify: {exc}", file=sys.stderr)
+        return 1
+    write_fit(out, result, args.uri)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        g = result["with_gain"]
+        print(f"attitude loop: tau {result['tau_s'] * 1e3:.1f} ms, dead time "
+              f"{result['dead_time_s'] * 1e3:.1f} ms (unity gain, residual "
+              f"{result['rms_rad'] * 1e3:.1f} mrad); with its gain free: {g['gain']:.3f}, tau "
+              f"{g['tau_s'] * 1e3:.1f} ms, dead time {g['dead_time_s'] * 1e3:.1f} ms; "
+              f"{result['steps']} steps; wrote {out} (fly --attitude-loop {out})")
+    return EXIT_OK
 
 
 def cmd_keygen(args: argparse.Namespace) -> int:
@@ -522,6 +560,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log", default="out/fly/flight.mcap", help="flight log (MCAP)")
     p.add_argument("--params", help="firmware_params YAML verified before takeoff (default: "
                                     "the package's data/firmware_params/crazyflie2.yaml)")
+    p.add_argument("--attitude-loop", metavar="FILE",
+                   help="the attitude-loop fit `flightctl identify` wrote for this vehicle")
     p.add_argument("--no-params-check", action="store_true",
                    help="skip the firmware params preflight (warns)")
     p.add_argument("--vehicle", help="vehicle TOML file")
@@ -529,6 +569,18 @@ def build_parser() -> argparse.ArgumentParser:
                    "(flightctl/flightconfig_file.py)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_fly)
+
+    p = sub.add_parser("identify", help="identify the onboard attitude loop over the link "
+                                        "(hover on the firmware, roll/pitch steps, land)")
+    p.add_argument("--uri", required=True, help="radio://... or udp://HOST:PORT")
+    p.add_argument("--out", default="out/identify/attitude_loop.json",
+                   help="the fit, for fly --attitude-loop")
+    p.add_argument("--step-deg", type=float, default=8.0)
+    p.add_argument("--hover-z", type=float, default=0.5, help="hover height [m]")
+    p.add_argument("--repeats", type=int, default=2, help="sets of four steps")
+    p.add_argument("--vehicle", help="vehicle TOML (default: the Crazyflie 2.0 file)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_identify)
 
     p = sub.add_parser("keygen", help="write a random MAVLink signing key (mode 0600)")
     p.add_argument("file")

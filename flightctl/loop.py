@@ -698,10 +698,10 @@ class FlightLoop:
             return Command(CommandKind.ATTITUDE, roll_rad=last.roll_rad,
                            pitch_rad=last.pitch_rad, yaw_rate_rads=last.yaw_rate_rads,
                            thrust_n=thrust)
-        thrust = self.mpc.thrust_n(u)
+        roll, pitch, thrust = self.mpc.setpoint(u)
         if cap is not None:
             thrust = min(thrust, cap)
-        return Command(CommandKind.ATTITUDE, roll_rad=float(u[0]), pitch_rad=float(u[1]),
+        return Command(CommandKind.ATTITUDE, roll_rad=roll, pitch_rad=pitch,
                        yaw_rate_rads=self.mpc.yaw_rate(float(x[8])), thrust_n=thrust)
 
     def _attitude_command(self, result: MpcResult, cap: float | None) -> Command:

@@ -278,6 +278,20 @@ class AttitudeMpc:
                          solve_time_s=sol.solve_time_s, slack=sol.slack,
                          failures_in_row=self.failures_in_row)
 
+    def setpoint(self, u: np.ndarray) -> tuple[float, float, float]:
+        """(roll, pitch, collective thrust) to send for the plan's ``u`` = [phi_c, theta_c,
+        a_z]. The model's horizontal acceleration, g tan(theta_c) at hover thrust, must not
+        shrink when the plan also sinks (a_z < 0 leaves only g + a_z of vertical thrust to tilt):
+        tan(theta) = tan(theta_c) g / (g + a_z), the same for roll, within the tilt limit; then
+        T = m (g + a_z) / (cos phi cos theta)."""
+        g = self.g
+        f = max(0.3 * g, g + float(u[2]))
+        k, lim = g / f, self.u_max[0]
+        roll = max(-lim, min(lim, math.atan(math.tan(float(u[0])) * k)))
+        pitch = max(-lim, min(lim, math.atan(math.tan(float(u[1])) * k)))
+        c = max(0.3, math.cos(roll) * math.cos(pitch))
+        return roll, pitch, self.vehicle.mass_kg * f / c
+
     def thrust_n(self, u: np.ndarray) -> float:
         """Collective thrust for command ``u``: m (g + a_z) / (cos phi_c cos theta_c)."""
         c = max(0.3, math.cos(u[0]) * math.cos(u[1]))

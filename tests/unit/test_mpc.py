@@ -225,3 +225,23 @@ def test_a_rehearsal_applies_nothing_and_warm_starts_the_same_step(kind):
     warm = rehearsed.step(x, target)
     assert warm.applied is Applied.MPC and warm.iterations < cold.iterations
     assert np.allclose(warm.u, cold.u, atol=2e-3)
+
+
+def test_the_attitude_setpoint_keeps_the_planned_horizontal_acceleration_while_sinking():
+    """The plan's horizontal acceleration is g tan(theta_c) at hover thrust; sinking at a_z
+    leaves g + a_z to tilt, so the pitch sent grows until (g + a_z) tan(theta) is the same."""
+    import math
+
+    from flightctl.control.attitude_mpc import AttitudeLoopModel, AttitudeMpc, AttitudeMpcConfig
+
+    v = load_vehicle()
+    mpc = AttitudeMpc(v, AttitudeLoopModel(), AttitudeMpcConfig())
+    g = v.gravity_mps2
+    roll, pitch, thrust = mpc.setpoint(np.array([0.1, 0.3, 0.0]))
+    assert (roll, pitch) == pytest.approx((0.1, 0.3))          # level flight: unchanged
+    assert thrust == pytest.approx(mpc.thrust_n(np.array([0.1, 0.3, 0.0])))
+    _, pitch, thrust = mpc.setpoint(np.array([0.0, 0.3, -4.0]))
+    assert (g - 4.0) * math.tan(pitch) == pytest.approx(g * math.tan(0.3))
+    assert thrust * math.cos(pitch) == pytest.approx(v.mass_kg * (g - 4.0))
+    _, pitch, _ = mpc.setpoint(np.array([0.0, 0.7, -6.0]))
+    assert pitch == pytest.approx(mpc.u_max[0])                # never past the tilt limit

@@ -148,9 +148,8 @@ def identify(uri: str, vehicle: Vehicle, cfg: IdentifyConfig,
         return _fly(link, cfg, progress)
     finally:
         if link.cf is not None:
-            with_stop = link.cf.commander
-            for _ in range(5):
-                with_stop.send_stop_setpoint()
+            for _ in range(5):      # setpoints are not acknowledged: more than one stop
+                link.cf.commander.send_stop_setpoint()
         link.shutdown()
 
 

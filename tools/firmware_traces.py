@@ -83,13 +83,15 @@ def build(fw: Path) -> None:
             fail(f"make {target} failed in {fw}:\n{r.stderr[-2000:]}")
 
 
-def compile_library(fw: Path, sources: list[str], harness: str, tmp: Path) -> ctypes.CDLL:
+def compile_library(fw: Path, sources: list[str], harness: str, tmp: Path,
+                    extra_includes: tuple[Path, ...] = ()) -> ctypes.CDLL:
     """Compile firmware sources plus a harness of our own into a shared library."""
     h = tmp / "harness.c"
     h.write_text(harness)
     so = tmp / f"lib{abs(hash(harness)) % 10**8}.so"
     cmd = ["gcc", "-shared", "-fPIC", "-O2", "-DUNIT_TEST_MODE",
-           *[f"-I{fw / i}" for i in INCLUDES], "-o", str(so), str(h),
+           *[f"-I{d}" for d in extra_includes], *[f"-I{fw / i}" for i in INCLUDES],
+           "-o", str(so), str(h),
            *[str(fw / s) for s in sources], "-lm"]
     r = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if r.returncode != 0:
@@ -294,12 +296,8 @@ def record_supervisor(argv: list[str], fw: Path, tmp: Path) -> dict[str, object]
     (stubs / "debug.h").write_text("#define DEBUG_PRINT(...) ((void)0)\n")
     (stubs / "cfassert.h").write_text("#define ASSERT(e) ((void)0)\n"
                                       "#define ASSERT_FAILED() ((void)0)\n")
-    INCLUDES.insert(0, str(stubs))
-    try:
-        lib = compile_library(fw, ["src/modules/src/supervisor_state_machine.c"],
-                              SUPERVISOR_HARNESS, tmp)
-    finally:
-        INCLUDES.pop(0)
+    lib = compile_library(fw, ["src/modules/src/supervisor_state_machine.c"],
+                          SUPERVISOR_HARNESS, tmp, (stubs,))
     lib.supervisorStateUpdate.restype = ctypes.c_int
     lib.supervisorStateUpdate.argtypes = [ctypes.c_int, ctypes.c_uint32]
     n_states = ctypes.c_int.in_dll(lib, "nr_states").value

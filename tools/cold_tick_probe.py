@@ -6,9 +6,8 @@ before every tick (the loop's own tick timing is unchanged).
 
 Prints the tick's wall and thread-CPU p50 / p99 for back-to-back ticks, for ticks after the
 sleep, and for ticks after the sleep and the loop's warm-up (``FlightLoop.warm_up``, run as the
-real-time loop runs it: right before the tick, no sleep in between). Measured 2026-12-12 on
-this VM: thread CPU p50 0.73 ms back to back, 1.25 ms after an 8 ms sleep (the SITL flight's
-tick: 1.4-1.6 ms).
+real-time loop runs it: right before the tick, no sleep in between). A thread that sleeps
+comes back to cold caches: the gap between the first two rows is why the loop warms up.
 """
 
 from __future__ import annotations

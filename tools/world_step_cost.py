@@ -5,10 +5,8 @@ sockets or real time.
 
 Steps a default world (the demo's ellipse deck, drone at rest, the demo's onboard-estimate
 noise unless ``--state-noise 0``) and prints the thread-CPU time per step over batches of
-``--steps``: min and median (the min is the machine's best case, the median what a busy VM
-gives). Measured 2026-12-16 on the slow VM: min 270 us per step before the scalar rewrite of
-the step, 134-141 us after. 2026-12-17 on a quiet VM, with the demo's noise: median 100-102 us
-before the estimate noise was drawn in blocks, 86-87 us after (interleaved A/B, 3 runs each).
+``--steps``: min and median (the min is the machine's best case, the median what a busy host
+gives). A world must stay well under 1 ms per step to keep real time.
 """
 
 from __future__ import annotations

@@ -4,7 +4,13 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint clean
+# crazyflow (utiasDSL's system-identified Crazyflie, the plant of tests/independent) needs
+# scipy >= 1.17 and jax; cflib pins scipy ~= 1.14, so it gets an environment of its own.
+CF_VENV := .venv-crazyflow
+CF_STAMP := $(CF_VENV)/.installed
+CRAZYFLOW := crazyflow==0.4.0
+
+.PHONY: demo test lint clean crazyflow
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -15,7 +21,15 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/flightctl demo
 
-test: $(STAMP)
+$(CF_STAMP):
+	test -x $(CF_VENV)/bin/python || $(PYTHON) -m venv $(CF_VENV)
+	$(CF_VENV)/bin/python -m pip install --quiet --upgrade pip
+	$(CF_VENV)/bin/python -m pip install --quiet '$(CRAZYFLOW)'
+	touch $(CF_STAMP)
+
+crazyflow: $(CF_STAMP)
+
+test: $(STAMP) $(CF_STAMP)
 	$(BIN)/python -m pytest -q
 
 lint: $(STAMP)
@@ -23,4 +37,4 @@ lint: $(STAMP)
 	$(BIN)/mypy
 
 clean:
-	rm -rf $(VENV) out .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) $(CF_VENV) out .pytest_cache .mypy_cache .ruff_cache

@@ -97,6 +97,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--thrust-model", choices=("compensated", "raw"), default="compensated",
                    help="the firmware's motor output: battery-compensated thrust linear in "
                         "the command (cf2_defconfig), or the command as raw PWM duty")
+    p.add_argument("--plant", default="sitl",
+                   choices=("sitl", "crazyflow:so_rpy", "crazyflow:so_rpy_rotor"),
+                   help="the vehicle: this project's plant under the imitation's controller, or "
+                        "crazyflow's system-identified Crazyflie driven by the firmware's "
+                        "setpoint (needs `make crazyflow` or FLIGHTCTL_CRAZYFLOW_PYTHON)")
     p.add_argument("--realtime", type=int, default=0, metavar="PRIO",
                    help="SCHED_FIFO priority 1-99 for the world (needs root or CAP_SYS_NICE)")
     p.add_argument("--avoid-cpu", type=int, metavar="CPU",
@@ -134,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
             beacon_target=args.beacon, beacon=beacon_config(args, "beacon-", args.seed + 4),
             beacon_key=_beacon_key(args), vehicle_file=args.vehicle,
             faults=tuple(args.fault), fault_control=args.fault_control,
-            firmware=args.firmware, thrust_model=args.thrust_model)
+            firmware=args.firmware, thrust_model=args.thrust_model, plant=args.plant)
         world = World(cfg)
         port = world.bind()
     except (ConfigError, ValueError, OSError, FirmwareBindingsMissingError) as exc:

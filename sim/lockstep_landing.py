@@ -85,6 +85,7 @@ class LandingRunConfig:
     mass_scale: float = 1.0            # through-firmware runs: true mass / the file's
     actuation_delay_s: float = 0.0     # dead time setpoints add on top, unknown to the loop
     thrust_scale: float = 1.0          # through-firmware runs: true rotor thrust / the map's
+    plant: str = "sitl"                # through-firmware runs: or crazyflow:so_rpy[_rotor]
 
     def __post_init__(self) -> None:
         if self.latency_s < 0:
@@ -471,7 +472,8 @@ def run_landing_firmware(vehicle: Vehicle, scenario: str, flight: FlightConfig,
                               speed_mps=speed_mps, seed=cfg.seed,
                               start_xy_m=cfg.start_xy_m, platform_start_s=cfg.platform_start_s,
                               deck=cfg.deck, firmware=cfg.firmware,
-                              mass_scale=cfg.mass_scale, thrust_scale=cfg.thrust_scale), vehicle)
+                              mass_scale=cfg.mass_scale, thrust_scale=cfg.thrust_scale,
+                              plant=cfg.plant), vehicle)
     world.fw.thrust_locked = False
     sp, sv = NOISE_PROFILES[cfg.noise]
     io = _FirmwareIO(world, vehicle, cfg)

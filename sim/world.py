@@ -31,6 +31,7 @@ from sim.crazyflie import supervisor as sup
 from sim.crazyflie.firmware import Sensors, SimulatedCrazyflie
 from sim.crazyflie.thrust import ThrustModel
 from sim.impair import ImpairedDirection, Impairments, is_streaming
+from sim.independent.crazyflow_plant import CrazyflowPlant, model_of
 from sim.paramfile import read_stored_params
 from sim.paths import make_path
 from sim.plant import QuadrotorPlant
@@ -154,6 +155,10 @@ class WorldConfig:
     # every rotor's thrust x thrust_scale (props, motors, a thrust map that is off).
     mass_scale: float = 1.0
     thrust_scale: float = 1.0
+    # "sitl": this project's plant under the firmware imitation's controller; or
+    # "crazyflow:so_rpy" / "crazyflow:so_rpy_rotor": crazyflow's identified Crazyflie, driven
+    # by the firmware's setpoint (sim.independent.crazyflow_plant).
+    plant: str = "sitl"
 
 
 @dataclass
@@ -185,7 +190,16 @@ class World:
             raise ValueError(f"mass and thrust scales must be within [0.3, 3], got "
                              f"{cfg.mass_scale} and {cfg.thrust_scale}")
         body = replace(self.vehicle, mass_kg=self.vehicle.mass_kg * cfg.mass_scale)
-        self.plant = QuadrotorPlant(body, DT_S, floor_z_m=floor)
+        self.independent = model_of(cfg.plant)
+        self.plant: QuadrotorPlant
+        if self.independent is not None:
+            if cfg.mass_scale != 1.0 or cfg.thrust_scale != 1.0 or cfg.firmware != "imitation":
+                raise ValueError("the crazyflow plant brings its own mass, thrust and attitude "
+                                 "loop: no mass or thrust scale, no --firmware real")
+            self.plant = CrazyflowPlant(self.independent, body, DT_S, floor_z_m=floor)
+            body = self.plant.vehicle
+        else:
+            self.plant = QuadrotorPlant(body, DT_S, floor_z_m=floor)
         x0, y0, _ = self.deck_pose.pos
         self.plant.state.pos = np.array([x0 + cfg.start_xy_m[0], y0 + cfg.start_xy_m[1], floor])
         self.plant.support = self._deck_support
@@ -347,7 +361,10 @@ class World:
              (2 * (x * z + w * y) * fx + 2 * (y * z - w * x) * fy
               + (1 - 2 * (x * x + y * y)) * fz) / g
         out = self.fw.tick(k, Sensors(s.pos, s.vel, s.quat, s.rates, acc_world, fb))
-        self.plant.advance_thrust(list(self.fw.rotor_thrusts_n()), DT_S)
+        if isinstance(self.plant, CrazyflowPlant):
+            self.plant.advance_demand(self.fw.controller.demand(self.fw.motors_on))
+        else:
+            self.plant.advance_thrust(list(self.fw.rotor_thrusts_n()), DT_S)
         self.tracker.update(t + DT_S, self.plant, self.deck_pose)
         self._record_truth(t + DT_S)
         if self.fw.status.state != self._last_sup:

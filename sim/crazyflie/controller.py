@@ -135,6 +135,18 @@ class ControlOutput:
     yaw: int = 0
 
 
+@dataclass(frozen=True)
+class AttitudeDemand:
+    """What the controller asks of its attitude loop in one step: ``attitudeDesired`` [deg]
+    (legacy pitch, nose up positive) and the thrust 0..60000, and whether the motors run."""
+
+    roll_deg: float
+    pitch_deg: float
+    yaw_deg: float
+    thrust: float
+    motors_on: bool
+
+
 class PidController:
     """Cascaded position -> velocity -> attitude -> rate PID controller."""
 
@@ -179,6 +191,11 @@ class PidController:
         for pid in self.rate.values():
             pid.reset(0.0)
         self.roll_desired, self.pitch_desired = st.roll, st.pitch
+
+    def demand(self, motors_on: bool) -> AttitudeDemand:
+        """What this step asked of the attitude loop (``attitudeDesired`` and the thrust)."""
+        return AttitudeDemand(self.roll_desired, self.pitch_desired, self.yaw_desired,
+                              float(self.out.thrust), motors_on)
 
     def step(self, sp: FwSetpoint, st: FwState, tick: int) -> ControlOutput:
         """One 1 kHz stabilizer step (``tick`` the step count) of controller_pid.c."""

@@ -133,6 +133,7 @@ class SimulatedCrazyflie:
         self.supervisor = sup.Supervisor()
         self.tumble = sup.TumbleDetector()
         self.setpoint: Setpoint = STOP
+        self.motors_on = False
         self.setpoint_ms: int | None = None
         self.thrust_locked = True
         self.estop = False
@@ -320,7 +321,8 @@ class SimulatedCrazyflie:
         else:
             self.motors = (0, 0, 0, 0)
         self._motor_power_override()
-        if any(self.motors):
+        self.motors_on = any(self.motors)
+        if self.motors_on:
             self.supervisor.motors_ran(now_ms)
         if now_ms % 10 == 0:
             self.battery.update(0.01, self.thrust_ratio())

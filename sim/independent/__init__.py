@@ -1,0 +1,1 @@
+"""Plants this project did not write, behind the SITL's firmware services."""

@@ -323,14 +323,10 @@ def cmd_fly(args: argparse.Namespace) -> int:
 
     cfg = _flight_config(args.config)
     if args.attitude_loop:
-        from dataclasses import replace
+        from flightctl.identify_link import attitude_loop_from_file
 
-        from flightctl.identify_link import load_attitude_loop
-
-        fit = load_attitude_loop(args.attitude_loop)
-        cfg = cfg.with_(attitude_loop=replace(cfg.attitude_loop, tau_s=fit["tau_s"],
-                                              fit_dead_time_s=fit["dead_time_s"],
-                                              source=f"flightctl identify: {args.attitude_loop}"))
+        cfg = cfg.with_(attitude_loop=attitude_loop_from_file(args.attitude_loop,
+                                                              cfg.attitude_loop))
     params = None
     if args.no_params_check:
         print("flightctl fly: WARNING: --no-params-check: the firmware params are not verified",

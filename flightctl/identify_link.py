@@ -24,13 +24,14 @@ import math
 import statistics
 import threading
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from scipy.optimize import least_squares
 
+from flightctl.control.attitude_mpc import AttitudeLoopModel
 from flightctl.errors import ConfigError
 from flightctl.identify import simulate_first_order
 from flightctl.link.crazyflie import CrazyflieLink
@@ -286,16 +287,29 @@ def write_fit(path: Path, result: dict[str, Any], uri: str) -> None:
 
 
 def load_attitude_loop(path: str | Path) -> dict[str, float]:
-    """tau_s and fit_dead_time_s of a ``flightctl identify`` file, checked."""
+    """tau_s, dead_time_s and gain of a ``flightctl identify`` file, checked: its fit with the
+    gain free when the file has one (``with_gain``), else its unity-gain fit."""
     p = Path(path)
     try:
         data = json.loads(p.read_text())
     except (OSError, ValueError) as exc:
         raise ConfigError(f"{p}: not a flightctl identify file ({exc})") from exc
+    if not isinstance(data, dict):
+        raise ConfigError(f"{p}: not a flightctl identify file (no JSON object)")
+    fit, where = (data["with_gain"], "with_gain.") if isinstance(data.get("with_gain"), dict) \
+        else ({**data, "gain": data.get("gain", 1.0)}, "")
     out = {}
-    for key, lo, hi in (("tau_s", 0.01, 1.0), ("dead_time_s", 0.0, 0.2)):
-        value = data.get(key) if isinstance(data, dict) else None
+    for key, lo, hi in (("tau_s", 0.01, 1.0), ("dead_time_s", 0.0, 0.2), ("gain", 0.5, 1.5)):
+        value = fit.get(key)
         if not isinstance(value, int | float) or not lo <= value <= hi:
-            raise ConfigError(f"{p}: {key} must be a number within [{lo}, {hi}], got {value!r}")
+            raise ConfigError(f"{p}: {where}{key} must be a number within [{lo}, {hi}], got "
+                              f"{value!r}")
         out[key] = float(value)
     return out
+
+
+def attitude_loop_from_file(path: str | Path, base: AttitudeLoopModel) -> AttitudeLoopModel:
+    """``base`` with the identified time constant, dead time and DC gain of ``path``."""
+    fit = load_attitude_loop(path)
+    return replace(base, tau_s=fit["tau_s"], fit_dead_time_s=fit["dead_time_s"],
+                   gain=fit["gain"], source=f"flightctl identify: {path}")

@@ -188,7 +188,7 @@ class FlightLoop:
         self._tk.flags.writeable = False
         self.pipeline = (SetpointPipeline(cfg.attitude_loop.tau_s,
                                           cfg.attitude_loop.fit_dead_time_s, vehicle.mass_kg,
-                                          vehicle.gravity_mps2)
+                                          vehicle.gravity_mps2, cfg.attitude_loop.gain)
                          if self.attitude_model else None)
         self.thrust_scale = (ThrustScaleEstimator(vehicle.mass_kg, vehicle.gravity_mps2,
                                                   vehicle.max_collective_n)

@@ -50,6 +50,9 @@ class AttitudeLoopModel:
     fit_dead_time_s: float = 0.028
     """The fit's own dead time: the setpoints already in flight are replayed with it
     (:mod:`flightctl.estimation.pipeline`)."""
+    gain: float = 1.0
+    """DC gain k: the loop settles at k times the angle sent. The station sends phi_c / k so
+    the plan's unity-gain model holds (1.0 on the SITL and the real firmware's controller)."""
     source: str = "SITL roll step response at hover, first-order-plus-dead-time fit"
 
 
@@ -283,14 +286,16 @@ class AttitudeMpc:
         a_z]. The model's horizontal acceleration, g tan(theta_c) at hover thrust, must not
         shrink when the plan also sinks (a_z < 0 leaves only g + a_z of vertical thrust to tilt):
         tan(theta) = tan(theta_c) g / (g + a_z), the same for roll, within the tilt limit; then
-        T = m (g + a_z) / (cos phi cos theta)."""
+        T = m (g + a_z) / (cos phi cos theta), with the angles the vehicle will settle at; the
+        angles sent are those divided by the loop's DC gain."""
         g = self.g
         f = max(0.3 * g, g + float(u[2]))
         k, lim = g / f, self.u_max[0]
         roll = max(-lim, min(lim, math.atan(math.tan(float(u[0])) * k)))
         pitch = max(-lim, min(lim, math.atan(math.tan(float(u[1])) * k)))
         c = max(0.3, math.cos(roll) * math.cos(pitch))
-        return roll, pitch, self.vehicle.mass_kg * f / c
+        gain = self.loop.gain
+        return roll / gain, pitch / gain, self.vehicle.mass_kg * f / c
 
     def thrust_n(self, u: np.ndarray) -> float:
         """Collective thrust for command ``u``: m (g + a_z) / (cos phi_c cos theta_c)."""

@@ -6,12 +6,13 @@ predicts the 12-state from a telemetry sample to the moment the next setpoint ac
 replaying those setpoints through the identified closed attitude loop (first order with dead
 time, :class:`flightctl.control.attitude_mpc.AttitudeLoopModel`):
 
-    phi'   = (phi_c(t - d) - phi) / tau,    theta' = (theta_c(t - d) - theta) / tau,
+    phi'   = (k phi_c(t - d) - phi) / tau,  theta' = (k theta_c(t - d) - theta) / tau,
     psi'   = r (the measured yaw rate),
     v'     = R(phi, theta, psi) e3 T(t - d) / m - g e3,    p' = v,
 
 with phi_c(s), theta_c(s), T(s) the roll, pitch and collective thrust of the setpoint sent
-at s (held until the next), d = uplink delay + the loop's dead time, world ENU / body FLU.
+at s (held until the next), d = uplink delay + the loop's dead time, k its DC gain, world
+ENU / body FLU.
 Each step of at most ``STEP_S`` integrates the attitude exactly (phi += (phi_c - phi)
 (1 - exp(-h / tau))), then v and p with the step's mean acceleration. Body rates pass
 through. Before the first setpoint the attitude is held and T = m g. The floor (a height
@@ -44,11 +45,11 @@ class SetpointPipeline:
     """The setpoints sent (loop clock) and the prediction through them."""
 
     def __init__(self, tau_s: float, dead_time_s: float, mass_kg: float,
-                 gravity_mps2: float) -> None:
-        if tau_s <= 0 or dead_time_s < 0:
-            raise ValueError(f"attitude loop tau must be > 0 and dead time >= 0, got "
-                             f"{tau_s}, {dead_time_s}")
-        self.tau_s, self.dead_time_s = tau_s, dead_time_s
+                 gravity_mps2: float, gain: float = 1.0) -> None:
+        if tau_s <= 0 or dead_time_s < 0 or gain <= 0:
+            raise ValueError(f"attitude loop tau and gain must be > 0 and dead time >= 0, got "
+                             f"{tau_s}, {gain}, {dead_time_s}")
+        self.tau_s, self.dead_time_s, self.gain = tau_s, dead_time_s, gain
         self.mass_kg, self.g = mass_kg, gravity_mps2
         self._times: list[float] = []
         self._setpoints: list[tuple[float | None, float | None, float]] = []
@@ -91,8 +92,8 @@ class SetpointPipeline:
             if setpoint is not None:
                 roll_c, pitch_c, thrust = setpoint
                 if roll_c is not None and pitch_c is not None:
-                    phi_end = phi + (roll_c - phi) * decay
-                    theta_end = theta + (pitch_c - theta) * decay
+                    phi_end = phi + (self.gain * roll_c - phi) * decay
+                    theta_end = theta + (self.gain * pitch_c - theta) * decay
             # The thrust direction R e3 at the step's mean attitude, world ENU.
             bx, by, bz = thrust_axis(0.5 * (phi + phi_end), 0.5 * (theta + theta_end), psi)
             k = thrust / m

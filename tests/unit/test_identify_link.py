@@ -27,7 +27,11 @@ def test_a_known_loop_is_recovered_whatever_the_sampling_phase(phase_ms: float) 
 def test_the_fit_file_is_checked_when_fly_loads_it(tmp_path) -> None:
     good = tmp_path / "a.json"
     good.write_text('{"tau_s": 0.13, "dead_time_s": 0.026}')
-    assert load_attitude_loop(good) == {"tau_s": 0.13, "dead_time_s": 0.026}
+    assert load_attitude_loop(good) == {"tau_s": 0.13, "dead_time_s": 0.026, "gain": 1.0}
+    free = tmp_path / "free.json"
+    free.write_text('{"tau_s": 0.06, "dead_time_s": 0.019, "gain": 1.0, "with_gain": '
+                    '{"tau_s": 0.049, "dead_time_s": 0.027, "gain": 0.93}}')
+    assert load_attitude_loop(free) == {"tau_s": 0.049, "dead_time_s": 0.027, "gain": 0.93}
     bad = tmp_path / "b.json"
     bad.write_text('{"tau_s": 5.0, "dead_time_s": 0.026}')
     with pytest.raises(ConfigError, match="tau_s must be a number within"):

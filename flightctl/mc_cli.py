@@ -49,6 +49,14 @@ def register(sub: Any) -> None:
                    help="with attitude actuation: the SITL's imitation of the firmware, or the "
                         "real firmware's controller and mixer (cffirmware bindings; set "
                         "CFFIRMWARE_PATH)")
+    p.add_argument("--plant", default="sitl",
+                   choices=("sitl", "crazyflow:so_rpy", "crazyflow:so_rpy_rotor"),
+                   help="the vehicle under the firmware services: this project's plant, or "
+                        "crazyflow's system-identified Crazyflie (its attitude loop and body; "
+                        "needs `make crazyflow` or FLIGHTCTL_CRAZYFLOW_PYTHON)")
+    p.add_argument("--attitude-loop", metavar="FILE",
+                   help="fly with the attitude-loop fit `flightctl identify` wrote (tau, dead "
+                        "time, DC gain) instead of the default model")
     p.add_argument("--mass-scale", type=float, default=1.0,
                    help="the simulated vehicle's mass / the vehicle file's (e.g. 1.15: a "
                         "positioning deck the file does not know)")
@@ -74,6 +82,15 @@ def register(sub: Any) -> None:
     p.set_defaults(func=cmd_mc)
 
 
+def _attitude_loop(path: str | None) -> tuple[float, float, float] | None:
+    if path is None:
+        return None
+    from flightctl.identify_link import load_attitude_loop
+
+    fit = load_attitude_loop(path)
+    return fit["tau_s"], fit["dead_time_s"], fit["gain"]
+
+
 def cmd_mc(args: argparse.Namespace) -> int:
     from flightctl.errors import ConfigError
     from flightctl.montecarlo import MCSpec, run_mc, run_sweep, sweep_values
@@ -90,7 +107,12 @@ def cmd_mc(args: argparse.Namespace) -> int:
                   actuation=args.actuation, duration_s=args.duration,
                   firmware=args.firmware, mass_scale=args.mass_scale,
                   thrust_scale=args.thrust_scale,
-                  actuation_delay_s=args.actuation_delay_ms / 1e3)
+                  actuation_delay_s=args.actuation_delay_ms / 1e3, plant=args.plant,
+                  attitude_loop=_attitude_loop(args.attitude_loop))
+    if spec.plant != "sitl":
+        from sim.independent.crazyflow_plant import crazyflow_python
+
+        crazyflow_python()
     if spec.firmware == "real":
         from sim.crazyflie.real_firmware import load_bindings
 

@@ -41,6 +41,7 @@ from flightctl.errors import ConfigError
 BACKENDS = ("local", "dask")
 ACTUATIONS = ("attitude", "motors")
 FIRMWARES = ("imitation", "real")
+PLANTS = ("sitl", "crazyflow:so_rpy", "crazyflow:so_rpy_rotor")
 RESULTS_FILE = "results.jsonl"
 SCHEMA = 2          # bump when a run's result for the same spec would change meaning
 SUCCESS_GOAL = 0.9  # the sweep reports the highest speed at or above this success rate
@@ -65,6 +66,10 @@ class MCSpec:
     mass_scale: float = 1.0
     thrust_scale: float = 1.0
     actuation_delay_s: float = 0.0
+    plant: str = "sitl"      # or crazyflow:so_rpy / crazyflow:so_rpy_rotor (attitude only)
+    # The flight's attitude-loop model (tau [s], dead time [s], DC gain) from a `flightctl
+    # identify` file; None: the default model.
+    attitude_loop: tuple[float, float, float] | None = None
     _path_digest: str = field(default="", repr=False)
 
     def __post_init__(self) -> None:
@@ -82,6 +87,13 @@ class MCSpec:
                                   f"{value}")
             if value != 1.0 and self.actuation != "attitude":
                 raise ConfigError(f"--{name.replace('_', '-')} needs --actuation attitude")
+        if self.plant not in PLANTS:
+            raise ConfigError(f"plant must be one of {PLANTS}, got {self.plant!r}")
+        if self.plant != "sitl" and (self.actuation != "attitude" or self.firmware != "imitation"
+                                     or self.mass_scale != 1.0 or self.thrust_scale != 1.0):
+            raise ConfigError(f"--plant {self.plant} brings its own attitude loop, mass and "
+                              "thrust: only with --actuation attitude, no --firmware real, "
+                              "no mass or thrust scale")
         if not 0.0 <= self.actuation_delay_s <= 0.5:
             raise ConfigError(f"--actuation-delay-ms must be within [0, 500], got "
                               f"{self.actuation_delay_s * 1e3:g}")
@@ -156,11 +168,16 @@ def run_one(job: tuple[MCSpec, int]) -> dict[str, Any]:
                            duration_s=spec.duration_s, latency_s=spec.latency_s,
                            loss=spec.loss, wind_mps=spec.wind_mps, firmware=spec.firmware,
                            mass_scale=spec.mass_scale, thrust_scale=spec.thrust_scale,
-                           actuation_delay_s=spec.actuation_delay_s)
+                           actuation_delay_s=spec.actuation_delay_s, plant=spec.plant)
+    flight = FlightConfig()
+    if spec.attitude_loop is not None:
+        tau, dead, gain = spec.attitude_loop
+        flight = flight.with_(attitude_loop=replace(flight.attitude_loop, tau_s=tau,
+                                                    fit_dead_time_s=dead, gain=gain))
     t0, c0 = time.perf_counter(), time.process_time()
     with single_threaded_blas():
         if spec.actuation == "attitude":
-            s = run_landing_firmware(_vehicle(), spec.scenario, FlightConfig(), cfg,
+            s = run_landing_firmware(_vehicle(), spec.scenario, flight, cfg,
                                      spec.speed_mps, spec.path_file)
         else:
             s = run_landing(_vehicle(), _path(spec), FlightConfig(), cfg)

@@ -8,7 +8,8 @@ from dataclasses import dataclass, fields, replace
 from flightctl.errors import ConfigError
 
 # Fields that may be zero (a zero duration means "at once"); every other number must be > 0.
-_MAY_BE_ZERO = frozenset({"gate_hold_s", "touchdown_idle_s", "land_in_place_min_s"})
+_MAY_BE_ZERO = frozenset({"gate_hold_s", "touchdown_idle_s", "land_in_place_min_s",
+                          "takeoff_hold_s"})
 
 
 @dataclass(frozen=True)
@@ -25,6 +26,9 @@ class MissionConfig:
     """|z - target z| below which TAKEOFF and ABORT count as at the hover height [m]."""
     takeoff_speed_tolerance_mps: float = 0.2
     """Vehicle speed (3-D norm) below which TAKEOFF counts as settled [m/s]."""
+    takeoff_hold_s: float = 0.0
+    """TAKEOFF lasts at least this long: a hover at the take-off point before the chase (a
+    first flight of a new vehicle, the thrust-scale estimate settling) [s]."""
     gate_horizontal_m: float = 0.03
     """DESCEND entry gate: horizontal distance vehicle to deck centre [m]."""
     gate_rel_speed_mps: float = 0.15
@@ -104,6 +108,7 @@ class MissionConfig:
                 bound = ">= 0" if f.name in _MAY_BE_ZERO else "> 0"
                 raise ConfigError(f"MissionConfig.{f.name} must be {bound}, got {value!r}")
         _order(self, "touchdown_height_m", "hover_height_m")
+        _order(self, "takeoff_hold_s", "takeoff_timeout_s")
         _order(self, "touchdown_height_m", "contact_height_m")
         # A drone waiting at the wait height is still: contact must be looked for below it.
         _order(self, "contact_height_m", "wait_height_m")

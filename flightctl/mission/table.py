@@ -89,9 +89,11 @@ def preflight_timed_out(state: MissionState, inputs: MissionInputs,
 
 
 def takeoff_reached(state: MissionState, inputs: MissionInputs, config: MissionConfig) -> bool:
-    """Within takeoff_tolerance_m of deck surface + hover height, and slower than the tolerance."""
+    """Within takeoff_tolerance_m of deck surface + hover height, slower than the tolerance,
+    and TAKEOFF has lasted takeoff_hold_s."""
     target_z = deck_surface_z(state, inputs) + config.hover_height_m
-    return (abs(inputs.vehicle_pos_m[2] - target_z) <= config.takeoff_tolerance_m
+    return (elapsed(state.phase_since_s, inputs.t_s, config.takeoff_hold_s)
+            and abs(inputs.vehicle_pos_m[2] - target_z) <= config.takeoff_tolerance_m
             and math.hypot(*inputs.vehicle_vel_mps) <= config.takeoff_speed_tolerance_mps)
 
 

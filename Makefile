@@ -35,6 +35,7 @@ test: $(STAMP) $(CF_STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check flightctl sim tests tools
 	$(BIN)/mypy
+	$(BIN)/python -m pytest -q tests/unit/test_import_boundaries.py
 
 clean:
 	rm -rf $(VENV) $(CF_VENV) out .pytest_cache .mypy_cache .ruff_cache

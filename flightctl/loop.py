@@ -33,7 +33,6 @@ from flightctl.estimation.shift import MAX_SHIFT_S, shift_preview
 from flightctl.estimation.thrust_scale import ThrustScaleEstimator
 from flightctl.estimation.turn import TurnFilterConfig, TurnPredictor
 from flightctl.estimation.vehicle_kf import VehicleKalmanFilter
-from flightctl.faults.inject import ComputeFaults
 from flightctl.flightconfig import Actuation, ControlModel, FlightConfig, PlatformModel
 from flightctl.mission import (
     AIRBORNE_PHASES,
@@ -164,6 +163,15 @@ THRUST_LEARNING_MIN_HEIGHT_M = 0.15
 """...and at least this high above the floor (the floor holds a_z at 0 under the feet)."""
 ON_FLOOR_HEIGHT_M, ON_FLOOR_CLIMB_MPS = 0.02, 0.05
 """Taking off but below this height and climbing slower: still resting on the floor."""
+
+
+class ComputeHooks(Protocol):
+    """What a fault injector plugs into the loop from outside: called once a tick after the
+    mission step and before the controller, and asked whether this tick's solve must fail."""
+
+    def before_control(self, now: float, phase: str) -> None: ...
+
+    def solver_fails(self, now: float) -> bool: ...
 
 
 class FlightLoop:
@@ -794,7 +802,7 @@ class FlightLoop:
         landing is identical with a warm-up before every tick).
 
         Why: on some machines a thread that sleeps loses its caches and branch predictors (on
-        the development VM a small workload took 13x longer right after an 8 ms sleep than
+        a shared 2-core host a small workload took 13x longer right after an 8 ms sleep than
         back to back; ``flightctl bench --sitl`` measures it), so every real-time tick ran its
         code cold: its compute cost about 1.3x the same tick in lock-step, where ticks run
         back to back. Run just before the tick, with no sleep in between, this puts the
@@ -887,8 +895,9 @@ class FlightLoop:
     Lock-step ticks take no simulated time, so there it stays 0."""
     realtime_priority: dict[str, Any] | None = None
     """What the real-time run got (flightctl.realtime): applied, priority, reason."""
-    faults: ComputeFaults | None = None
-    """Injected compute faults (:mod:`flightctl.faults.inject`); None except under test."""
+    faults: ComputeHooks | None = None
+    """Injected compute faults (``flightctl.faults.inject.ComputeFaults`` plugs in here);
+    None in every flight."""
 
     def _level_hold(self) -> Command:
         if self.cfg.actuation == Actuation.MOTORS:

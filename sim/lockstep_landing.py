@@ -51,7 +51,7 @@ from sim.world import World, WorldConfig
 
 GPS_BEACON: dict[str, float] = {"beacon_noise_m": 0.02, "beacon_latency_s": 0.05,
                                 "beacon_vel_noise_mps": 0.02}
-"""Issue 5's GPS-rate beacon as LandingRunConfig fields: 2 cm, 2 cm/s, 50 ms latency (the
+"""The GPS-rate beacon as LandingRunConfig fields: 2 cm, 2 cm/s, 50 ms latency (the
 benchmarks and tools that fly a beacon below 100 Hz use these)."""
 
 
@@ -330,7 +330,8 @@ def _loop_tick(t: float, io: Any, feed: Any, loop: FlightLoop, sample_now: bool,
 
 def run_landing(vehicle: Vehicle, path: PlatformPath, flight: FlightConfig,
                 cfg: LandingRunConfig, plant_log: PlantLog | None = None,
-                recorder: Any | None = None) -> dict[str, Any]:
+                recorder: Any | None = None, loop_class: type[FlightLoop] = FlightLoop
+                ) -> dict[str, Any]:
     """Fly one mission in lock-step; return the summary (loop view + ground truth).
     ``recorder`` (a ``flightctl.flightlog.recorder.FlightRecorder``) gets every tick with the
     plant's true state, and every event; the caller closes it.
@@ -339,7 +340,8 @@ def run_landing(vehicle: Vehicle, path: PlatformPath, flight: FlightConfig,
     touchdown's 1 s stay check is in (at most 1.2 s after done), or as soon as the first
     touchdown has failed its checks (the verdict cannot change after that).
     ``plant_log``, when given, receives (t, motor commands, external force) for every 1 ms
-    plant step: what the plant was actually fed."""
+    plant step: what the plant was actually fed. ``loop_class``: a FlightLoop subclass that
+    instruments the ticks (the bench times them)."""
     flight = _lockstep_solver(flight.with_(actuation=Actuation.MOTORS), cfg)
     sp, sv = NOISE_PROFILES[cfg.noise]
     rng = np.random.default_rng(cfg.seed)
@@ -370,7 +372,7 @@ def run_landing(vehicle: Vehicle, path: PlatformPath, flight: FlightConfig,
         feed = _beacon(cfg, platform.motion, sp)
     if cfg.fix_hz >= 1.0 / flight.mpc.ts_s - 1e-9:
         flight = flight.with_(platform_model=PlatformModel.JERK)
-    loop = FlightLoop(vehicle, io, feed, flight.with_(
+    loop = loop_class(vehicle, io, feed, flight.with_(
         telemetry_sigma_m=sp, telemetry_sigma_mps=sv,
         platform_sigma_m=sp if cfg.beacon_noise_m is None else cfg.beacon_noise_m,
         platform_sigma_mps=_vel_sigma(cfg, sv),
@@ -462,11 +464,12 @@ class _FirmwareIO(_Link):
 def run_landing_firmware(vehicle: Vehicle, scenario: str, flight: FlightConfig,
                          cfg: LandingRunConfig, speed_mps: float = 1.0,
                          path_file: str | None = None, plant_log: PlantLog | None = None,
-                         recorder: Any | None = None) -> dict[str, Any]:
+                         recorder: Any | None = None, loop_class: type[FlightLoop] = FlightLoop
+                         ) -> dict[str, Any]:
     """Lock-step landing through the simulated firmware (attitude setpoints, onboard PID at
     500 Hz, plant at 1 kHz), no sockets: the SITL flight without the radio. Impairments,
-    the early end, ``plant_log`` and ``recorder`` as in :func:`run_landing` (the plant is fed the
-    firmware's motor outputs)."""
+    the early end, ``plant_log``, ``recorder`` and ``loop_class`` as in :func:`run_landing`
+    (the plant is fed the firmware's motor outputs)."""
     flight = _lockstep_solver(flight, cfg)
     world = World(WorldConfig(port=0, scenario=scenario, path_file=path_file,
                               speed_mps=speed_mps, seed=cfg.seed,
@@ -486,7 +489,7 @@ def run_landing_firmware(vehicle: Vehicle, scenario: str, flight: FlightConfig,
     model = PlatformModel.JERK if cfg.fix_hz >= 1.0 / flight.mpc.ts_s - 1e-9 \
         else PlatformModel.TURN if flight.platform_model == PlatformModel.JERK \
         else flight.platform_model
-    loop = FlightLoop(vehicle, io, feed, flight.with_(
+    loop = loop_class(vehicle, io, feed, flight.with_(
         actuation=Actuation.ATTITUDE, platform_model=model,
         platform_sigma_m=sp if cfg.beacon_noise_m is None else cfg.beacon_noise_m,
         platform_sigma_mps=_vel_sigma(cfg, sv)),

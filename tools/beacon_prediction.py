@@ -1,6 +1,6 @@
 """Replay the real car track (tests/data/around-visnjan-with-car.gpx) as the signed beacon
 through the bridge and compare the constant-velocity and turn predictors at 0.05, 0.1 and
-0.5 s ahead (issue 5's first target).
+0.5 s ahead (the turn predictor must win at 0.5 s on turns).
 
     .venv/bin/python tools/beacon_prediction.py [--scale 1.0] [--duration S] [--json]
 """
@@ -15,8 +15,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from flightctl.estimation.replay import replay_through_bridge, score_predictors  # noqa: E402
 from sim.beacon import BeaconConfig  # noqa: E402
+from sim.beacon_replay import replay_through_bridge, score_predictors  # noqa: E402
 from sim.paths import make_path  # noqa: E402
 
 GPX = ROOT / "tests" / "data" / "around-visnjan-with-car.gpx"

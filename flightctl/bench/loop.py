@@ -24,7 +24,6 @@ import sys
 import time
 import tracemalloc
 from collections.abc import Callable
-from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -59,8 +58,8 @@ class _Sink:
 
 
 class TimedFlightLoop(FlightLoop):
-    """A FlightLoop whose ``tick`` is timed on ``sink.clock`` (set on the class by
-    ``_timed_loops``, since ``run_landing`` builds the loop itself)."""
+    """A FlightLoop whose ``tick`` is timed on ``sink.clock`` (the lock-step runners build the
+    loop themselves from the ``loop_class`` they are given: :func:`_timed_loop_class`)."""
 
     sink: _Sink | None = None
 
@@ -83,18 +82,9 @@ class TimedFlightLoop(FlightLoop):
         return rec
 
 
-@contextmanager
-def _timed_loops(sink: _Sink) -> Any:
-    import sim.lockstep_landing as ll
-
-    original = ll.FlightLoop
-    TimedFlightLoop.sink = sink
-    ll.FlightLoop = TimedFlightLoop  # type: ignore[misc]
-    try:
-        yield
-    finally:
-        ll.FlightLoop = original  # type: ignore[misc]
-        TimedFlightLoop.sink = None
+def _timed_loop_class(sink: _Sink) -> type[TimedFlightLoop]:
+    """A TimedFlightLoop subclass bound to ``sink``."""
+    return type("BoundTimedFlightLoop", (TimedFlightLoop,), {"sink": sink})
 
 
 def run_block(vehicle: Vehicle, ticks: int, seed: int, scenario: str,
@@ -119,23 +109,25 @@ def run_block(vehicle: Vehicle, ticks: int, seed: int, scenario: str,
     sink = _Sink(ticks, clock, on_tick)
     missions = landed = 0
     path = make_path(scenario, None, 1.0)
-    with _timed_loops(sink):
-        while len(sink.seconds) < ticks:
-            beacon: dict[str, Any] = {} if beacon_hz >= 100.0 else dict(GPS_BEACON)
-            cfg = LandingRunConfig(noise="seed", seed=seed * 1000 + missions,
-                                   fix_hz=beacon_hz, **beacon)
-            missions += 1
-            before = len(sink.seconds)
-            try:
-                summary = (run_landing(vehicle, path, FlightConfig(), cfg) if plant == "motors"
-                           else run_landing_firmware(vehicle, scenario, FlightConfig(), cfg))
-                landed += bool(summary.get("landed"))
-            except _MissionOverError:
-                landed += 1  # the mission reached LANDED/STOPPED; its verdict is not needed
-            except _BlockFullError:
-                break
-            if len(sink.seconds) == before:
-                raise RuntimeError("a landing run ticked no mission ticks")
+    timed = _timed_loop_class(sink)
+    while len(sink.seconds) < ticks:
+        beacon: dict[str, Any] = {} if beacon_hz >= 100.0 else dict(GPS_BEACON)
+        cfg = LandingRunConfig(noise="seed", seed=seed * 1000 + missions,
+                               fix_hz=beacon_hz, **beacon)
+        missions += 1
+        before = len(sink.seconds)
+        try:
+            summary = (run_landing(vehicle, path, FlightConfig(), cfg, loop_class=timed)
+                       if plant == "motors" else
+                       run_landing_firmware(vehicle, scenario, FlightConfig(), cfg,
+                                            loop_class=timed))
+            landed += bool(summary.get("landed"))
+        except _MissionOverError:
+            landed += 1  # the mission reached LANDED/STOPPED; its verdict is not needed
+        except _BlockFullError:
+            break
+        if len(sink.seconds) == before:
+            raise RuntimeError("a landing run ticked no mission ticks")
     return {"seconds": sink.seconds, "cpu_seconds": sink.cpu_seconds, "fused": sink.fused,
             "missions": missions,
             "landed_or_done": landed, "mpc_ticks": sink.mpc_ticks}

@@ -30,8 +30,7 @@ import subprocess
 import sys
 import time
 import warnings
-from collections.abc import Callable, Iterable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -109,34 +108,6 @@ class QpSequence:
     ticks: list[QpTick] = field(default_factory=list)
 
 
-class _RecordingOSQP(osqp.OSQP):
-    """An OSQP that keeps what it was given: P, A and settings at setup, vectors per tick."""
-
-    def setup(self, P: Any, q: Any, A: Any, l: Any, u: Any,  # noqa: E741
-              **settings: Any) -> Any:
-        self.rec_P = sp.csc_matrix(P, copy=True)
-        self.rec_A = sp.csc_matrix(A, copy=True)
-        self.rec_settings = dict(settings)
-        self.rec_vectors: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
-        return super().setup(P, q, A, l, u, **settings)
-
-    def update(self, **kw: Any) -> Any:
-        self.rec_vectors = (np.array(kw["q"], float), np.array(kw["l"], float),
-                            np.array(kw["u"], float))
-        return super().update(**kw)
-
-
-@contextmanager
-def _recording_osqp() -> Iterator[None]:
-    """Controllers built inside this context set up a ``_RecordingOSQP``."""
-    original = condensed.osqp.OSQP
-    condensed.osqp.OSQP = _RecordingOSQP
-    try:
-        yield
-    finally:
-        condensed.osqp.OSQP = original
-
-
 def _copy(v: Any) -> Any:
     return v.copy() if isinstance(v, np.ndarray) else v
 
@@ -148,26 +119,20 @@ def record_sequence(vehicle: Vehicle, preset_name: str, N: int, scenario: str, t
     from sim.paths import make_path
 
     cfg = preset(preset_name, horizon=N)
-    with _recording_osqp():
-        run = LockstepRun(vehicle, make_path(scenario, None, 1.0), cfg,
-                          LockstepConfig(duration_s=ticks * cfg.ts_s, noise="seed", seed=seed))
+    run = LockstepRun(vehicle, make_path(scenario, None, 1.0), cfg,
+                      LockstepConfig(duration_s=ticks * cfg.ts_s, noise="seed", seed=seed))
     qp = run.mpc.qp
-    solver = qp._solver
-    assert isinstance(solver, _RecordingOSQP)
-    seq = QpSequence(preset_name, N, scenario, solver.rec_P, solver.rec_A, solver.rec_settings,
-                     qp.n_free)
-    inner = qp.solve
+    P, A, settings = qp.osqp_problem()
+    seq = QpSequence(preset_name, N, scenario, P, A, settings, qp.n_free)
 
-    def recording_solve(*args: Any) -> condensed.QpSolution:
-        sol = inner(*args)
-        assert solver.rec_vectors is not None
-        q, lo, hi = solver.rec_vectors
+    def record(args: tuple[Any, ...], vectors: tuple[np.ndarray, np.ndarray, np.ndarray],
+               sol: condensed.QpSolution) -> None:
+        q, lo, hi = vectors
         x = _our_x(qp, sol) if sol.ok else None
-        seq.ticks.append(QpTick(q, lo, hi, tuple(_copy(a) for a in args), x, sol.status,
-                                sol.iterations))
-        return sol
+        seq.ticks.append(QpTick(q.copy(), lo, hi, tuple(_copy(a) for a in args), x,
+                                sol.status, sol.iterations))
 
-    qp.solve = recording_solve  # type: ignore[method-assign,assignment]
+    qp.observer = record
     run.run()
     return seq
 

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import copy
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -106,8 +107,16 @@ class QpSolution:
     """Every slack (slack 0 first, = ``slack``)."""
 
 
+QpObserver = Callable[[tuple[Any, ...], tuple[np.ndarray, np.ndarray, np.ndarray], "QpSolution"],
+                      None]
+"""Called after every solve with the solve's arguments, OSQP's vectors (q, l, u) and the
+solution (the bench records QP sequences through it)."""
+
+
 class CondensedQP:
     """The QP of a condensed MPC, set up once (see the module docstring)."""
+
+    observer: QpObserver | None = None
 
     def __init__(self, Aa: np.ndarray, Ba: np.ndarray, Qa: np.ndarray, P_N: np.ndarray,
                  R: np.ndarray, N: int, du_max: np.ndarray, u_min: np.ndarray,
@@ -207,19 +216,21 @@ class CondensedQP:
         self._scratch: CondensedQP | None = None
         self._last_vectors: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
-    def _new_solver(self) -> osqp.OSQP:
+    def osqp_problem(self) -> tuple[sp.csc_matrix, sp.csc_matrix, dict[str, Any]]:
+        """What OSQP is set up with: P (upper triangle), A and the settings keywords."""
         P, A, settings = self._setup_args
-        solver = osqp.OSQP()
-        solver.setup(
-            sp.csc_matrix(np.triu(P)), np.zeros(self.n_var), sp.csc_matrix(A), self._l,
-            self._u, eps_abs=settings.eps_abs, eps_rel=settings.eps_rel,
-            max_iter=settings.max_iter, time_limit=settings.time_limit_s,
-            polishing=settings.polish, warm_starting=True, rho=settings.rho,
-            adaptive_rho=settings.adaptive_rho,
+        return sp.csc_matrix(np.triu(P)), sp.csc_matrix(A), dict(
+            eps_abs=settings.eps_abs, eps_rel=settings.eps_rel, max_iter=settings.max_iter,
+            time_limit=settings.time_limit_s, polishing=settings.polish, warm_starting=True,
+            rho=settings.rho, adaptive_rho=settings.adaptive_rho,
             adaptive_rho_interval=settings.adaptive_rho_interval,
             adaptive_rho_tolerance=settings.adaptive_rho_tolerance,
-            check_termination=settings.check_termination, verbose=False,
-        )
+            check_termination=settings.check_termination, verbose=False)
+
+    def _new_solver(self) -> osqp.OSQP:
+        P, A, kwargs = self.osqp_problem()
+        solver = osqp.OSQP()
+        solver.setup(P, np.zeros(self.n_var), A, self._l, self._u, **kwargs)
         return solver
 
     def prepare_warm_up(self) -> None:
@@ -313,14 +324,17 @@ class CondensedQP:
         status_val, status, iterations, x = self._solve_osqp(q, lo, hi)
         elapsed = time.perf_counter() - t0
         if x is None or status_val != _SOLVED or not np.isfinite(x).all():
-            return QpSolution(ok=False, status=status, U=np.zeros(self.N * nu), slack=0.0,
-                              iterations=iterations, solve_time_s=elapsed,
-                              slacks=np.zeros(self.n_slack))
-        U = self.Mb @ np.asarray(x[:nU])
-        slacks = np.asarray(x[nU:], float).copy()
-        slack = float(slacks[0]) if slacks.size else 0.0
-        return QpSolution(ok=True, status=status, U=U, slack=slack,
-                          iterations=iterations, solve_time_s=elapsed, slacks=slacks)
+            sol = QpSolution(ok=False, status=status, U=np.zeros(self.N * nu), slack=0.0,
+                             iterations=iterations, solve_time_s=elapsed,
+                             slacks=np.zeros(self.n_slack))
+        else:
+            slacks = np.asarray(x[nU:], float).copy()
+            sol = QpSolution(ok=True, status=status, U=self.Mb @ np.asarray(x[:nU]),
+                             slack=float(slacks[0]) if slacks.size else 0.0,
+                             iterations=iterations, solve_time_s=elapsed, slacks=slacks)
+        if self.observer is not None:
+            self.observer((Z0, D, u_prev, row_lo, row_hi), (q, lo.copy(), hi.copy()), sol)
+        return sol
 
 
 _SOLVED = int(osqp.SolverStatus.OSQP_SOLVED)

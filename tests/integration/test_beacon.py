@@ -290,7 +290,7 @@ def test_car_track_replayed_through_the_bridge_turn_model_beats_constant_velocit
     velocity, and it is no worse at 0.05 s."""
     from pathlib import Path
 
-    from flightctl.estimation.replay import replay_through_bridge, score_predictors
+    from sim.beacon_replay import replay_through_bridge, score_predictors
 
     gpx = Path(__file__).resolve().parents[1] / "data" / "around-visnjan-with-car.gpx"
     path = make_path(path_file=gpx)

@@ -23,6 +23,7 @@ import numpy as np
 from flightctl.beacon.bridge import BeaconBridge, BeaconFix, BridgeConfig
 from flightctl.estimation.cv import ConstantVelocityPredictor
 from flightctl.estimation.turn import TurnFilterConfig, TurnPredictor
+from sim.beacon import SimBeacon
 
 TURNING_RADPS = 0.1
 MIN_SPEED_MPS = 1.0
@@ -40,8 +41,6 @@ class _VirtualClock:
 def replay_through_bridge(path: Any, duration_s: float, beacon_cfg: Any,
                           progress: Callable[[float], None] | None = None) -> list[BeaconFix]:
     """Every fix the bridge accepted while the beacon replayed ``path`` for ``duration_s``."""
-    from sim.beacon import SimBeacon
-
     key = secrets.token_bytes(32)
     clock = _VirtualClock()
     fixes: list[BeaconFix] = []

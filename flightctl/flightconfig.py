@@ -46,15 +46,9 @@ class PlatformModel(enum.Enum):
 @dataclass(frozen=True)
 class FlightConfig:
     mpc: MpcConfig = field(default_factory=MpcConfig)
-    mission: MissionConfig = field(default_factory=lambda: MissionConfig(
-        descend_speed_mps=0.5, final_descend_speed_mps=0.25, touchdown_height_m=0.015,
-        gate_hold_s=0.2, wait_height_m=0.08, max_aborts=4))
+    mission: MissionConfig = field(default_factory=MissionConfig)
     touchdown_window_s: float = 0.45      # deck acceleration look-ahead below the wait height
-    # frozen_telemetry_s 70 ms: a freeze is caught within 100 ms of its onset (issue 8) with
-    # a sample period and a tick to spare; 100 ms caught it at 100-120 ms.
-    safety: SafetyConfig = field(default_factory=lambda: SafetyConfig(
-        geofence_min_m=(-30.0, -30.0, -0.3), geofence_max_m=(30.0, 30.0, 2.5),
-        frozen_telemetry_s=0.07))
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
     actuation: Actuation = Actuation.ATTITUDE
     control_model: ControlModel = ControlModel.ATTITUDE
     attitude_loop: AttitudeLoopModel = field(default_factory=AttitudeLoopModel)

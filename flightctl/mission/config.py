@@ -48,9 +48,9 @@ class MissionConfig:
     """The same relative-speed abort gate above the wait height [m/s]."""
     descend_speed_mps: float = 0.5
     """Rate at which the reference height above the deck decreases in DESCEND [m/s]."""
-    final_descend_speed_mps: float = 0.3
+    final_descend_speed_mps: float = 0.25
     """Descent rate below the wait height [m/s] (the touchdown's vertical speed)."""
-    touchdown_height_m: float = 0.03
+    touchdown_height_m: float = 0.015
     """Vehicle height above the deck surface below which TOUCHDOWN starts [m]."""
     touchdown_max_deck_acc_mps2: float = 2.5
     """TOUCHDOWN only starts while the deck's predicted horizontal acceleration over the
@@ -58,7 +58,7 @@ class MissionConfig:
     level); otherwise the descent waits at ``wait_height_m`` [m/s^2]."""
     final_gate_horizontal_m: float = 0.045
     """Below the wait height only within this horizontal distance of the deck centre [m]."""
-    wait_height_m: float = 0.06
+    wait_height_m: float = 0.08
     """Height above the deck where DESCEND waits for a calm deck [m]."""
     contact_height_m: float = 0.05
     """In the final descent (reference below wait_height_m and below the vehicle), a vehicle
@@ -74,7 +74,7 @@ class MissionConfig:
     it skid and bounce [s]."""
     touchdown_idle_s: float = 0.3
     """Motors at idle this long in TOUCHDOWN, then stop and LANDED [s]."""
-    max_aborts: int = 2
+    max_aborts: int = 4
     """Aborts tolerated; the abort that makes the count exceed this lands in place."""
     land_in_place_speed_mps: float = 0.3
     """Rate at which the reference height above the floor decreases in LAND_IN_PLACE [m/s]."""

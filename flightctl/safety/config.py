@@ -32,18 +32,20 @@ class SafetyConfig:
     """Time constant of the monitor's first-order battery filter (0 = unfiltered) [s]."""
     max_position_std_m: float = 0.1
     """Preflight: largest estimator 1-sigma position uncertainty [m]."""
-    geofence_min_m: tuple[float, float, float] = (-5.0, -5.0, -0.1)
-    """Lower corner of the allowed box [m], world ENU."""
-    geofence_max_m: tuple[float, float, float] = (5.0, 5.0, 2.5)
+    geofence_min_m: tuple[float, float, float] = (-30.0, -30.0, -0.3)
+    """Lower corner of the allowed box [m], world ENU (a lab sets its room's)."""
+    geofence_max_m: tuple[float, float, float] = (30.0, 30.0, 2.5)
     """Upper corner of the allowed box [m], world ENU."""
-    frozen_telemetry_s: float = 0.1
-    """Bit-identical telemetry for longer than this counts as stale: HOLD [s]."""
+    frozen_telemetry_s: float = 0.07
+    """Bit-identical telemetry for longer than this counts as stale: HOLD [s]. 70 ms catches
+    a freeze within 100 ms of its onset with a sample period and a tick to spare (100 ms
+    caught it at 100-120 ms)."""
     max_tilt_rad: float = 0.75
     """Final override: bound on the commanded tilt, norm of (roll, pitch) [rad]. The attitude
     MPC's own bound: the paper's ellipse at 1 m/s needs atan(8 / 9.81) = 39 deg at its ends
     (curvature 8 /m), which 0.6 rad (34 deg, 6.7 m/s^2 sideways) cut, and the drone fell
-    10-12 cm behind the deck at every end (SITL ellipse at 10 ms / 2 % loss, 2026-12-16: 9 / 10
-    landed with 6 aborts; at 0.75 rad 10 / 10 with none). 43 deg needs 1.37 x hover thrust
+    10-12 cm behind the deck at every end (SITL ellipse at 10 ms / 2 % loss: 9 / 10 landed
+    with 6 aborts; at 0.75 rad 10 / 10 with none). 43 deg needs 1.37 x hover thrust
     of the Crazyflie's 2.33."""
     solver_failures_hold: int = 3
     """This many failed MPC solves in a row: HOLD."""

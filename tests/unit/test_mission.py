@@ -62,7 +62,7 @@ LAND_ALL = {p: (P.LAND_IN_PLACE, "demand_land_in_place")
             for p in (P.TAKEOFF, P.APPROACH, P.DESCEND, P.ABORT)}
 OFF_CENTRE = (DECK[0] + 0.045, DECK[1], HOVER_Z)  # between the gate (3 cm) and abort (6 cm)
 FAR_OFF = (DECK[0], DECK[1] + 0.15, HOVER_Z)  # beyond the abort gate at any height
-LOW = (DECK[0], DECK[1], DECK[2] + 0.02)
+LOW = (DECK[0], DECK[1], DECK[2] + 0.5 * CFG.touchdown_height_m)
 ON_FLOOR = (DECK[0] + 1.0, DECK[1], 0.01)
 RESTING = (DECK[0], DECK[1], DECK[2] + 0.04)
 
@@ -148,10 +148,10 @@ CASES = {
         **NOMINAL, P.TOUCHDOWN: (P.LANDED, "idle_elapsed"),
         P.LAND_IN_PLACE: (P.LANDED, "on_ground"),
     }),
-    "aborts_exhausted": ({"aborts": 3}, {}, {
+    "aborts_exhausted": ({"aborts": CFG.max_aborts + 1}, {}, {
         **NOMINAL, P.ABORT: (P.LAND_IN_PLACE, "aborts_exhausted"),
     }),
-    "aborts_at_limit": ({"aborts": 2}, {}, NOMINAL),
+    "aborts_at_limit": ({"aborts": CFG.max_aborts}, {}, NOMINAL),
 }
 
 
@@ -401,8 +401,12 @@ def test_scripted_mission_takes_off_approaches_descends_and_lands():
         (P.TOUCHDOWN, P.LANDED, "idle_elapsed"),
     ]
     descend, touchdown, landed = log[2].t_s, log[3].t_s, log[4].t_s
-    # The reference ramps 0.4 m -> 0.03 m at 0.5 m/s (0.74 s); the follower lags a little.
-    assert 0.74 - 1e-6 <= touchdown - descend <= 0.9
+    # The reference ramps from the hover height to the wait height at descend_speed, then to
+    # the touchdown height at final_descend_speed; the follower lags a little.
+    c = CFG
+    ramp = (c.hover_height_m - c.wait_height_m) / c.descend_speed_mps \
+        + (c.wait_height_m - c.touchdown_height_m) / c.final_descend_speed_mps
+    assert ramp - 1e-6 <= touchdown - descend <= ramp + 0.16
     assert landed - touchdown == pytest.approx(CFG.touchdown_idle_s)
     assert modes.count(GuidanceMode.STOP) == 1 and modes[-1] is GuidanceMode.IDLE
     assert state.phase is P.LANDED and state.aborts == 0
@@ -414,7 +418,7 @@ def test_aborts_are_counted_until_the_mission_lands_in_place():
     state = _state(P.DESCEND, since=0.0, last_t_s=0.0)
     conditions = []
     t = 0.0
-    for attempt in range(1, 4):
+    for attempt in range(1, CFG.max_aborts + 2):
         t += 0.1
         state, _, tr = step(state, _inputs(t=t, pos=far_low), CFG)
         conditions.append(tr.condition)
@@ -425,9 +429,9 @@ def test_aborts_are_counted_until_the_mission_lands_in_place():
         if attempt <= CFG.max_aborts:
             assert state.phase is P.APPROACH
             state = replace(state, phase=P.DESCEND, descent_z_m=0.2)  # re-descend
-    assert conditions == ["abort_horizontal", "back_at_hover"] * 2 + [
+    assert conditions == ["abort_horizontal", "back_at_hover"] * CFG.max_aborts + [
         "abort_horizontal", "aborts_exhausted"]
-    assert state.phase is P.LAND_IN_PLACE and state.aborts == 3
+    assert state.phase is P.LAND_IN_PLACE and state.aborts == CFG.max_aborts + 1
 
 
 def test_zero_max_aborts_lands_in_place_after_the_first_abort():
@@ -482,7 +486,7 @@ def test_config_error_names_the_field(field, value):
 
 @pytest.mark.parametrize(("changes", "lower", "upper"), [
     ({"touchdown_height_m": 0.5}, "touchdown_height_m", "hover_height_m"),
-    ({"contact_height_m": 0.07}, "contact_height_m", "wait_height_m"),
+    ({"contact_height_m": 0.09}, "contact_height_m", "wait_height_m"),
     ({"contact_speed_mps": 0.4}, "contact_speed_mps", "final_descend_speed_mps"),
     ({"gate_horizontal_m": 0.06}, "gate_horizontal_m", "abort_horizontal_m"),
     ({"abort_rel_speed_mps": 0.1}, "gate_rel_speed_mps", "abort_rel_speed_mps"),

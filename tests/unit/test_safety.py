@@ -50,19 +50,19 @@ def _inputs(**changes):
     ({"telemetry_finite": False}, 0.31, A.LAND_IN_PLACE,
      ("telemetry_nonfinite_300ms", "telemetry_nonfinite")),
     ({}, 5.0, A.NONE, ()),  # a duration without non-finite telemetry means nothing
-    ({"telemetry_frozen_s": 0.1}, 0.0, A.NONE, ()),
-    ({"telemetry_frozen_s": 0.15}, 0.0, A.HOLD, ("telemetry_frozen_100ms",)),
+    ({"telemetry_frozen_s": 0.07}, 0.0, A.NONE, ()),
+    ({"telemetry_frozen_s": 0.08}, 0.0, A.HOLD, ("telemetry_frozen_70ms",)),
     ({"telemetry_frozen_s": 0.35}, 0.0, A.LAND_IN_PLACE,
-     ("telemetry_frozen_300ms", "telemetry_frozen_100ms")),
+     ("telemetry_frozen_300ms", "telemetry_frozen_70ms")),
     ({"platform_age_s": 0.6}, 0.0, A.HOLD, ("platform_stale_500ms",)),
     ({"platform_age_s": math.inf}, 0.0, A.LAND_IN_PLACE,
      ("platform_stale_2000ms", "platform_stale_500ms")),
     ({"battery_v": 3.19}, 0.0, A.LAND_IN_PLACE, ("battery_low",)),
     ({"battery_v": 3.2}, 0.0, A.NONE, ()),
     ({"low_power_flag": True}, 0.0, A.LAND_IN_PLACE, ("low_power",)),
-    ({"vehicle_pos_m": (5.1, 0.0, 1.0)}, 0.0, A.LAND_IN_PLACE, ("geofence",)),
-    ({"vehicle_pos_m": (0.0, -5.1, 1.0)}, 0.0, A.LAND_IN_PLACE, ("geofence",)),
-    ({"vehicle_pos_m": (0.0, 0.0, -0.2)}, 0.0, A.LAND_IN_PLACE, ("geofence",)),
+    ({"vehicle_pos_m": (30.1, 0.0, 1.0)}, 0.0, A.LAND_IN_PLACE, ("geofence",)),
+    ({"vehicle_pos_m": (0.0, -30.1, 1.0)}, 0.0, A.LAND_IN_PLACE, ("geofence",)),
+    ({"vehicle_pos_m": (0.0, 0.0, -0.4)}, 0.0, A.LAND_IN_PLACE, ("geofence",)),
     ({"vehicle_pos_m": (0.0, 0.0, 2.6)}, 0.0, A.LAND_IN_PLACE, ("geofence",)),
     ({"vehicle_pos_m": (math.nan, 0.0, 1.0)}, 0.0, A.NONE, ()),  # left to the non-finite rule
     ({"solver_failures_in_row": 2}, 0.0, A.NONE, ()),
@@ -145,7 +145,7 @@ def test_reason_codes_follow_the_configured_thresholds():
     ({"platform_age_s": math.inf}, ["platform_feed"]),
     ({"params_verified": False}, ["params_verified"]),
     ({"locked": True}, ["supervisor"]),
-    ({"vehicle_pos_m": (6.0, 0.0, 0.0)}, ["geofence"]),
+    ({"vehicle_pos_m": (31.0, 0.0, 0.0)}, ["geofence"]),
     ({"vehicle_pos_m": (0.0, math.nan, 0.0)}, ["geofence"]),
     ({"takeoff_plan_ok": False}, ["takeoff_plan"]),
     ({"link_ok": False, "battery_v": 3.5, "params_verified": False},
@@ -331,7 +331,7 @@ def test_config_error_names_the_field(field, value):
     ({"platform_land_s": 0.4}, "platform_hold_s", "platform_land_s"),
     ({"battery_land_v": 3.8}, "battery_land_v", "battery_preflight_v"),
     ({"solver_failures_land": 3}, "solver_failures_hold", "solver_failures_land"),
-    ({"geofence_min_m": (-5.0, 5.0, -0.1)}, r"geofence_min_m\[1\]", r"geofence_max_m\[1\]"),
+    ({"geofence_min_m": (-5.0, 31.0, -0.1)}, r"geofence_min_m\[1\]", r"geofence_max_m\[1\]"),
 ])
 def test_config_error_names_both_fields_of_an_inverted_pair(changes, lower, upper):
     with pytest.raises(ConfigError, match=rf"SafetyConfig\.{lower}.*SafetyConfig\.{upper}"):

@@ -176,7 +176,7 @@ landed it in place (a later ``--state-noise`` in ``sitl_args`` wins)."""
 DEMO_WORLD_PRIORITY = 5
 """The dry run's world process under SCHED_FIFO at the loop's companions' priority (where the
 system allows it): it stands in for a drone, which no ground-station load can slow down. On
-the slow 2-core VM of 2026-12-16 the normally scheduled world, 60-70 % of a core, was late by
+a slow 2-core machine the normally scheduled world, 60-70 % of a core, was late by
 up to 30-85 ms and its telemetry with it (line batch 6/10 landings; with the loop's companion
 threads raised 9/10; with the world raised too 10/10, overruns 395 -> 22)."""
 

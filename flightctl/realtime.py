@@ -3,8 +3,8 @@
 Multithreaded BLAS brings nothing to the small matrices of one control tick and adds thread
 wake-ups, so the loop runs with one BLAS thread.
 
-The loop thread may run under the real-time FIFO policy (:func:`realtime_priority`): on the
-2-core VM a CPU-bound process beside the lock-step landing took its tick p99 from 1.3 to 4.9
+The loop thread may run under the real-time FIFO policy (:func:`realtime_priority`): on a
+2-core machine a CPU-bound process beside the lock-step landing took its tick p99 from 1.3 to 4.9
 ms by preemption alone (p50 0.76 -> 0.89 ms); with SCHED_FIFO the p99 stayed 1.3 ms. It
 sleeps most of each period, so it cannot starve the others; Linux's RT throttling (95 % per
 second by default) bounds a runaway.
@@ -13,13 +13,13 @@ Raising the loop alone is not enough: every Python thread of the process takes t
 interpreter lock, and when cflib's receive thread or the beacon's holds it and is preempted
 by another process (on the SITL: the world, 60-70 % of a core on a slow machine), the loop
 waits for a thread that is not running (priority inversion: 10-40 ms tick lateness and
-100-300 ms telemetry gaps on 2026-12-16). :func:`companion_priority` gives the process's other
+100-300 ms telemetry gaps). :func:`companion_priority` gives the process's other
 threads SCHED_FIFO below the loop's: they block on their sockets and queues, so they cannot
 starve the machine either.
 
 A raised loop still waits for the interpreter lock: the tick lets go of it inside OSQP's solve
 (compiled code), a companion woken by a packet on the other core takes it, and the tick waits
-for that thread to give it back (0.3-0.4 ms per tick over whole SITL flights on 2026-12-17,
+for that thread to give it back (0.3-0.4 ms per tick over whole SITL flights,
 the wall clock over the thread's CPU clock with no steal on the machine). :func:`one_cpu`
 runs every thread of the process on one CPU: a companion there is runnable only when the
 loop thread, above it in SCHED_FIFO, waits, so it can no longer hold the lock while the loop
@@ -28,8 +28,8 @@ telemetry's age at the tick 1.1 ms older at the median).
 
 Compute time is measured twice: on the thread's CPU clock (the work the tick did) and on the
 wall clock (what the loop experienced). On a virtual machine the two differ: a pure-Python spin
-on this 2-core VM sees the wall clock jump by up to ~80 ms a few times a minute, with no work
-of ours in between (the hypervisor took the core).
+on a shared 2-core guest saw the wall clock jump by up to ~80 ms a few times a minute, with no
+work of ours in between (the host took the core).
 """
 
 from __future__ import annotations

@@ -23,7 +23,7 @@ READY = re.compile(r"SITL ready on (udp://[\d.]+:(\d+))")
 STARVED_MAX_LATE_MS = 50.0
 """A world physics step run this long after its scheduled time [ms] means the host held the
 world's CPU long enough, with the radio's latency, to trip the loop's 100 ms stale-telemetry
-rule: the simulated drone froze, not the flight stack. (240 SITL flights on 2026-12-17: the 3
+rule: the simulated drone froze, not the flight stack. (Of 240 SITL flights, the 3
 that did not land all had a step 67-162 ms late.)"""
 STARVED_P50_LATE_MS = 1.0
 """A median step this late [ms] means the world could not keep real time at all (healthy

@@ -1,8 +1,8 @@
 """The one allowance the real-time tests get for a starved host.
 
-The SITL tests fly in real time on a shared 2-core VM. When the hypervisor takes the CPU
-(2026-12-17: 35-45 % steal whenever both cores were busy, world steps 6-11 ms late at the
-median and up to 250 ms late), the simulated drone itself stops in mid-air and a test fails
+The SITL tests fly in real time, often on a shared 2-core virtual machine. When its host takes
+the CPU (35-45 % steal whenever both cores are busy, world steps 6-11 ms late at the median
+and up to 250 ms late), the simulated drone itself stops in mid-air and a test fails
 for the host, not for the flight stack. Every world a test starts reports its own step
 lateness (:func:`flightctl.sitl.realtime_shortfall`); a test that fails while a world it
 started could not keep real time runs once more (at most ``STARVED_RERUNS`` such reruns per

@@ -6,7 +6,7 @@
 
 Motor-level commands by default (the paper's setup); ``--through-firmware`` sends attitude
 setpoints through the simulated firmware instead. ``--beacon-rate`` replaces the per-tick
-platform fix by issue 5's beacon (2 cm, 2 cm/s, 50 ms latency at that rate). Prints the success
+platform fix by the GPS-rate beacon (2 cm, 2 cm/s, 50 ms latency at that rate). Prints the success
 rate with a Wilson 95 % interval and the failure reasons.
 """
 

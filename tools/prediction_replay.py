@@ -9,7 +9,7 @@ setpoint acts (tick time + half the median round trip + the tick's compute time 
 loop's dead time), two ways:
   - replaying the setpoints sent before it (flightctl.estimation.pipeline, the loop's way),
   - extrapolating the measured rates and the latest thrust (angles += rates dt,
-    p += v dt + a dt^2 / 2), the loop's way before 2026-12-16;
+    p += v dt + a dt^2 / 2), the simpler alternative;
 and compared with the ground truth at that instant (roll/pitch [deg], horizontal velocity
 [cm/s], horizontal position [cm]; rms and p99).
 """

@@ -4,8 +4,8 @@
     .venv/bin/python tools/qp_replay.py replay out/qps-line.pkl [--set adaptive_rho_interval=25
         --set adaptive_rho_tolerance=5] [--json]
 
-``capture`` flies ``flightctl demo``-style SITL flights (10 ms latency, 2 % loss as in issue
-4's batch) and records every real solve's inputs (Z0, D, u_prev, the floor rows) and its
+``capture`` flies ``flightctl demo``-style SITL flights (10 ms latency, 2 % loss as in the
+Monte Carlo batches) and records every real solve's inputs (Z0, D, u_prev, the floor rows) and its
 iterations. ``replay`` feeds each flight's sequence, in order, to a fresh attitude MPC's QP
 (the same warm-start chain: OSQP keeps the last solution and the adapted rho between solves)
 with the flight config's solver settings, changed by ``--set``, and prints the iteration

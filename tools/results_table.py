@@ -1,4 +1,4 @@
-"""Run the issue's lock-step scenarios for both presets and print the README's results table.
+"""Run the lock-step tracking scenarios for both presets and print the README's results table.
 
     .venv/bin/python tools/results_table.py            # markdown table on stdout
 """

@@ -4,7 +4,7 @@
 
 Without ``--sitl``: a lock-step landing through the simulated firmware (attitude setpoints, no
 sockets). With it: a full SITL flight (world process, real cflib over UDP, signed beacon, 10
-ms latency and 2 % loss as in issue 4's batch; ``--beacon-hz 10`` flies the GPS-rate beacon,
+ms latency and 2 % loss as in the Monte Carlo batches; ``--beacon-hz 10`` flies the GPS-rate beacon,
 2 cm, 2 cm/s and 50 ms latency, through the route model and the turn UKF). Each stage is
 wrapped in a wall-clock timer (about 1 us per call of overhead); the table lists p50 / p99 /
 mean per stage, largest total first, under the loop's own tick figures. Stages nest

@@ -8,7 +8,7 @@ run measures how often this machine itself stalls (gaps > 3 ms), for context.
 Before the stream, the client connects ``connects`` times with an empty TOC cache (every log
 and parameter TOC item fetched over the link) and once more with the cache the last cold
 connect wrote: the time from ``open_link`` to cflib's fully-connected callback, against the
-SITL issue's 1 s. :func:`cold_start_penalty` says how much slower this machine runs code right
+1 s target. :func:`cold_start_penalty` says how much slower this machine runs code right
 after a sleep than back to back (why a real-time tick costs more than a lock-step one).
 """
 

@@ -24,7 +24,7 @@ Extrapolating the measured rates instead (angles += rates dt, the latest thrust 
 interval) missed the attitude at the setpoint's acting time by 4.1 deg rms (p99 11) on a SITL
 ellipse at 10 ms latency and 2 % loss; replaying the setpoints, 1.6 deg (p99 4.0), and the
 velocity 5.6 -> 2.0 cm/s rms (``tools/prediction_replay.py`` on that flight's log against the
-world's ground truth, 2026-12-16). That ellipse batch went from 7/10 landings to 10/10.
+world's ground truth). That ellipse batch went from 7/10 landings to 10/10.
 """
 
 from __future__ import annotations

@@ -25,12 +25,12 @@ Verdict = tuple[bool, str]
 Judge = Callable[["Run"], Verdict]
 
 DETECT_S = 0.1
-"""The issue's detection bound for corrupt telemetry [s]."""
+"""The required detection bound for corrupt telemetry [s]."""
 """(Frozen values cannot be told from steady ones before SafetyConfig.frozen_telemetry_s,
 also 100 ms: the loop counts a freeze from the first sample that carried the values, so the
 rule fires about 100 ms after the onset and the bound is tight by construction.)"""
 LEVEL_OUT_S, LOCK_S, WATCHDOG_TOL_S = 0.5, 2.0, 0.3
-"""The firmware watchdog after the last setpoint, and the tolerance judged on a loaded VM."""
+"""The firmware watchdog after the last setpoint, and the tolerance judged on a loaded machine."""
 KILL_LOG_BOUND_S = 0.25
 """The log must hold rows up to this close to the kill (its crash-safety bound is 0.1 s; the
 rest is the tick in flight and the SITL-free margin on a loaded machine)."""

@@ -158,7 +158,7 @@ BEACON_10HZ = dict(noise="seed", fix_hz=10.0, **GPS_BEACON)
 
 @pytest.mark.parametrize("seed", [3, 7])
 def test_ellipse_landing_through_a_10hz_beacon_with_the_route_model(seed):
-    """Issue 5's beacon (10 Hz, 2 cm, 2 cm/s, 50 ms) on the radio path without the radio: the
+    """A GPS-rate beacon (10 Hz, 2 cm, 2 cm/s, 50 ms) on the radio path without the radio: the
     learned route lets the drone land on the ellipse (seeds 0-9: 10 landed since the deck-height
     IMM; before it one touched the deck in DESCEND, before the TOUCHDOWN gate opened)."""
     s = run_landing_firmware(VEHICLE, "ellipse", FlightConfig(),
@@ -169,7 +169,7 @@ def test_ellipse_landing_through_a_10hz_beacon_with_the_route_model(seed):
 
 @pytest.mark.parametrize("seed", [0, 5])
 def test_line_landing_through_a_10hz_beacon(seed):
-    """A deck going straight, seen through issue 5's 10 Hz beacon: the route model never
+    """A deck going straight, seen through the 10 Hz GPS-rate beacon: the route model never
     engages on a line, so the turn UKF's preview alone must not run ahead of the deck (with the
     old 60 rad/s^3 turn-jerk noise it ran 5-10 % fast, the drone flew 5.7 cm ahead, never
     passed the 3 cm DESCEND gate and was landed in place off the deck by the geofence)."""
@@ -190,9 +190,9 @@ def test_the_turn_model_alone_never_descends_through_a_10hz_beacon():
 
 
 def test_sitl_ellipse_landing_through_a_signed_10hz_beacon(tmp_path):
-    """The real path at issue 5's beacon (10 Hz, 2 cm, 2 cm/s, 50 ms, signed, through the
+    """The real path with the GPS-rate beacon (10 Hz, 2 cm, 2 cm/s, 50 ms, signed, through the
     bridge): cflib over UDP, the route model learned in flight (seeds 0-9: 10 / 10 landed
-    in two batches on a normal-speed day)."""
+    in two batches on an unloaded host)."""
     for seed in (0, 1):
         s = demo("ellipse", 1.0, tmp_path / f"seed{seed}", seed=seed, plots=False,
                  beacon_hz=10.0, beacon_noise_m=0.02, beacon_latency_ms=50.0,
@@ -200,7 +200,7 @@ def test_sitl_ellipse_landing_through_a_signed_10hz_beacon(tmp_path):
         if s["landed"]:
             break
         # The suite's longest real-time flight (the route model learns for two laps): on a
-        # slow shared VM a telemetry gap over 300 ms lands the drone in place, which is the
+        # slow shared host a telemetry gap over 300 ms lands the drone in place, which is the
         # safety rule doing its job, not this path failing; that alone earns a second seed.
         stalls = {e["reason"] for e in s["safety_events"]} & {
             "telemetry_stale_300ms", "telemetry_frozen_300ms"}

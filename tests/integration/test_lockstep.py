@@ -1,4 +1,4 @@
-"""Closed-loop behaviour of the default preset on the nonlinear plant (the issue's targets).
+"""Closed-loop behaviour of the default preset on the nonlinear plant (the tracking targets).
 
 These assert behaviour (convergence, tracking error, no failed solves), not timing: timing is
 measured by `flightctl sim --json` and reported in the README.
@@ -39,10 +39,10 @@ def test_line_with_seed_noise(seed):
 def test_ellipse_is_tracked_without_divergence():
     m, trace = _run("ellipse")
     a = trace.arrays()
-    # A solve can hit OSQP's 5 ms time limit when this VM stalls; such a tick is held (never
+    # A solve can hit OSQP's 5 ms time limit when the host stalls; such a tick is held (never
     # applied), so allow a couple.
     assert not m["diverged"] and m["failed_solves"] <= 2
-    # The issue's target is rms <= 2 cm; the paper's best was a minimum of 8 cm, never converging.
+    # The target is rms <= 2 cm; the paper's best was a minimum of 8 cm, never converging.
     assert m["rms_error_m"] <= 0.02
     err = np.linalg.norm(a["pos"] - a["target_pos"], axis=1)[a["t"] >= 3.0]
     assert err.max() < 0.08
@@ -79,7 +79,7 @@ def test_forced_failures_are_held_and_counted():
 
 
 def test_ellipse_with_a_10hz_beacon_estimates_the_deck_within_the_targets():
-    """Issue 5: ellipse 1 m/s, beacon 10 Hz, sigma 2 cm, 50 ms latency: the platform
+    """The GPS-rate beacon: ellipse 1 m/s, 10 Hz, sigma 2 cm, 50 ms latency: the platform
     estimate at each fix <= 1.5 cm rms and 50 ms ahead <= 2 cm rms (3D)."""
     from sim.beacon import BeaconConfig
     from sim.lockstep import LockstepConfig, LockstepRun
@@ -131,7 +131,7 @@ def test_ellipse_with_the_exact_preview_meets_issue_2():
 
 
 def test_ellipse_with_the_estimated_preview_meets_issue_2():
-    """Issue 2's ellipse target from the controller's own prediction (no future of the path):
+    """The ellipse target from the controller's own prediction (no future of the path):
     converged_s <= 3 s and rms <= 2 cm. Before the turn rate's second derivative (w'') entered
     the prediction it converged only at 9.85 s: the preview's acceleration 0.1 s ahead was
     up to 4.4 m/s^2 off where the curvature peaks, and the velocity error reached 0.14 m/s at
@@ -148,7 +148,7 @@ def test_ellipse_with_the_estimated_preview_meets_issue_2():
 
 @pytest.mark.parametrize("seed", [0, 2])
 def test_ellipse_through_a_10hz_beacon_tracks_within_3cm_with_the_route_model(seed):
-    """Issue 5's setup (10 Hz, 2 cm, 2 cm/s, 50 ms), default preset: the learned route
+    """The GPS-rate beacon (10 Hz, 2 cm, 2 cm/s, 50 ms), default preset: the learned route
     (flightctl.estimation.route) predicts the turns no local model sees. Measured over seeds
     0-9: 0.7-1.2 cm rms (last 3 s), the deck estimate 0.8-1.3 cm in 3D (seed 2 is the worst
     horizontally); with the turn UKF alone 14.7-16.9 cm, and it flipped the vehicle before the

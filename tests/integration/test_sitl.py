@@ -37,9 +37,9 @@ def sitl():
 
 
 COLD_CONNECT_TRIES = 3
-"""A cold connect is ~120 request/answer round trips (0.1 s here, 0.4 s with every core busy);
-CI once saw 1.1 s on a loaded runner. The fastest of up to three must be < 1 s; the spread is
-measured by ``flightctl bench --sitl``."""
+"""A cold connect is ~120 request/answer round trips (0.1 s on an idle machine, 0.4 s with
+every core busy); CI once saw 1.1 s on a loaded runner. The fastest of up to three must be
+< 1 s; the spread is measured by ``flightctl bench --sitl``."""
 
 
 def _cold_connect_s(uri: str, cache: Path) -> float:

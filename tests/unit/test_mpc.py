@@ -132,7 +132,7 @@ def test_tilt_bound_is_a_soft_row_with_its_own_slack():
     N = 10
     prev = TargetPreview(pos=np.tile([0.4, 0.4, 0.0], (N + 1, 1)), vel=np.zeros((N + 1, 3)),
                          acc=np.zeros((N + 1, 3)), floor_z=np.full(N + 1, -1.0))
-    slow_ok = SolverSettings(time_limit_s=1.0)  # behaviour, not timing (this VM stalls)
+    slow_ok = SolverSettings(time_limit_s=1.0)  # behaviour, not timing (loaded hosts stall)
 
     def worst_tilt(max_tilt):
         cfg = preset("default", solver=slow_ok, max_tilt_rad=max_tilt)

@@ -363,6 +363,17 @@ def _flight_config(path: str | None) -> Any:
     return FlightConfig() if path is None else load_flight_config(path)
 
 
+def cmd_config(args: argparse.Namespace) -> int:
+    from flightctl.config_doc import markdown, show
+    from flightctl.flightconfig import FlightConfig
+
+    if args.config_command == "doc":
+        print(markdown(FlightConfig()), end="")
+    else:
+        print(show(_flight_config(args.config)), end="")
+    return 0
+
+
 def _bridge_config(args: argparse.Namespace, listen: str) -> Any:
     from flightctl.beacon.bridge import BridgeConfig
     from flightctl.beacon.geodesy import DEFAULT_ORIGIN, GeoOrigin
@@ -577,6 +588,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--vehicle", help="vehicle TOML (default: the Crazyflie 2.0 file)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_identify)
+
+    p = sub.add_parser("config", help="the flight configuration: the effective values, or the "
+                                      "generated reference (docs/configuration.md)")
+    csub = p.add_subparsers(dest="config_command", required=True)
+    c = csub.add_parser("show", help="every field with the value that would fly")
+    c.add_argument("--config", help="a flight config TOML whose overrides to apply")
+    c.set_defaults(func=cmd_config)
+    c = csub.add_parser("doc", help="the configuration reference in markdown (the defaults)")
+    c.set_defaults(func=cmd_config)
 
     p = sub.add_parser("keygen", help="write a random MAVLink signing key (mode 0600)")
     p.add_argument("file")

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field, replace
 from flightctl.control.attitude_mpc import AttitudeLoopModel, AttitudeMpcConfig
 from flightctl.control.config import MpcConfig
 from flightctl.mission import MissionConfig
+from flightctl.realtime import RealtimeConfig
 from flightctl.safety import SafetyConfig
 
 
@@ -47,39 +48,48 @@ class PlatformModel(enum.Enum):
 class FlightConfig:
     mpc: MpcConfig = field(default_factory=MpcConfig)
     mission: MissionConfig = field(default_factory=MissionConfig)
-    touchdown_window_s: float = 0.45      # deck acceleration look-ahead below the wait height
+    touchdown_window_s: float = 0.45
+    """Deck acceleration look-ahead below the wait height."""
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     actuation: Actuation = Actuation.ATTITUDE
+    """What the loop sends: attitude setpoints (the real firmware's only path) or motor
+    commands (lock-step only)."""
     control_model: ControlModel = ControlModel.ATTITUDE
+    """The model the MPC plans with under attitude actuation: the identified attitude loop,
+    or the motor-level model."""
     attitude_loop: AttitudeLoopModel = field(default_factory=AttitudeLoopModel)
     attitude_mpc: AttitudeMpcConfig = field(default_factory=AttitudeMpcConfig)
     attitude_lookahead: int = 2
-    telemetry_sigma_m: float = 0.0        # vehicle KF measurement noise (0: use telemetry raw)
+    """Motor-planned control model: the attitude predicted this many steps ahead is sent."""
+    telemetry_sigma_m: float = 0.0
+    """Vehicle filter measurement noise (0: use the telemetry raw)."""
     telemetry_sigma_mps: float = 0.0
+    """Vehicle filter velocity measurement noise (0: use the telemetry raw)."""
     platform_model: PlatformModel = PlatformModel.ROUTE
-    platform_sigma_m: float = 0.02        # platform fix noise the predictor assumes
+    """The platform predictor: route (default), turn or jerk."""
+    platform_sigma_m: float = 0.02
+    """Platform fix noise the predictor assumes."""
     platform_sigma_mps: float = 0.02
-    command_delay_s: float = 0.0          # extra prediction for the uplink (added to telemetry age)
+    """Platform fix velocity noise the predictor assumes."""
+    command_delay_s: float = 0.0
+    """Extra prediction for the uplink (added to the telemetry age)."""
     deck_length_m: float = 0.20
+    """Deck length, along its heading."""
     deck_width_m: float = 0.10
+    """Deck width."""
     floor_z_m: float = 0.0
-    touchdown_thrust_fraction: float = 1.0   # TOUCHDOWN thrust cap start, x hover thrust
-    # Learn the thrust scale in flight and send T / s (offset-free height with a wrong mass
-    # or thrust map; flightctl.estimation.thrust_scale). Attitude actuation only.
+    """Height of the floor, world ENU."""
+    touchdown_thrust_fraction: float = 1.0
+    """TOUCHDOWN's thrust cap at its start, as a fraction of the hover thrust."""
     estimate_thrust_scale: bool = True
+    """Learn the thrust scale in flight and send T / s: offset-free height with a wrong mass or
+    thrust map (flightctl.estimation.thrust_scale). Attitude actuation only."""
     max_duration_s: float = 40.0
-    max_target_acc_mps2: float = 6.0          # cap on the platform acceleration fed forward
-    # The loop thread's SCHED_FIFO priority in real time (flightctl.realtime; None: the
-    # normal policy). Refused without CAP_SYS_NICE; the flight goes on and the log says so.
-    realtime_priority: int | None = 10
-    # The SCHED_FIFO priority of the process's other threads (cflib's link threads, the
-    # beacon reader) while the loop runs: below the loop's, so a thread holding the
-    # interpreter lock is never preempted by another process while the loop waits for it.
-    companion_priority: int | None = 5
-    # With both priorities applied, run the process's threads on one CPU while the loop runs
-    # (flightctl.realtime.one_cpu): a companion then runs only while the loop waits, and can
-    # no longer hold the interpreter lock while the loop computes.
-    one_cpu: bool = True
+    """A flight longer than this lands in place."""
+    max_target_acc_mps2: float = 6.0
+    """Cap on the platform acceleration fed forward."""
+    realtime: RealtimeConfig = field(default_factory=RealtimeConfig)
+    """How the real-time runner schedules the flight (not the flight itself)."""
 
     def with_(self, **changes: object) -> FlightConfig:
         return replace(self, **changes)  # type: ignore[arg-type]

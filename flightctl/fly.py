@@ -137,9 +137,9 @@ def fly_uri(uri: str, feed: PlatformFeed, clock: WallClock, cfg: FlightConfig,
             link.send_stop()
             time.sleep(0.01)
         with _Interrupt() as intr, single_threaded_blas(), CollectorPauses() as collector, \
-                realtime_priority(cfg.realtime_priority) as prio, \
-                companion_priority(cfg.companion_priority) as others, \
-                one_cpu(loop_cpu() if cfg.one_cpu and prio.applied and others.applied
+                realtime_priority(cfg.realtime.loop_priority) as prio, \
+                companion_priority(cfg.realtime.companion_priority) as others, \
+                one_cpu(loop_cpu() if cfg.realtime.one_cpu and prio.applied and others.applied
                         else None) as pinned:
             loop.realtime_priority = {"applied": prio.applied, "priority": prio.priority,
                                       "reason": prio.reason,
@@ -183,9 +183,9 @@ threads raised 9/10; with the world raised too 10/10, overruns 395 -> 22)."""
 
 def world_cpu_args(cfg: FlightConfig | None) -> tuple[str, ...]:
     """``--avoid-cpu N`` for the dry run's world, N the CPU the loop runs on when
-    ``FlightConfig.one_cpu`` applies (both priorities granted): the world then never competes
-    with the loop's companions (if they are refused, it merely keeps off a CPU)."""
-    cpu = loop_cpu() if (cfg or FlightConfig()).one_cpu else None
+    ``FlightConfig.realtime.one_cpu`` applies (both priorities granted): the world then never
+    competes with the loop's companions (if they are refused, it merely keeps off a CPU)."""
+    cpu = loop_cpu() if (cfg or FlightConfig()).realtime.one_cpu else None
     return ("--avoid-cpu", str(cpu)) if cpu is not None else ()
 
 

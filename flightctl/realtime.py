@@ -70,6 +70,23 @@ class TickTimer:
         self.wall_s = time.perf_counter() - self._w0
 
 
+
+@dataclass(frozen=True)
+class RealtimeConfig:
+    """How the real-time runner schedules a flight (lock-step runs ignore it)."""
+
+    loop_priority: int | None = 10
+    """The loop thread's SCHED_FIFO priority (None: the normal policy). Refused without
+    CAP_SYS_NICE; the flight goes on and the log says so."""
+    companion_priority: int | None = 5
+    """The SCHED_FIFO priority of the process's other threads (cflib's link threads, the
+    beacon reader) while the loop runs: below the loop's, so a thread holding the interpreter
+    lock is never preempted by another process while the loop waits for it."""
+    one_cpu: bool = True
+    """With both priorities applied, run the process's threads on one CPU while the loop runs
+    (:func:`one_cpu`): a companion then runs only while the loop waits, and can no longer hold
+    the interpreter lock while the loop computes."""
+
 @dataclass(frozen=True)
 class PriorityOutcome:
     """What :func:`realtime_priority` did: ``applied`` and, when not, why."""

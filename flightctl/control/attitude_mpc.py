@@ -44,6 +44,7 @@ class AttitudeLoopModel:
     firmware's controller in the same world gives the same fit (tau 0.1257 s, 27.7 ms)."""
 
     tau_s: float = 0.126
+    """Time constant of the closed onboard attitude loop the MPC plans with."""
     # Predicting 45 ms ahead tracked the ellipse best in a firmware lock-step sweep (the loop
     # has more phase lag than a first order).
     dead_time_s: float = 0.045
@@ -54,6 +55,7 @@ class AttitudeLoopModel:
     """DC gain k: the loop settles at k times the angle sent. The station sends phi_c / k so
     the plan's unity-gain model holds (1.0 on the SITL and the real firmware's controller)."""
     source: str = "SITL roll step response at hover, first-order-plus-dead-time fit"
+    """Where the model comes from (a flightctl identify file once one is loaded)."""
 
 
 ATTITUDE_SOLVER = SolverSettings(adaptive_rho_interval=15, adaptive_rho_tolerance=2.0)
@@ -72,18 +74,31 @@ one tick a flight, while the line's solves of >= 100 iterations fell 27 -> 8."""
 @dataclass(frozen=True)
 class AttitudeMpcConfig:
     horizon: int = 30
+    """Prediction horizon of the attitude MPC, in control steps."""
     ts_s: float = 0.01
+    """Control period (the loop's tick)."""
     q_pos: float = 100.0
+    """Weight on the position error (per m, each axis)."""
     q_vel: float = 6.0
+    """Weight on the velocity error (per m/s, each axis)."""
     q_att: float = 1.0
+    """Weight on the roll and pitch error against the flat reference (per rad)."""
     r_du: tuple[float, float, float] = (50.0, 50.0, 0.5)
+    """Weights on each command's change per tick (roll, pitch [rad], a_z [m/s^2])."""
     du_max: tuple[float, float, float] = (0.08, 0.08, 2.0)
+    """Bound on each command's change per tick (roll, pitch [rad], a_z [m/s^2])."""
     max_tilt_rad: float = 0.75
+    """Bound on the commanded roll and pitch (and by the thrust available)."""
     a_z_range_mps2: tuple[float, float] = (-7.0, 9.0)
+    """Range of the commanded vertical acceleration (top also by the thrust)."""
     max_position_error_m: float = 0.4
-    yaw_gain: float = 2.0                 # yaw rate command = -k psi [1/s]
+    """Position error the plan sees at most (a far target is approached)."""
+    yaw_gain: float = 2.0
+    """Yaw rate command = -k psi [1/s]."""
     floor_soft_weights: tuple[float, float] = (1e4, 1e2)
+    """Linear and quadratic weights of the soft floor row."""
     fallback_after: int = 3
+    """Failed solves in a row after which the controller holds level."""
     solver: SolverSettings = ATTITUDE_SOLVER
 
 

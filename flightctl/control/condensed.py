@@ -81,16 +81,25 @@ class SolverSettings:
     """OSQP settings. A result is accepted only with status 'solved' (never 'inaccurate')."""
 
     eps_abs: float = 1e-4
+    """OSQP's absolute tolerance on the residuals."""
     eps_rel: float = 1e-4
+    """OSQP's relative tolerance on the residuals."""
     max_iter: int = 400
+    """ADMM iterations before OSQP gives up (the result is then not applied)."""
     time_limit_s: float = 0.005
+    """OSQP's wall-clock limit per solve; a solve over it is not applied."""
     polish: bool = False
+    """Polish the solution (an extra factorisation; off for the 10 ms tick)."""
     rho: float = 0.1
+    """ADMM step size at setup."""
     adaptive_rho: bool = True
+    """Let OSQP re-estimate rho during the solve."""
     adaptive_rho_interval: int = 25
+    """Iterations between rho re-estimates."""
     adaptive_rho_tolerance: float = 5.0
     """OSQP updates rho when its estimate differs from the current rho by this factor."""
     check_termination: int = 5
+    """Iterations between OSQP's convergence checks."""
 
 
 @dataclass(frozen=True)

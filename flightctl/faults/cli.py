@@ -102,6 +102,6 @@ def register(sub: Any) -> None:
     p.add_argument("--jobs", type=int, default=1,
                    help="scenarios run at once (default 1: on a loaded machine two SITL worlds "
                         "and two ground stations starve each other, and every station's "
-                        "loop runs on the same CPU, FlightConfig.one_cpu)")
+                        "loop runs on the same CPU, FlightConfig.realtime.one_cpu)")
     p.add_argument("--out", help="keep each run's files here (default: a temporary directory)")
     p.set_defaults(func=cmd_faults)

@@ -222,10 +222,10 @@ def test_full_landing_over_udp_through_cflib(tmp_path):
         "shutdown must leave the drone out of the watchdog trap"
     assert s["sitl"]["estop"] is None
     prio = s["realtime_priority"]
-    assert prio["priority"] == FlightConfig().realtime_priority
+    assert prio["priority"] == FlightConfig().realtime.loop_priority
     assert prio["applied"] or prio["reason"], "a refused SCHED_FIFO must say why"
     companions = prio["companions"]   # cflib's and the beacon's threads, below the loop
-    assert companions["priority"] == FlightConfig().companion_priority < prio["priority"]
+    assert companions["priority"] == FlightConfig().realtime.companion_priority < prio["priority"]
     assert companions["applied"] or companions["reason"]
     # The world stands in for the drone: real-time too, or it says why not.
     assert s["sitl"]["scheduling"].startswith("SCHED_FIFO 5") if prio["applied"] \

@@ -1,10 +1,11 @@
-"""Run the lock-step tracking scenarios for both presets and print the README's results table.
+"""Run the lock-step tracking scenarios for both presets and print the tracking results table.
 
     .venv/bin/python tools/results_table.py            # markdown table on stdout
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import subprocess
 import sys
@@ -20,6 +21,8 @@ SCENARIOS = [
 
 
 def main() -> int:
+    argparse.ArgumentParser(description=__doc__,
+                            formatter_class=argparse.RawDescriptionHelpFormatter).parse_args()
     print("| scenario | preset | converged_s | rms_error_m (last 3 s) | min_error_m "
           "| solve p50 / p99 ms | overruns | failed solves | diverged |")
     print("|---|---|---|---|---|---|---|---|---|")

@@ -69,12 +69,12 @@ class TimedFlightLoop(FlightLoop):
         if self.done:
             raise _MissionOverError
         c0 = time.thread_time()
-        fix_seq = self._fix_seq
+        fix_seq = self.deck.fix_seq
         t0 = sink.clock()
         rec = super().tick(now, lateness_s)
         sink.seconds.append(sink.clock() - t0)
         sink.cpu_seconds.append(time.thread_time() - c0)
-        sink.fused.append(self._fix_seq != fix_seq)
+        sink.fused.append(self.deck.fix_seq != fix_seq)
         sink.mpc_ticks += rec.applied != "none"
         sink.on_tick()
         if len(sink.seconds) >= sink.ticks:

@@ -79,6 +79,7 @@ def test_warm_up_before_every_tick_leaves_the_flight_identical(monkeypatch, plat
     QP included: the OSQP iterations, which follow the real solver's warm start, too; the
     route model runs at a 10 Hz beacon)."""
     import flightctl.loop as loop_module
+    import flightctl.stages.deck as deck_module
 
     # The route model descends once it has learnt the route (10.6 s into this flight).
     fix_hz, seconds = (100.0, 6.0) if platform_model == PlatformModel.JERK else (10.0, 12.0)
@@ -93,7 +94,7 @@ def test_warm_up_before_every_tick_leaves_the_flight_identical(monkeypatch, plat
         return counted
 
     for name in ("horizontal_acc_norms", "peak_horizontal_acc"):
-        monkeypatch.setattr(loop_module, name, counting(getattr(loop_module, name)))
+        monkeypatch.setattr(deck_module, name, counting(getattr(deck_module, name)))
     cold = _Ticks()
     run_landing_firmware(VEHICLE, "ellipse", flight, cfg, recorder=cold)
     cold_calls, norms_calls[0] = norms_calls[0], 0

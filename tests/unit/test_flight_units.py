@@ -330,16 +330,16 @@ def test_in_real_time_the_state_is_predicted_past_the_ticks_own_compute_time_not
     clock = _StepClock()
     realtime = FlightLoop(VEHICLE, _SlowMovingVehicle(clock), _StillFeed(clock, 99.0), cfg)
     realtime.run(clock)
-    assert realtime._x_est is not None
-    lead = realtime._x_est[0] - dead * 1.0     # metres ahead at 1 m/s beyond the dead time
+    assert realtime.vehicle_stage.x_est is not None
+    lead = realtime.vehicle_stage.x_est[0] - dead * 1.0     # metres ahead at 1 m/s beyond the dead time
     assert 0.005 <= lead <= 0.005 + 0.05, lead
     clock = _StepClock()
     lockstep = FlightLoop(VEHICLE, _SlowMovingVehicle(clock), _StillFeed(clock, 99.0), cfg)
     for k in range(30):
         clock.t = k * cfg.mpc.ts_s
         lockstep.tick(clock.t)
-    assert lockstep._x_est is not None
-    assert lockstep._x_est[0] == pytest.approx(dead * 1.0, abs=1e-6)
+    assert lockstep.vehicle_stage.x_est is not None
+    assert lockstep.vehicle_stage.x_est[0] == pytest.approx(dead * 1.0, abs=1e-6)
 
 
 def test_the_deck_acceleration_fed_forward_is_capped_in_size_not_direction():
@@ -358,7 +358,7 @@ def test_the_deck_acceleration_fed_forward_is_capped_in_size_not_direction():
         s = path.sample(t)
         loop.platform.update(t, s.pos, s.vel)
         _, _, raw = loop.platform.predict(t, loop.N, loop.ts)
-        _, _, pa = loop._platform_preview(t)
+        _, _, pa = loop.deck.preview(t)
         norm = np.linalg.norm(raw, axis=1)
         if norm.max() <= cfg.max_target_acc_mps2:
             assert np.array_equal(pa, raw)

@@ -6,7 +6,8 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
-CORE = ("flightctl/loop.py", "flightctl/control", "flightctl/estimation", "flightctl/mission",
+CORE = ("flightctl/loop.py", "flightctl/stages", "flightctl/runner.py", "flightctl/control",
+        "flightctl/estimation", "flightctl/mission",
         "flightctl/safety", "flightctl/link", "flightctl/beacon", "flightctl/flightlog",
         "flightctl/model", "flightctl/types.py", "flightctl/vehicle.py",
         "flightctl/flightconfig.py", "flightctl/realtime.py", "flightctl/errors.py")

@@ -37,7 +37,7 @@ def test_default_unconstrained_loop_is_stable():
 
 
 def test_constraints_hold_on_every_predicted_step():
-    c = MpcController(V, M, preset("default"))
+    c = MpcController(V, M, preset("default", solver=UNTIMED))
     x = np.zeros(12)
     x[0], x[3] = -1.0, -1.0  # far behind and moving away: the increments saturate
     r = c.step(x, _preview(c.N, floor=0.0))
@@ -70,7 +70,7 @@ def test_a_failed_solve_is_never_applied_and_leads_to_the_fallback():
 
 
 def test_an_infeasible_paper_qp_is_held_not_applied():
-    c = MpcController(V, M, preset("paper"))
+    c = MpcController(V, M, preset("paper", solver=UNTIMED))
     x = np.zeros(12)
     x[2], x[5] = -0.5, -3.0  # below the platform and falling: e_z >= 0 is hard there
     u_before = c.u_prev.copy()

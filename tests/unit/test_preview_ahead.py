@@ -141,7 +141,7 @@ def test_a_tick_uses_the_prepared_preview_moved_to_its_time_or_predicts_it_again
         loop.fuse_ahead(t_next)
         clock[0] = t_next + lateness
         rec = loop.tick(clock[0], lateness_s=lateness)
-        want, _, _ = loop._platform_preview(clock[0] + loop._ahead)
+        want, _, _ = loop.deck.preview(clock[0] + loop.vehicle_stage.ahead)
         if model == PlatformModel.JERK:
             assert np.array_equal(rec.platform_pos, want[0])   # the very same rows
         else:
@@ -151,10 +151,10 @@ def test_a_tick_uses_the_prepared_preview_moved_to_its_time_or_predicts_it_again
     assert counts == ((2, 0, 1) if model == PlatformModel.JERK else (1, 1, 1))
     clock[0] = 0.64
     loop.fuse_ahead(0.64)
-    loop._fused_ahead = False          # as if that fusion had failed: the tick fuses its own
+    loop.deck.fused_ahead = False          # as if that fusion had failed: the tick fuses its own
     clock[0] = 0.65
     loop.tick(0.65)
-    assert loop._prepared is None
+    assert loop.deck.prepared is None
     assert (st.preview_reused, st.preview_shifted, st.preview_redone) == counts
 
 

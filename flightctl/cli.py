@@ -363,6 +363,22 @@ def _flight_config(path: str | None) -> Any:
     return FlightConfig() if path is None else load_flight_config(path)
 
 
+def cmd_report(args: argparse.Namespace) -> int:
+    from flightctl.report import report
+
+    if args.runs < 1:
+        raise ConfigError(f"--runs must be >= 1, got {args.runs}")
+    page = report(args.runs, args.workers, tracking=not args.no_tracking,
+                  crazyflow=False if args.no_crazyflow else None,
+                  progress=lambda m: print(m, file=sys.stderr))
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(page, encoding="utf-8")
+    print(page, end="")
+    print(f"report: wrote {out}", file=sys.stderr)
+    return 0
+
+
 def cmd_config(args: argparse.Namespace) -> int:
     from flightctl.config_doc import markdown, show
     from flightctl.flightconfig import FlightConfig
@@ -588,6 +604,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--vehicle", help="vehicle TOML (default: the Crazyflie 2.0 file)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_identify)
+
+    p = sub.add_parser("report", help="rerun the headline figures and write them, each row "
+                                      "with its command, commit and machine")
+    p.add_argument("--runs", type=int, default=100, help="Monte Carlo runs a landing row")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--out", default="docs/headline.md")
+    p.add_argument("--no-tracking", action="store_true", help="skip the tracking rows")
+    p.add_argument("--no-crazyflow", action="store_true",
+                   help="skip the crazyflow row even when its environment is there")
+    p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("config", help="the flight configuration: the effective values, or the "
                                       "generated reference (docs/configuration.md)")

@@ -331,7 +331,8 @@ def test_in_real_time_the_state_is_predicted_past_the_ticks_own_compute_time_not
     realtime = FlightLoop(VEHICLE, _SlowMovingVehicle(clock), _StillFeed(clock, 99.0), cfg)
     realtime.run(clock)
     assert realtime.vehicle_stage.x_est is not None
-    lead = realtime.vehicle_stage.x_est[0] - dead * 1.0     # metres ahead at 1 m/s beyond the dead time
+    # metres ahead at 1 m/s beyond the dead time
+    lead = realtime.vehicle_stage.x_est[0] - dead * 1.0
     assert 0.005 <= lead <= 0.005 + 0.05, lead
     clock = _StepClock()
     lockstep = FlightLoop(VEHICLE, _SlowMovingVehicle(clock), _StillFeed(clock, 99.0), cfg)

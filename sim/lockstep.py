@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from flightctl.control.condensed import without_time_limit
 from flightctl.control.config import MpcConfig
 from flightctl.control.mpc import Applied, MpcController
 from flightctl.control.reference import PreviewSmoother, TargetPreview
@@ -61,6 +62,9 @@ class LockstepConfig:
     beacon_preview_blend: float = 1.0
     max_preview_acc_mps2: float | None = None  # None: g tan(the feedforward's tilt limit)
     turn_prior_tau_s: float | None = 0.1  # the turn model's turn-rate prior (None: w_dot)
+    # OSQP's wall-clock limit is lifted (flightctl.control.condensed.without_time_limit) so a
+    # run depends only on its seed; True keeps the configured limit (a real-time rehearsal).
+    solver_time_limit: bool = False
 
 
 @dataclass
@@ -131,6 +135,8 @@ class LockstepRun:
         if cfg.noise not in NOISE_PROFILES:
             raise ValueError(f"unknown noise profile {cfg.noise!r} "
                              f"(known: {', '.join(NOISE_PROFILES)})")
+        if not cfg.solver_time_limit:
+            mpc_cfg = mpc_cfg.with_(solver=without_time_limit(mpc_cfg.solver))
         self.vehicle, self.path, self.mpc_cfg, self.cfg = vehicle, path, mpc_cfg, cfg
         self.ts = mpc_cfg.ts_s
         self.model = hover_model(vehicle, self.ts)

@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from flightctl.control.condensed import without_time_limit
 from flightctl.flightconfig import Actuation, FlightConfig, PlatformModel
 from flightctl.landing import judge_touchdown
 from flightctl.link.units import thrust_command
@@ -303,9 +304,9 @@ def _lockstep_solver(flight: FlightConfig, cfg: LandingRunConfig) -> FlightConfi
     if cfg.solver_time_limit:
         return flight
     return flight.with_(
-        mpc=flight.mpc.with_(solver=replace(flight.mpc.solver, time_limit_s=1e10)),
+        mpc=flight.mpc.with_(solver=without_time_limit(flight.mpc.solver)),
         attitude_mpc=replace(flight.attitude_mpc,
-                             solver=replace(flight.attitude_mpc.solver, time_limit_s=1e10)))
+                             solver=without_time_limit(flight.attitude_mpc.solver)))
 
 
 def _impairments(cfg: LandingRunConfig, link: _Link) -> dict[str, Any]:

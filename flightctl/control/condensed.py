@@ -32,7 +32,7 @@ from __future__ import annotations
 import copy
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -100,6 +100,17 @@ class SolverSettings:
     """OSQP updates rho when its estimate differs from the current rho by this factor."""
     check_termination: int = 5
     """Iterations between OSQP's convergence checks."""
+
+
+LIFTED_TIME_LIMIT_S = 1e10
+"""The wall-clock limit of a solver in a lock-step run: none in practice. A lock-step result
+must depend only on its seed, not on how loaded the machine is (under load a 0.2 ms solve can
+take 5 ms and be refused); ``max_iter`` still bounds every solve."""
+
+
+def without_time_limit(settings: SolverSettings) -> SolverSettings:
+    """``settings`` with the wall-clock limit lifted (:data:`LIFTED_TIME_LIMIT_S`)."""
+    return replace(settings, time_limit_s=LIFTED_TIME_LIMIT_S)
 
 
 @dataclass(frozen=True)

@@ -9,27 +9,26 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from flightctl.cli_types import (
+    OneLineParser,
+    finite_vector,
+    integer,
+    number,
+    quiet_broken_pipe,
+    uri,
+)
 from flightctl.errors import ConfigError
 from flightctl.faults.cli import register as register_faults
 from flightctl.flightlog.cli import register as register_logs
 from flightctl.mc_cli import register as register_mc
 from flightctl.params.cli import register as register_params
 from sim.path_options import SPEED_HELP, platform_speed
+from sim.paths import SCENARIOS
 
 EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_USAGE = 2
-
-
-def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
-    try:
-        values = tuple(float(v) for v in text.split(","))
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"{what}: expected {n} comma-separated numbers, "
-                                         f"got {text!r}") from exc
-    if len(values) != n:
-        raise argparse.ArgumentTypeError(f"{what}: expected {n} numbers, got {len(values)}")
-    return values
+SPEED = number(0.0, 20.0, lo_open=True)   # platform speed [m/s]
 
 
 def _range(text: str) -> tuple[float, float, int]:
@@ -69,19 +68,22 @@ def cmd_model(args: argparse.Namespace) -> int:
 
 
 def _add_run_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--scenario", default="line", help="line | ellipse | figure8")
+    p.add_argument("--scenario", default="line", choices=SCENARIOS)
     p.add_argument("--path", help="platform path file: CSV t,x,y[,z] or GPX")
-    p.add_argument("--path-scale", type=float, default=1.0, help="scale of a path file")
-    p.add_argument("--speed", type=float, help=SPEED_HELP)
+    p.add_argument("--path-scale", type=number(0.0, 1e3, lo_open=True), default=1.0,
+                   help="scale of a path file")
+    p.add_argument("--speed", type=SPEED, help=SPEED_HELP)
     p.add_argument("--preset", default="default", choices=("default", "paper"))
     p.add_argument("--terminal", choices=("dare", "dare+q"), help="terminal penalty")
-    p.add_argument("--horizon", type=int, help="override the preset's horizon N")
+    p.add_argument("--horizon", type=integer(1, 200), help="override the preset's horizon N")
     p.add_argument("--noise", default="none", choices=("none", "seed"))
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--duration", type=float, default=10.0, help="[s]")
-    p.add_argument("--start", type=lambda s: _floats(s, 3, "--start"), default=(-1.1, 0.0, 0.0),
+    p.add_argument("--seed", type=integer(0), default=0)
+    p.add_argument("--duration", type=number(0.0, 3600.0, lo_open=True), default=10.0,
+                   help="[s]")
+    p.add_argument("--start", type=finite_vector(3, 100.0), default=(-1.1, 0.0, 0.0),
                    help="start offset DX,DY,DZ from the platform [m]")
-    p.add_argument("--height", type=float, default=0.0, help="tracking height above deck [m]")
+    p.add_argument("--height", type=number(0.0, 10.0), default=0.0,
+                   help="tracking height above deck [m]")
     p.add_argument("--vehicle", help="vehicle TOML file (default: the shipped Crazyflie 2.0)")
 
 
@@ -108,7 +110,7 @@ def _build_run(args: argparse.Namespace) -> Any:
 
         if not args.beacon_rate > 0:
             raise ConfigError(f"--beacon-rate must be positive, got {args.beacon_rate}")
-        n = args.beacon_noise
+        n = 0.02 if args.beacon_noise is None else args.beacon_noise
         nv = n if args.beacon_vel_noise is None else args.beacon_vel_noise
         beacon = BeaconConfig(rate_hz=args.beacon_rate, sigma_h_m=n, sigma_v_m=2 * n,
                               sigma_vel_mps=nv, latency_s=args.beacon_latency_ms / 1e3,
@@ -192,7 +194,9 @@ def cmd_sim_land(args: argparse.Namespace) -> int:
     run_cfg = LandingRunConfig(noise=args.noise, seed=args.seed, start_xy_m=args.start[:2],
                                duration_s=max(args.duration, 30.0),
                                fix_hz=args.beacon_rate or 100.0,
-                               beacon_noise_m=args.beacon_noise if args.beacon_rate else None,
+                               beacon_noise_m=(0.02 if args.beacon_noise is None
+                                               else args.beacon_noise)
+                               if args.beacon_rate else None,
                                beacon_latency_s=args.beacon_latency_ms / 1e3
                                if args.beacon_rate else 0.0,
                                beacon_vel_noise_mps=args.beacon_vel_noise,
@@ -236,6 +240,13 @@ def cmd_sim_land(args: argparse.Namespace) -> int:
 
 def cmd_sim(args: argparse.Namespace) -> int:
     from flightctl.plots import tracking_figures
+
+    if args.through_firmware and not args.land:
+        raise ConfigError("--through-firmware needs --land (the tracking runs plan motors)")
+    if args.beacon_rate is None:
+        for flag in ("beacon_noise", "beacon_vel_noise"):
+            if getattr(args, flag) is not None:
+                raise ConfigError(f"--{flag.replace('_', '-')} needs --beacon-rate")
 
     args.speed = platform_speed(args.path, args.speed)
     if args.land:
@@ -366,8 +377,6 @@ def _flight_config(path: str | None) -> Any:
 def cmd_report(args: argparse.Namespace) -> int:
     from flightctl.report import report
 
-    if args.runs < 1:
-        raise ConfigError(f"--runs must be >= 1, got {args.runs}")
     page = report(args.runs, args.workers, tracking=not args.no_tracking,
                   crazyflow=False if args.no_crazyflow else None,
                   progress=lambda m: print(m, file=sys.stderr))
@@ -456,7 +465,7 @@ def _add_beacon_options(p: argparse.ArgumentParser) -> None:
                    help="accept unsigned beacon traffic (warns; never for real flights)")
     p.add_argument("--origin", help="LAT,LON,ALT of the local ENU frame (deg, deg, m)")
     p.add_argument("--sysid", type=int, help="beacon system id (default: the first heard)")
-    p.add_argument("--beacon-latency-ms", type=float, default=50.0,
+    p.add_argument("--beacon-latency-ms", type=number(0.0, 5000.0), default=50.0,
                    help="the beacon's fixed measurement-to-arrival latency")
 
 
@@ -515,12 +524,13 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="flightctl", description=__doc__)
+    parser: argparse.ArgumentParser = OneLineParser(prog="flightctl", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("model", help="print the linearised, discretised model")
     p.add_argument("--vehicle", help="vehicle TOML file")
-    p.add_argument("--ts", type=float, default=0.01, help="sample time [s]")
+    p.add_argument("--ts", type=number(0.0, 1.0, lo_open=True), default=0.01,
+                   help="sample time [s]")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_model)
 
@@ -537,14 +547,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--firmware", choices=("imitation", "real"), default="imitation",
                    help="with --through-firmware: the SITL's imitation, or the real firmware's "
                         "controller and mixer (cffirmware bindings; set CFFIRMWARE_PATH)")
-    p.add_argument("--beacon-rate", type=float,
+    p.add_argument("--beacon-rate", type=number(0.1, 1000.0),
                    help="platform fixes per second from a simulated beacon (default: a fix "
                         "every tick; with --land 100)")
-    p.add_argument("--beacon-noise", type=float, default=0.02,
+    p.add_argument("--beacon-noise", type=number(0.0, 10.0), default=None,
                    help="with --beacon-rate: horizontal sigma [m] (vertical 2x, velocity 1x/s)")
-    p.add_argument("--beacon-vel-noise", type=float,
+    p.add_argument("--beacon-vel-noise", type=number(0.0, 10.0),
                    help="with --beacon-rate: velocity sigma [m/s] (default: the noise, per s)")
-    p.add_argument("--beacon-latency-ms", type=float, default=50.0,
+    p.add_argument("--beacon-latency-ms", type=number(0.0, 5000.0), default=50.0,
                    help="with --beacon-rate: measurement-to-arrival latency")
     p.add_argument("--platform-model", choices=("route", "turn", "cv"), default="route",
                    help="with --beacon-rate: the platform estimator (route: the learned "
@@ -565,9 +575,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_tune)
 
     p = sub.add_parser("demo", help="the main job: a full SITL dry run over cflib")
-    p.add_argument("--scenario", default="ellipse")
-    p.add_argument("--speed", type=float, default=1.0)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--scenario", default="ellipse", choices=SCENARIOS)
+    p.add_argument("--speed", type=SPEED, default=1.0)
+    p.add_argument("--seed", type=integer(0), default=0)
     p.add_argument("--out", default="out/demo", help="where the log and plots go")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--config", help="flight config TOML: overrides of the defaults "
@@ -576,7 +586,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("fly", help="fly a Crazyflie (radio://) or the SITL (udp://)")
-    p.add_argument("--uri", required=True, help="radio://0/80/2M/E7E7E7E7E7 or udp://HOST:PORT")
+    p.add_argument("--uri", required=True, type=uri,
+                   help="radio://0/80/2M/E7E7E7E7E7 or udp://HOST:PORT")
     p.add_argument("--beacon", default="udpin:0.0.0.0:14550",
                    help="platform beacon link: udpin:HOST:PORT or serial:DEVICE[:BAUD]")
     _add_beacon_options(p)
@@ -595,11 +606,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("identify", help="identify the onboard attitude loop over the link "
                                         "(hover on the firmware, roll/pitch steps, land)")
-    p.add_argument("--uri", required=True, help="radio://... or udp://HOST:PORT")
+    p.add_argument("--uri", required=True, type=uri, help="radio://... or udp://HOST:PORT")
     p.add_argument("--out", default="out/identify/attitude_loop.json",
                    help="the fit, for fly --attitude-loop")
-    p.add_argument("--step-deg", type=float, default=8.0)
-    p.add_argument("--hover-z", type=float, default=0.5, help="hover height [m]")
+    p.add_argument("--step-deg", type=number(1.0, 20.0), default=8.0)
+    p.add_argument("--hover-z", type=number(0.2, 2.0), default=0.5, help="hover height [m]")
     p.add_argument("--repeats", type=int, default=2, help="sets of four steps")
     p.add_argument("--vehicle", help="vehicle TOML (default: the Crazyflie 2.0 file)")
     p.add_argument("--json", action="store_true")
@@ -607,8 +618,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("report", help="rerun the headline figures and write them, each row "
                                       "with its command, commit and machine")
-    p.add_argument("--runs", type=int, default=100, help="Monte Carlo runs a landing row")
-    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--runs", type=integer(1, 100000), default=100,
+                   help="Monte Carlo runs a landing row")
+    p.add_argument("--workers", type=integer(1, 256), default=2)
     p.add_argument("--out", default="docs/headline.md")
     p.add_argument("--no-tracking", action="store_true", help="skip the tracking rows")
     p.add_argument("--no-crazyflow", action="store_true",
@@ -634,8 +646,9 @@ def build_parser() -> argparse.ArgumentParser:
     m = bsub.add_parser("monitor", help="print accepted beacon fixes and rejection counts")
     m.add_argument("--listen", required=True, help="udpin:HOST:PORT or serial:DEVICE[:BAUD]")
     _add_beacon_options(m)
-    m.add_argument("--count", type=int, help="stop after N accepted fixes")
-    m.add_argument("--duration", type=float, help="stop after S seconds")
+    m.add_argument("--count", type=integer(1), help="stop after N accepted fixes")
+    m.add_argument("--duration", type=number(0.0, 1e6, lo_open=True),
+                   help="stop after S seconds")
     m.add_argument("--json", action="store_true")
     m.set_defaults(func=cmd_beacon_monitor)
 
@@ -652,7 +665,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sitl", action="store_true", help="SITL real-time benchmark")
     p.add_argument("--logs", action="store_true",
                    help="flight-log benchmark: a 60 s SITL flight's log into pandas and CSV")
-    p.add_argument("--seconds", type=float, default=20.0,
+    p.add_argument("--seconds", type=number(0.0, 3600.0, lo_open=True), default=20.0,
                    help="with --sitl: run length; with --logs: flight length (default 60)")
     p.add_argument("--quick", action="store_true", help="a small run (tests, < 60 s)")
     p.add_argument("--json", action="store_true")
@@ -664,8 +677,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["sitl"]:   # every option is the world's own (python -m sim --help)
+        return cmd_sitl(argparse.Namespace(sim_args=argv[1:]))
+    return quiet_broken_pipe(lambda: _main(argv))
+
+
+def _main(argv: list[str]) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:   # a bad flag (its one line is out) or --help
+        return int(exc.code or 0)
     try:
         return int(args.func(args))
     except ConfigError as exc:

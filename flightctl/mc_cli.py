@@ -6,7 +6,9 @@ import argparse
 import json
 from typing import Any
 
+from flightctl.cli_types import integer, number
 from sim.path_options import SPEED_HELP, platform_speed
+from sim.paths import SCENARIOS
 
 EXIT_OK = 0
 
@@ -31,16 +33,17 @@ def register(sub: Any) -> None:
     p = sub.add_parser("mc", help="Monte Carlo of landings in lock-step (success rate, CI)",
                        description=__doc__)
     where = p.add_mutually_exclusive_group()
-    where.add_argument("--scenario", default="line", help="line | ellipse | figure8")
+    where.add_argument("--scenario", default="line", choices=SCENARIOS)
     where.add_argument("--path", help="platform path file: CSV t,x,y[,z] or GPX")
-    p.add_argument("--runs", type=int, default=100, help="runs (per speed with --sweep)")
-    p.add_argument("--speed", type=float, help=SPEED_HELP)
+    p.add_argument("--runs", type=integer(1, 1000000), default=100,
+                   help="runs (per speed with --sweep)")
+    p.add_argument("--speed", type=number(0.0, 20.0, lo_open=True), help=SPEED_HELP)
     p.add_argument("--noise", default="seed", choices=("none", "seed"))
-    p.add_argument("--latency-ms", type=float, default=0.0,
+    p.add_argument("--latency-ms", type=number(0.0, 2000.0), default=0.0,
                    help="telemetry delay, and the same again for setpoints [ms]")
-    p.add_argument("--loss", type=float, default=0.0,
+    p.add_argument("--loss", type=number(0.0, 1.0, hi_open=True), default=0.0,
                    help="probability a telemetry sample, and independently a setpoint, is lost")
-    p.add_argument("--wind", type=float, default=0.0,
+    p.add_argument("--wind", type=number(0.0, 30.0), default=0.0,
                    help="steady wind [m/s] from a seeded direction, plus 30 %% gusts")
     p.add_argument("--actuation", default="attitude", choices=("attitude", "motors"),
                    help="attitude setpoints through the simulated firmware (default), or "
@@ -65,12 +68,13 @@ def register(sub: Any) -> None:
     p.add_argument("--actuation-delay-ms", type=float, default=0.0,
                    help="dead time every setpoint adds on top of the link latency, unknown to "
                         "the loop (an attitude loop slower than the one identified) [ms]")
-    p.add_argument("--duration", type=float, default=30.0, help="max seconds per run")
-    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--duration", type=number(0.0, 3600.0, lo_open=True), default=30.0,
+                   help="max seconds per run")
+    p.add_argument("--workers", type=integer(1, 256), default=2)
     p.add_argument("--backend", default="local", choices=("local", "dask"))
     p.add_argument("--address", help="dask scheduler tcp://HOST:PORT (default: a local "
                                      "cluster of --workers processes)")
-    p.add_argument("--seed", type=int, default=0, help="base seed: run i uses seed + i")
+    p.add_argument("--seed", type=integer(0), default=0, help="base seed: run i uses seed + i")
     p.add_argument("--sweep", type=_sweep, metavar="speed=LO:HI:STEP",
                    help="success against platform speed")
     p.add_argument("--grid", action="store_true",

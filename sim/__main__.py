@@ -8,6 +8,7 @@ import os
 import sys
 
 from flightctl.beacon.signing import load_key_file
+from flightctl.cli_types import OneLineParser, number
 from flightctl.errors import ConfigError
 from flightctl.realtime import other_cpus
 from sim.beacon import add_beacon_arguments, beacon_config, hostport
@@ -51,34 +52,38 @@ def _beacon_key(args: argparse.Namespace) -> bytes | None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m sim", description=__doc__)
+    p = OneLineParser(prog="python -m sim", description=__doc__)
     p.add_argument("--host", default="127.0.0.1")
     p.add_argument("--port", type=int, default=19850, help="UDP port (0: any free port)")
     p.add_argument("--scenario", choices=SCENARIOS, default="ellipse")
     p.add_argument("--path", help="platform path file (CSV or GPX) instead of a scenario")
-    p.add_argument("--speed", type=float, help=SPEED_HELP)
+    p.add_argument("--speed", type=number(0.0, 20.0, lo_open=True), help=SPEED_HELP)
     p.add_argument("--params", help="firmware_params YAML applied at boot")
-    p.add_argument("--latency-ms", type=float, default=0.0)
-    p.add_argument("--jitter-ms", type=float, default=0.0)
-    p.add_argument("--loss", type=float, default=0.0, help="packet loss probability, each way")
+    p.add_argument("--latency-ms", type=number(0.0, 2000.0), default=0.0)
+    p.add_argument("--jitter-ms", type=number(0.0, 1000.0), default=0.0)
+    p.add_argument("--loss", type=number(0.0, 1.0, hi_open=True), default=0.0,
+                   help="packet loss probability, each way")
     p.add_argument("--outage", type=_outage, action="append", default=[],
                    help="radio outage AT_S:DURATION_S (repeatable)")
-    p.add_argument("--state-noise", type=float, default=0.0,
+    p.add_argument("--state-noise", type=number(0.0, 1.0), default=0.0,
                    help="onboard position estimate noise sigma [m] (velocity: 10x per s)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--truth-log", help="write ground truth at 1 kHz to this CSV on exit")
     p.add_argument("--report", help="write the exit report (JSON) to this file")
-    p.add_argument("--exit-after", type=float, help="stop after this many seconds")
+    p.add_argument("--exit-after", type=number(0.0, 1e6, lo_open=True),
+                   help="stop after this many seconds")
     p.add_argument("--exit-with-parent", action="store_true",
                    help="stop (writing the report) when the process that started this one "
                         "dies: flightctl passes it, so a killed flight leaves no world behind")
-    p.add_argument("--deck-height", type=float, default=0.1, help="deck surface height [m]")
+    p.add_argument("--deck-height", type=number(0.0, 5.0), default=0.1,
+                   help="deck surface height [m]")
     p.add_argument("--start", type=_pair, default=(-1.1, 0.0),
                    help="vehicle start X,Y relative to the deck start [m]")
-    p.add_argument("--platform-start", type=float, default=2.0,
+    p.add_argument("--platform-start", type=number(0.0, 1e4), default=2.0,
                    help="the deck waits this long [s] before moving")
-    p.add_argument("--battery-soc", type=float, default=1.0, help="initial state of charge")
-    p.add_argument("--battery-capacity-mah", type=float, default=250.0,
+    p.add_argument("--battery-soc", type=number(0.0, 1.0), default=1.0,
+                   help="initial state of charge")
+    p.add_argument("--battery-capacity-mah", type=number(10.0, 1e5), default=250.0,
                    help="battery capacity (small values drain in seconds, for fault tests)")
     p.add_argument("--beacon", type=hostport,
                    help="run the platform's signed MAVLink beacon, sending to HOST:PORT")

@@ -42,6 +42,7 @@ from flightctl.beacon.mavlink import (
     UNKNOWN_HEADING,
     Encoder,
 )
+from flightctl.cli_types import OneLineParser, number
 from flightctl.types import PlatformFix
 
 Truth = Callable[[float], tuple[np.ndarray, np.ndarray]]
@@ -373,15 +374,16 @@ def add_beacon_arguments(p: argparse.ArgumentParser, prefix: str = "") -> None:
     """The beacon's options (``prefix`` 'beacon-' inside the SITL world's parser)."""
     p.add_argument(f"--{prefix}key-file", help="32-byte signing key (flightctl keygen)")
     p.add_argument(f"--{prefix}insecure", action="store_true", help="send unsigned")
-    p.add_argument(f"--{prefix}rate", type=float, default=10.0,
+    p.add_argument(f"--{prefix}rate", type=number(0.1, 1000.0), default=10.0,
                    help="GLOBAL_POSITION_INT rate [Hz]")
-    p.add_argument(f"--{prefix}noise", type=float, default=0.02,
+    p.add_argument(f"--{prefix}noise", type=number(0.0, 10.0), default=0.02,
                    help="horizontal sigma [m] (vertical 2x)")
-    p.add_argument(f"--{prefix}vel-noise", type=float, default=None,
+    p.add_argument(f"--{prefix}vel-noise", type=number(0.0, 10.0), default=None,
                    help="velocity sigma [m/s] (default: the horizontal sigma, per second)")
-    p.add_argument(f"--{prefix}latency-ms", type=float, default=50.0)
-    p.add_argument(f"--{prefix}jitter-ms", type=float, default=0.0)
-    p.add_argument(f"--{prefix}dropout", type=float, default=0.0, help="fix loss probability")
+    p.add_argument(f"--{prefix}latency-ms", type=number(0.0, 5000.0), default=50.0)
+    p.add_argument(f"--{prefix}jitter-ms", type=number(0.0, 1000.0), default=0.0)
+    p.add_argument(f"--{prefix}dropout", type=number(0.0, 1.0, hi_open=True), default=0.0,
+                   help="fix loss probability")
     p.add_argument(f"--{prefix}glitch", type=_glitch, action="append", default=[],
                    help="AT_S:METRES a fix displaced east (repeatable)")
     p.add_argument(f"--{prefix}origin", default=None, help="LAT,LON,ALT of the local frame")
@@ -412,14 +414,15 @@ def main(argv: list[str] | None = None) -> int:
     from sim.path_options import SPEED_HELP, platform_speed
     from sim.paths import SCENARIOS, make_path
 
-    p = argparse.ArgumentParser(prog="python -m sim.beacon",
+    p = OneLineParser(prog="python -m sim.beacon",
                                 description="a simulated signed MAVLink platform beacon")
     p.add_argument("--to", type=hostport, required=True, help="HOST:PORT of the bridge")
     p.add_argument("--scenario", choices=SCENARIOS, default="ellipse")
     p.add_argument("--path", help="replay a CSV (t,x,y[,z]) or GPX path")
-    p.add_argument("--path-scale", type=float, default=1.0)
-    p.add_argument("--speed", type=float, help=SPEED_HELP)
-    p.add_argument("--duration", type=float, help="stop after S seconds (default: path end)")
+    p.add_argument("--path-scale", type=number(0.0, 1e3, lo_open=True), default=1.0)
+    p.add_argument("--speed", type=number(0.0, 20.0, lo_open=True), help=SPEED_HELP)
+    p.add_argument("--duration", type=number(0.0, 1e6, lo_open=True),
+                   help="stop after S seconds (default: path end)")
     p.add_argument("--seed", type=int, default=0)
     add_beacon_arguments(p)
     args = p.parse_args(argv)

@@ -29,7 +29,7 @@ def test_bad_path_file_and_unknown_scenario_exit_nonzero(tmp_path, capsys):
     assert main(["sim", "--path", str(f), "--duration", "1"]) == 2
     assert "NaN" in capsys.readouterr().err
     assert main(["sim", "--scenario", "spiral", "--duration", "1"]) == 2
-    assert "unknown scenario 'spiral'" in capsys.readouterr().err
+    assert "invalid choice: 'spiral'" in capsys.readouterr().err
 
 
 def test_speed_beside_a_path_file_is_refused_not_ignored(tmp_path, capsys):

@@ -24,5 +24,6 @@ def test_the_report_is_rerun_with_commands_commit_and_machine(tmp_path, capsys):
         "flightctl mc --scenario line --runs 2 --latency-ms 10 --loss 0.02",
         "flightctl mc --scenario ellipse --runs 2 --latency-ms 10 --loss 0.02"]
     assert "2 / 2 landed" in rows[2] and "converged after" in rows[0]
+    capsys.readouterr()
     assert main(["report", "--runs", "0", "--out", str(out)]) == 2
-    assert "--runs must be >= 1" in capsys.readouterr().err
+    assert capsys.readouterr().err.startswith("flightctl report: error: argument --runs:")

@@ -1,0 +1,100 @@
+"""Argument types and the parser every command line of the project uses: a bad value is one
+line naming the flag and the allowed range, exit 2, before any socket opens or file is written.
+
+    flightctl model: error: argument --ts: must be a finite number in (0, 1], got 'nan'
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+from collections.abc import Callable
+from typing import NoReturn
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line (``PROG: error: MESSAGE``) and exit 2; the
+    usage stays in ``--help``."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _bounds(lo: float | None, hi: float | None, lo_open: bool, hi_open: bool) -> str:
+    left = "(" if lo_open or lo is None else "["
+    right = ")" if hi_open or hi is None else "]"
+    a = "-inf" if lo is None else (str(lo) if isinstance(lo, int) else f"{lo:g}")
+    b = "inf" if hi is None else (str(hi) if isinstance(hi, int) else f"{hi:g}")
+    return f"{left}{a}, {b}{right}"
+
+
+def number(lo: float | None = None, hi: float | None = None, lo_open: bool = False,
+           hi_open: bool = False) -> Callable[[str], float]:
+    """A finite float within the bounds (None: unbounded on that side)."""
+    where = _bounds(lo, hi, lo_open, hi_open)
+
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a number in {where}, got {text!r}") \
+                from None
+        ok = math.isfinite(v) and (lo is None or (v > lo if lo_open else v >= lo)) \
+            and (hi is None or (v < hi if hi_open else v <= hi))
+        if not ok:
+            raise argparse.ArgumentTypeError(f"must be a finite number in {where}, got {text!r}")
+        return v
+    return parse
+
+
+def integer(lo: int | None = None, hi: int | None = None) -> Callable[[str], int]:
+    """An integer within [lo, hi]."""
+    where = _bounds(lo, hi, False, False)
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer in {where}, got {text!r}") \
+                from None
+        if (lo is not None and v < lo) or (hi is not None and v > hi):
+            raise argparse.ArgumentTypeError(f"must be an integer in {where}, got {text!r}")
+        return v
+    return parse
+
+
+def finite_vector(n: int, limit: float = 1e3) -> Callable[[str], tuple[float, ...]]:
+    """``n`` comma-separated finite numbers, each within +-limit."""
+    def parse(text: str) -> tuple[float, ...]:
+        parts = text.split(",")
+        try:
+            values = tuple(float(p) for p in parts)
+        except ValueError:
+            values = ()
+        if len(values) != n or not all(math.isfinite(v) and abs(v) <= limit for v in values):
+            raise argparse.ArgumentTypeError(
+                f"must be {n} comma-separated finite numbers within +-{limit:g}, got {text!r}")
+        return values
+    return parse
+
+
+def uri(text: str) -> str:
+    """A Crazyflie link URI cflib opens: radio://, udp:// or usb://."""
+    if not text.startswith(("radio://", "udp://", "usb://")) or text.endswith("://"):
+        raise argparse.ArgumentTypeError(
+            f"must be a link URI (radio://0/80/2M/E7E7E7E7E7, udp://HOST:PORT, usb://0), "
+            f"got {text!r}")
+    return text
+
+
+def quiet_broken_pipe(main: Callable[[], int]) -> int:
+    """Run ``main``; output piped into a reader that closed early (``| head``) ends quietly."""
+    try:
+        return main()
+    except BrokenPipeError:
+        # Point stdout at /dev/null so the interpreter's final flush does not raise again.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 0

@@ -85,7 +85,7 @@ class FlightConfig:
     """Learn the thrust scale in flight and send T / s: offset-free height with a wrong mass or
     thrust map (flightctl.estimation.thrust_scale). Attitude actuation only."""
     max_duration_s: float = 40.0
-    """A flight longer than this lands in place."""
+    """A flight longer than this lands in place (and ends 15 s later if it has not landed)."""
     max_target_acc_mps2: float = 6.0
     """Cap on the platform acceleration fed forward."""
     realtime: RealtimeConfig = field(default_factory=RealtimeConfig)

@@ -26,6 +26,9 @@ if TYPE_CHECKING:
     from flightctl.loop import FlightLoop
 
 MAX_FAILED_TICKS = 50
+TIMEOUT_LANDING_S = 15.0
+"""After ``max_duration_s`` in the air the flight lands in place; if it has not landed this
+much later the loop ends (and the link's shutdown stops the motors)."""
 COMPUTE_LEAD_WINDOW = 20
 WARM_UP_LEAD_S = 0.0015
 """A real-time tick's warm-up starts this long before the tick (:meth:`FlightLoop.warm_up`)."""
@@ -48,13 +51,15 @@ class WallClock:
 
 def run(loop: FlightLoop, clock: Clock, should_stop: Callable[[], bool] = lambda: False,
         should_land: Callable[[], bool] = lambda: False) -> None:
-    """Tick ``loop`` until LANDED/STOPPED or ``max_duration_s`` (module docstring)."""
+    """Tick ``loop`` until LANDED/STOPPED; after ``max_duration_s`` it lands in place (in
+the air) or ends (on the ground), and ends TIMEOUT_LANDING_S later whatever happens."""
     loop.realtime = True
     if loop.warm_up_lead_s > 0:
         loop.prepare_warm_up()
     t_next = clock.now()
     t_end = t_next + loop.cfg.max_duration_s
     failed = 0
+    timed_out = False
     while not loop.done:
         now = clock.now()
         if should_stop():
@@ -62,8 +67,16 @@ def run(loop: FlightLoop, clock: Clock, should_stop: Callable[[], bool] = lambda
         elif should_land():
             loop.request_operator_land()
         if now >= t_end:
-            loop.event(now, "timeout", {"after_s": loop.cfg.max_duration_s})
-            break
+            airborne = loop.mission.phase in AIRBORNE_PHASES
+            if not timed_out:
+                timed_out = True
+                loop.event(now, "timeout", {"after_s": loop.cfg.max_duration_s,
+                                            "action": "land_in_place" if airborne else "end"})
+                loop.request_operator_land()   # cutting the motors in the air drops it
+            if not airborne or now >= t_end + TIMEOUT_LANDING_S:
+                if airborne:
+                    loop.event(now, "timeout_landing_overrun", {"after_s": TIMEOUT_LANDING_S})
+                break
         recent = loop.stats.compute_ms[-COMPUTE_LEAD_WINDOW:]
         loop.vehicle_stage.compute_lead_s = statistics.median(recent) / 1e3 if recent else 0.0
         try:

@@ -405,3 +405,42 @@ def test_the_motors_never_start_under_a_planner_that_cannot_solve_the_takeoff():
     failed = [data for kind, data in events if kind == "takeoff_plan_failed"]
     assert failed == [{"status": "maximum iterations reached"}]   # once, not every tick
     assert {c.kind for c in io.sent} == {CommandKind.STOP}
+
+
+class _HoveringVehicle(_StillVehicle):
+    """Flying at 0.5 m, a fresh sample per tick (mm of noise: not a frozen estimator); it
+    ignores the commands, so it neither reaches the deck nor the floor."""
+
+    def __init__(self, clock: _StepClock) -> None:
+        super().__init__()
+        self.clock = clock
+        self.rng = np.random.default_rng(0)
+
+    def observe(self) -> VehicleObservation:
+        self.seq += 1
+        state = np.zeros(12)
+        state[0:3] = (0.0, 0.0, 0.5) + 1e-3 * self.rng.standard_normal(3)
+        return VehicleObservation(self.seq, self.clock.t, state, True, vbat_v=4.0,
+                                  flying=True, position_std_m=0.005)
+
+
+def test_a_flight_past_its_time_limit_lands_in_place_instead_of_cutting_the_motors():
+    from flightctl.runner import TIMEOUT_LANDING_S
+
+    clock = _StepClock()
+    events: list[tuple[float, str, dict]] = []
+    io = _HoveringVehicle(clock)
+    loop = FlightLoop(VEHICLE, io, _StillFeed(clock, 0.0), FlightConfig(max_duration_s=2.0),
+                      event=lambda t, kind, data: events.append((t, kind, data)))
+    loop.run(clock)
+    timeouts = [(t, d) for t, kind, d in events if kind == "timeout"]
+    assert len(timeouts) == 1 and timeouts[0][1]["action"] == "land_in_place"
+    t_limit = timeouts[0][0]
+    phases = dict((name, t) for name, t in loop.phases)
+    assert "APPROACH" in phases and phases["LAND_IN_PLACE"] >= t_limit   # because of the limit
+    # Between the limit and the backstop it kept flying down, never a stop setpoint.
+    assert t_limit == pytest.approx(2.0, abs=0.02)
+    kinds = {c.kind for c in io.sent[-int(TIMEOUT_LANDING_S / loop.ts) + 5:]}
+    assert kinds == {CommandKind.ATTITUDE}
+    assert [k for _, k, _ in events].count("timeout_landing_overrun") == 1
+    assert clock.t == pytest.approx(2.0 + TIMEOUT_LANDING_S, abs=0.05)

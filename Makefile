@@ -10,7 +10,7 @@ CF_VENV := .venv-crazyflow
 CF_STAMP := $(CF_VENV)/.installed
 CRAZYFLOW := crazyflow==0.4.0
 
-.PHONY: demo test lint clean crazyflow
+.PHONY: demo test test-fast lint clean crazyflow
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -31,6 +31,10 @@ crazyflow: $(CF_STAMP)
 
 test: $(STAMP) $(CF_STAMP)
 	$(BIN)/python -m pytest -q
+
+# The quick check: no real-time worlds, no lock-step batches (make test runs everything).
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not sitl and not slow"
 
 lint: $(STAMP)
 	$(BIN)/ruff check flightctl sim tests tools

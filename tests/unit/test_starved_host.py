@@ -12,7 +12,11 @@ HEALTHY = {"lateness_ms": {"p50": 0.06, "p99": 0.9, "max": 3.4}}
 STARVED = {"lateness_ms": {"p50": 6.4, "p99": 59.0, "max": 79.0}}
 
 INNER = '''
+import pytest
+
 from flightctl import sitl
+
+pytestmark = pytest.mark.sitl
 
 def world(report):
     for listener in list(sitl._listeners):
@@ -69,3 +73,55 @@ def test_only_failures_a_starved_world_explains_are_rerun_then_skipped(pytester,
     assert "test_starved_once_then_passes: passed on its rerun" in out
     assert "test_passes_with_a_starved_world" not in out.split("tests the host starved")[1]
     assert starved_host._reruns_left == [starved_host.STARVED_RERUNS - 2]
+
+
+CEILING = '''
+import pytest
+
+from flightctl import sitl
+
+pytestmark = pytest.mark.sitl
+STARVED = {starved!r}
+
+@pytest.mark.parametrize("i", range({n}))
+def test_starved(i):
+    for listener in list(sitl._listeners):
+        listener(STARVED)
+    assert False, "drone froze"
+
+def test_unmarked_world():
+    pass
+'''
+
+
+def test_more_starved_skips_than_the_ceiling_fail_the_run(pytester, monkeypatch):
+    monkeypatch.setattr(starved_host, "_starved", [])
+    monkeypatch.setattr(starved_host, "_reruns_left", [0])
+    pytester.makeconftest("from tests.starved_host import pytest_collection_modifyitems, "
+                          "pytest_sessionfinish, pytest_terminal_summary\n")
+    pytester.makepyfile(CEILING.format(starved=STARVED, n=starved_host.MAX_STARVED_SKIPS + 1))
+    result = pytester.runpytest_inprocess("-rs")
+    result.assert_outcomes(passed=1, skipped=starved_host.MAX_STARVED_SKIPS + 1)
+    assert result.ret == 1 and "cannot judge the SITL" in result.stdout.str()
+
+
+def test_strict_realtime_turns_the_skips_into_failures(pytester, monkeypatch):
+    monkeypatch.setattr(starved_host, "_starved", [])
+    monkeypatch.setattr(starved_host, "_reruns_left", [0])
+    monkeypatch.setenv(starved_host.STRICT_ENV, "1")
+    pytester.makeconftest("from tests.starved_host import pytest_collection_modifyitems, "
+                          "pytest_sessionfinish, pytest_terminal_summary\n")
+    pytester.makepyfile(CEILING.format(starved=STARVED, n=1))
+    result = pytester.runpytest_inprocess("-rs")
+    result.assert_outcomes(passed=1, failed=1)
+    assert "drone froze" in result.stdout.str()
+
+
+def test_an_unmarked_test_that_starts_a_world_fails(pytester, monkeypatch):
+    monkeypatch.setattr(starved_host, "_starved", [])
+    pytester.makeconftest("from tests.starved_host import pytest_collection_modifyitems\n")
+    pytester.makepyfile(INNER.format(healthy=HEALTHY, starved=STARVED).replace(
+        "pytestmark = pytest.mark.sitl", "") + "\ndef test_quiet_world():\n    world(HEALTHY)\n")
+    result = pytester.runpytest_inprocess("-k", "quiet_world")
+    result.assert_outcomes(failed=1)
+    assert "this test starts a SITL world: mark it sitl" in result.stdout.str()

@@ -70,7 +70,7 @@ def cmd_list(args: argparse.Namespace) -> int:
         landed = {True: "landed", False: "not landed", None: "-"}[r["landed"]]
         print(f"{r['file']}  {r['mode']:<8} {r['scenario'] or '-':<10} {r['ticks']:>6} ticks "
               f"{r['duration_s']:7.2f} s  {r['final_phase'] or '-':<12} {landed}"
-              + ("" if r["complete"] else "  (cut short)"))
+              + ("" if r["condition"] == "complete" else f"  ({r['condition']})"))
     return 0
 
 

@@ -24,6 +24,7 @@ keeps what was flushed when the process dies.
 from __future__ import annotations
 
 import dataclasses
+import io
 import json
 import math
 import struct
@@ -36,7 +37,7 @@ from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
-from mcap.exceptions import McapError
+from mcap.exceptions import EndOfFile, McapError
 from mcap.records import Attachment, Channel, Footer, Message, Metadata
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
@@ -223,9 +224,26 @@ class FlightLog:
 
     def __init__(self, path: Path, header: dict[str, Any], rows: list[dict[str, Any]],
                  events: list[dict[str, Any]], attachments: dict[str, bytes],
-                 summary: dict[str, Any] | None, complete: bool) -> None:
+                 summary: dict[str, Any] | None, complete: bool, truncated: bool = False,
+                 damage: list[tuple[int, int]] | None = None, bad_messages: int = 0) -> None:
         self.path, self.header, self.rows, self.events = path, header, rows, events
         self.attachments, self.summary, self.complete = attachments, summary, complete
+        self.truncated, self.damage = truncated, damage or []
+        self.bad_messages = bad_messages
+
+    @property
+    def condition(self) -> str:
+        """'complete', 'cut short' (a crash: no clean close) or 'damaged' (unreadable bytes or
+        messages in the middle; what is on both sides is read), with the detail."""
+        if self.damage or self.bad_messages:
+            spans = ", ".join(f"{a}-{b}" for a, b in self.damage[:3])
+            where = f"bytes {spans} unreadable" if self.damage else ""
+            msgs = f"{self.bad_messages} messages unreadable" if self.bad_messages else ""
+            detail = "; ".join(x for x in (where, msgs) if x)
+            return f"damaged ({detail}; {len(self.rows)} ticks read around it)"
+        if not self.complete:
+            return "cut short (no clean close, e.g. a crash)"
+        return "complete"
 
     def columns(self) -> dict[str, np.ndarray]:
         """Column arrays: floats (NaN for null), ints, or strings for the text columns."""
@@ -245,17 +263,84 @@ class FlightLog:
         return cols
 
 
-def _records(f: IO[bytes], path: Path) -> Iterator[Any]:
-    """MCAP records up to the end, or up to the first broken one (a crash cuts the last)."""
-    magic = f.read(8)
-    f.seek(0)
-    if magic != MCAP_MAGIC:
-        raise LogReadError(f"{path}: not an MCAP flight log (starts {magic[:8]!r})")
+# MCAP opcodes a record may start with after damage (resynchronisation candidates).
+_RESYNC_OPCODES = frozenset({0x02, 0x06, 0x07, 0x09, 0x0C, 0x0F})
+_EXPECTED_ERRORS = (McapError, EOFError, ValueError, KeyError, IndexError, struct.error,
+                    OverflowError, MemoryError, UnicodeDecodeError, AttributeError, TypeError)
+
+
+@dataclasses.dataclass
+class ScanResult:
+    """How the byte stream read: ``truncated`` (it ends inside a record: cut short) and the
+    byte ranges ``damage`` skipped because nothing there parsed (damaged in the middle)."""
+
+    truncated: bool = False
+    damage: list[tuple[int, int]] = dataclasses.field(default_factory=list)
+
+
+def _parse(blob: bytes) -> list[Any] | None:
+    """The records of one top-level record's bytes (a chunk's inner records, CRC checked), or
+    None when they do not parse."""
+    out: list[Any] = []
     try:
-        yield from StreamReader(f, skip_magic=False, record_size_limit=RECORD_LIMIT).records
-    except (McapError, EOFError, ValueError, KeyError, IndexError, struct.error,
-            OverflowError, MemoryError, UnicodeDecodeError, AttributeError, TypeError):
-        return  # everything before the broken record stands
+        for rec in StreamReader(io.BytesIO(blob), skip_magic=True, validate_crcs=True,
+                                record_size_limit=RECORD_LIMIT).records:
+            out.append(rec)
+    except EndOfFile:
+        return out
+    except _EXPECTED_ERRORS:
+        return None
+    return out   # a footer ends the reader without EndOfFile
+
+
+def _header(data: bytes, pos: int) -> tuple[int, int] | None:
+    """(opcode, end offset) of the record framed at ``pos``, or None past the data."""
+    if pos + 9 > len(data):
+        return None
+    return data[pos], pos + 9 + int.from_bytes(data[pos + 1:pos + 9], "little")
+
+
+def _resync(data: bytes, start: int) -> tuple[int, list[Any]] | None:
+    """The first offset from ``start`` where a whole record parses, with its records."""
+    for q in range(start, len(data) - 8):
+        if data[q] not in _RESYNC_OPCODES:
+            continue
+        framed = _header(data, q)
+        if framed is None or framed[1] > len(data) or framed[1] - q > RECORD_LIMIT:
+            continue
+        recs = _parse(data[q:framed[1]])
+        if recs:
+            return q, recs
+    return None
+
+
+def _records(f: IO[bytes], path: Path, scan: ScanResult) -> Iterator[Any]:
+    """Every MCAP record that parses, in order. A record torn at the end (a crash) ends the
+    stream (``scan.truncated``); one that does not parse in the middle is skipped up to the
+    next record that does (``scan.damage``), so what follows damage is read too."""
+    data = f.read()
+    if data[:8] != MCAP_MAGIC:
+        raise LogReadError(f"{path}: not an MCAP flight log (starts {data[:8]!r})")
+    pos = 8
+    while pos < len(data):
+        framed = _header(data, pos)
+        if framed is None or (framed[1] > len(data) and framed[1] - pos <= RECORD_LIMIT):
+            scan.truncated = True       # the last record is incomplete: cut short
+            return
+        recs = _parse(data[pos:framed[1]]) if framed[1] <= len(data) else None
+        if recs is None:
+            found = _resync(data, pos + 1)
+            if found is None:
+                scan.truncated = True   # nothing readable after it: a torn tail
+                return
+            scan.damage.append((pos, found[0]))
+            pos, recs = found[0], found[1]
+            framed = _header(data, pos)
+            assert framed is not None
+        yield from recs
+        if any(isinstance(r, Footer) for r in recs):
+            return
+        pos = framed[1]
 
 
 def _json_object(data: bytes | str) -> dict[str, Any] | None:
@@ -270,8 +355,10 @@ def _json_object(data: bytes | str) -> dict[str, Any] | None:
 def open_log(path: str | Path) -> FlightLog:
     """Read a log written by :class:`LogWriter`, complete or cut short by a crash.
 
-    Reading stops at the first record that does not decode (a crash's torn tail, or damage):
-    what came before it stands and ``complete`` is False. A missing or corrupt header is a
+    A file cut short (a crash's torn tail) reads up to its last whole record: ``truncated``.
+    A file damaged in the middle reads on both sides of the damage: the byte ranges no record
+    parsed in are ``damage``, the messages whose JSON did not decode ``bad_messages``.
+    ``complete``: it was closed cleanly (its footer is there). A missing or corrupt header is a
     :class:`LogReadError` naming the file."""
     p = Path(path)
     if not p.is_file():
@@ -282,16 +369,19 @@ def open_log(path: str | Path) -> FlightLog:
     attachments: dict[str, bytes] = {}
     summary = None
     complete = False
+    bad = 0
     channels: dict[int, str] = {}
+    scan = ScanResult()
     with open(p, "rb") as f:
-        for rec in _records(f, p):
+        for rec in _records(f, p, scan):
             if isinstance(rec, Message):
                 topic = channels.get(rec.channel_id)
                 if topic not in (TICK_TOPIC, EVENT_TOPIC):
                     continue
                 obj = _json_object(rec.data)
                 if obj is None or (topic == TICK_TOPIC and not _is_tick(obj)):
-                    break  # damaged from here on
+                    bad += 1     # one damaged message; the next ones are read on
+                    continue
                 (rows if topic == TICK_TOPIC else events).append(obj)
             elif isinstance(rec, Channel):
                 channels[rec.id] = rec.topic
@@ -306,12 +396,16 @@ def open_log(path: str | Path) -> FlightLog:
                 attachments[str(rec.name)] = bytes(rec.data)
             elif isinstance(rec, Footer):
                 complete = True
+    if header is None and scan.truncated and not rows:
+        raise LogReadError(f"{p}: cut short before its '{HEADER_KEY}' header "
+                           f"({p.stat().st_size} bytes): no flight in it")
     if header is None:
         raise LogReadError(f"{p}: an MCAP file but not a flightctl log (no '{HEADER_KEY}' "
                            "metadata)")
     if not isinstance(header.get("columns", []), list):
         raise LogReadError(f"{p}: corrupt '{HEADER_KEY}' header: 'columns' is not a list")
-    return FlightLog(p, header, rows, events, attachments, summary, complete)
+    return FlightLog(p, header, rows, events, attachments, summary, complete,
+                     scan.truncated, scan.damage, bad)
 
 
 def _is_number(v: object) -> bool:

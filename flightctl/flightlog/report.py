@@ -40,6 +40,7 @@ def describe(log: FlightLog) -> dict[str, Any]:
     return {
         "file": str(log.path),
         "complete": log.complete,
+        "condition": log.condition,
         "schema_version": h.get("schema_version"),
         "mode": h.get("mode", "?"),
         "scenario": h.get("scenario"),
@@ -75,7 +76,7 @@ def format_description(d: dict[str, Any]) -> str:
     lines = [f"{d['file']}: {d['mode']} flight"
              + (f", {d['scenario']}" if d.get("scenario") else "")
              + (f", {d['uri']}" if d.get("uri") else "")
-             + ("" if d["complete"] else "  (cut short: no clean close, e.g. a crash)")]
+             + ("" if d["condition"] == "complete" else f"  ({d['condition']})")]
     v = d["versions"]
     lines.append(f"  flightctl {v.get('flightctl', '?')}, cflib {v.get('cflib', '?')}, "
                  f"git {d.get('git') or '?'}; schema v{d['schema_version']}")
@@ -125,5 +126,6 @@ def list_logs(root: str | Path) -> list[dict[str, Any]]:
             out.append({"file": str(f), "error": str(exc)})
             continue
         out.append({k: d[k] for k in ("file", "mode", "scenario", "ticks", "duration_s",
-                                      "final_phase", "landed", "complete")})
+                                      "final_phase", "landed", "complete",
+                                      "condition")})
     return out

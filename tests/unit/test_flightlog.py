@@ -115,6 +115,37 @@ def test_a_log_cut_anywhere_reads_its_prefix_or_says_why(tmp_path):
     assert seen and seen == sorted(seen) and max(seen) == 40
 
 
+def test_a_log_damaged_in_the_middle_reads_both_sides_and_says_so(tmp_path):
+    """20 flipped bytes in the middle: the reader skips what does not parse and goes on; it
+    reports damage, not a crash, and keeps the ticks on both sides."""
+    path = tmp_path / "f.mcap"
+    _write(path, n=442)
+    clean = path.read_bytes()
+    bad = tmp_path / "bad.mcap"
+    for share in (0.2, 0.35, 0.5, 0.65, 0.8):
+        data = bytearray(clean)
+        at = int(len(data) * share)
+        data[at:at + 20] = bytes(b ^ 0xFF for b in data[at:at + 20])
+        bad.write_bytes(bytes(data))
+        log = open_log(bad)
+        t = log.columns()["t"]
+        assert log.condition.startswith("damaged") and not log.truncated, share
+        assert len(t) >= 442 - 2 * FLUSH_EVERY, share   # at most a chunk or two of ticks
+        assert t[0] == 0.0 and t[-1] == pytest.approx(4.41) and np.all(np.diff(t) > 0)
+        assert log.complete                             # its clean close is there too
+
+
+def test_a_log_cut_before_its_header_says_so(tmp_path):
+    path = tmp_path / "f.mcap"
+    _write(path, n=5)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[:100])
+    with pytest.raises(LogReadError, match="cut short before its 'flightctl' header"):
+        open_log(cut)
+    cut.write_bytes(path.read_bytes()[:-40])
+    assert open_log(cut).condition.startswith("cut short")
+
+
 def test_not_a_log_is_a_clear_error(tmp_path, capsys):
     bad = tmp_path / "flight.csv"
     bad.write_text("t,phase\n0,TRACK\n")

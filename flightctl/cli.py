@@ -14,6 +14,7 @@ from flightctl.cli_types import (
     finite_vector,
     integer,
     number,
+    one_line,
     quiet_broken_pipe,
     uri,
 )
@@ -692,7 +693,7 @@ def _main(argv: list[str]) -> int:
     try:
         return int(args.func(args))
     except ConfigError as exc:
-        print(f"flightctl: error: {exc}", file=sys.stderr)
+        print(f"flightctl: error: {one_line(str(exc))}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("flightctl: interrupted", file=sys.stderr)

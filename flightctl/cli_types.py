@@ -14,12 +14,18 @@ from collections.abc import Callable
 from typing import NoReturn
 
 
+def one_line(text: str) -> str:
+    """``text`` with every unprintable character escaped: an error stays one line whatever
+    file name or value it quotes."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
+
 class OneLineParser(argparse.ArgumentParser):
     """An ArgumentParser whose errors are one line (``PROG: error: MESSAGE``) and exit 2; the
     usage stays in ``--help``."""
 
     def error(self, message: str) -> NoReturn:
-        self.exit(2, f"{self.prog}: error: {message}\n")
+        self.exit(2, f"{self.prog}: error: {one_line(message)}\n")
 
 
 def _bounds(lo: float | None, hi: float | None, lo_open: bool, hi_open: bool) -> str:

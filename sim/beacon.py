@@ -42,7 +42,7 @@ from flightctl.beacon.mavlink import (
     UNKNOWN_HEADING,
     Encoder,
 )
-from flightctl.cli_types import OneLineParser, number
+from flightctl.cli_types import OneLineParser, integer, number
 from flightctl.types import PlatformFix
 
 Truth = Callable[[float], tuple[np.ndarray, np.ndarray]]
@@ -408,14 +408,13 @@ def beacon_config(args: argparse.Namespace, prefix: str = "", seed: int = 0) -> 
                         follow_target=g("follow_target"))
 
 
-def main(argv: list[str] | None = None) -> int:
-    from flightctl.beacon.signing import load_key_file
-    from flightctl.errors import ConfigError
-    from sim.path_options import SPEED_HELP, platform_speed
-    from sim.paths import SCENARIOS, make_path
+def build_parser() -> argparse.ArgumentParser:
+    """The command line of ``python -m sim.beacon``."""
+    from sim.path_options import SPEED_HELP
+    from sim.paths import SCENARIOS
 
     p = OneLineParser(prog="python -m sim.beacon",
-                                description="a simulated signed MAVLink platform beacon")
+                      description="a simulated signed MAVLink platform beacon")
     p.add_argument("--to", type=hostport, required=True, help="HOST:PORT of the bridge")
     p.add_argument("--scenario", choices=SCENARIOS, default="ellipse")
     p.add_argument("--path", help="replay a CSV (t,x,y[,z]) or GPX path")
@@ -423,9 +422,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--speed", type=number(0.0, 20.0, lo_open=True), help=SPEED_HELP)
     p.add_argument("--duration", type=number(0.0, 1e6, lo_open=True),
                    help="stop after S seconds (default: path end)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=integer(0), default=0)
     add_beacon_arguments(p)
-    args = p.parse_args(argv)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    from flightctl.beacon.signing import load_key_file
+    from flightctl.errors import ConfigError
+    from sim.path_options import platform_speed
+    from sim.paths import make_path
+
+    args = build_parser().parse_args(argv)
     try:
         key = None if args.insecure else (load_key_file(args.key_file) if args.key_file else None)
         if key is None and not args.insecure:

@@ -334,6 +334,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
     from flightctl.vehicle import load_vehicle
 
     cfg = _flight_config(args.config)
+    _check_log_path(args.log)
     if args.attitude_loop:
         from flightctl.identify_link import attitude_loop_from_file
 
@@ -364,6 +365,19 @@ def cmd_fly(args: argparse.Namespace) -> int:
     else:
         _print_landing(summary)
     return EXIT_OK if summary["landed"] else EXIT_FAILED
+
+
+def _check_log_path(path: str | None) -> None:
+    """Refuse, before any link opens, a log path that cannot become a file."""
+    if path is None:
+        return
+    p = Path(path)
+    if p.is_dir():
+        raise ConfigError(f"--log {path}: is a directory (give a file name, e.g. "
+                          f"{p / 'flight.mcap'})")
+    parent = next((a for a in p.absolute().parents if a.exists()), None)
+    if parent is not None and not parent.is_dir():
+        raise ConfigError(f"--log {path}: {parent} is a file, not a directory")
 
 
 def _flight_config(path: str | None) -> Any:

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass, field, replace
 
 from flightctl.control.attitude_mpc import AttitudeLoopModel, AttitudeMpcConfig
 from flightctl.control.config import MpcConfig
+from flightctl.errors import ConfigError
 from flightctl.mission import MissionConfig
 from flightctl.realtime import RealtimeConfig
 from flightctl.safety import SafetyConfig
@@ -91,5 +93,25 @@ class FlightConfig:
     realtime: RealtimeConfig = field(default_factory=RealtimeConfig)
     """How the real-time runner schedules the flight (not the flight itself)."""
 
+    def __post_init__(self) -> None:
+        for name, lo, hi in _RANGES:
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float) \
+                    or not math.isfinite(value) or not lo <= value <= hi:
+                raise ConfigError(f"FlightConfig.{name} must be a finite number in "
+                                  f"[{lo:g}, {hi:g}], got {value!r}")
+        if self.max_duration_s <= 0 or self.deck_length_m <= 0 or self.deck_width_m <= 0:
+            raise ConfigError("FlightConfig.max_duration_s, deck_length_m and deck_width_m "
+                              "must be positive")
+
     def with_(self, **changes: object) -> FlightConfig:
         return replace(self, **changes)  # type: ignore[arg-type]
+
+
+_RANGES = (("max_duration_s", 0.0, 3600.0), ("touchdown_window_s", 0.0, 5.0),
+           ("telemetry_sigma_m", 0.0, 1.0), ("telemetry_sigma_mps", 0.0, 10.0),
+           ("platform_sigma_m", 0.0, 10.0), ("platform_sigma_mps", 0.0, 10.0),
+           ("command_delay_s", 0.0, 1.0), ("deck_length_m", 0.0, 10.0),
+           ("deck_width_m", 0.0, 10.0), ("floor_z_m", -100.0, 100.0),
+           ("touchdown_thrust_fraction", 0.0, 2.0), ("max_target_acc_mps2", 0.0, 50.0))
+"""(field, lowest, highest) of FlightConfig's own numbers."""

@@ -113,6 +113,10 @@ def cmd_mc(args: argparse.Namespace) -> int:
                   thrust_scale=args.thrust_scale,
                   actuation_delay_s=args.actuation_delay_ms / 1e3, plant=args.plant,
                   attitude_loop=_attitude_loop(args.attitude_loop))
+    if args.path:   # a bad path file fails here, in one line, not in every worker
+        from sim.paths import make_path
+
+        make_path(None, args.path, spec.speed_mps)
     if spec.plant != "sitl":
         from sim.independent.crazyflow_plant import crazyflow_python
 

@@ -144,12 +144,24 @@ class SampledPath(PlatformPath):
                           np.asarray(self._d2(t), float))
 
 
+MAX_COORDINATE_M = 1e5
+"""A path is in a local frame (metres from its origin); farther is a unit or frame mistake."""
+MAX_DURATION_S = 1e6
+
+
 def _check_samples(source: str, t: np.ndarray, xyz: np.ndarray) -> None:
     if t.size < 2:
         raise ConfigError(f"{source}: a path needs at least 2 samples, got {t.size}")
     bad = np.flatnonzero(~np.isfinite(np.column_stack([t, xyz])).all(axis=1))
     if bad.size:
         raise ConfigError(f"{source}: sample {bad[0] + 1} has a NaN or infinite value")
+    far = np.flatnonzero(np.abs(xyz).max(axis=1) > MAX_COORDINATE_M)
+    if far.size:
+        raise ConfigError(f"{source}: sample {far[0] + 1} is {np.abs(xyz[far[0]]).max():.3g} m "
+                          f"from the origin (at most {MAX_COORDINATE_M:g} m: a local frame)")
+    if t.max() - t.min() > MAX_DURATION_S:
+        raise ConfigError(f"{source}: the path lasts {t.max() - t.min():.3g} s (at most "
+                          f"{MAX_DURATION_S:g} s)")
     # The interpolator sees times and positions relative to the first sample: a difference
     # may overflow, and a step may round away (|t| near 2**52).
     with np.errstate(over="ignore", invalid="ignore"):

@@ -49,3 +49,25 @@ def test_a_reader_that_closes_the_pipe_early_ends_quietly():
                          timeout=60, env={"PROG": prog, "PATH": "/usr/bin:/bin"})
     assert out.stdout == "x" * 1000 + "\n"
     assert out.stderr == "" and out.returncode == 0
+
+
+def test_bad_files_are_one_line_naming_the_file_and_what(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    huge = tmp_path / "huge.csv"
+    huge.write_text("t,x,y\n0,0,0\n1,1e300,0\n2,2,0\n")
+    neg = tmp_path / "neg.toml"
+    neg.write_text("max_duration_s = -5\n")
+    logdir = tmp_path / "logs"
+    logdir.mkdir()
+    cases = [(["sim", "--path", str(huge)], "from the origin"),
+             (["mc", "--path", str(huge), "--runs", "1"], "from the origin"),
+             (["config", "show", "--config", str(neg)], "FlightConfig.max_duration_s"),
+             (["fly", "--uri", "udp://127.0.0.1:9", "--insecure", "--beacon",
+               "udpin:127.0.0.1:0", "--origin", "45,13,0", "--log", str(logdir)],
+              "is a directory")]
+    for argv, what in cases:
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert len(err.strip().splitlines()) == 1 and what in err, (argv, err)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["huge.csv", "logs", "neg.toml"]
+    assert list(logdir.iterdir()) == []

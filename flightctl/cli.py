@@ -127,9 +127,21 @@ def _scheduling(prio: dict[str, Any]) -> str:
         else f"normal scheduling ({prio['reason']})"
 
 
+def landing_verdict(s: dict[str, Any]) -> str:
+    """One line: landed on the deck, or why not (a mission that came down off the deck, or
+    whose touchdown was never judged, says so instead of 'ended in LANDED')."""
+    if s["landed"]:
+        return "LANDED on the deck"
+    if s["final_phase"] != "LANDED":
+        return f"NOT landed (ended in {s['final_phase']})"
+    failed = [k for k, ok in (s.get("landing_checks") or {}).items() if not ok]
+    if failed:
+        return "NOT landed on the deck: came down, but failed " + ", ".join(failed)
+    return "NOT judged: came down, but the run ended before the touchdown could be judged"
+
+
 def _print_landing(s: dict[str, Any]) -> None:
-    verdict = "LANDED on the deck" if s["landed"] else f"NOT landed (ended in {s['final_phase']})"
-    print(verdict)
+    print(landing_verdict(s))
     shortfall = (s.get("sitl") or {}).get("realtime_shortfall")
     if shortfall:
         print(f"  WARNING: {shortfall}; the simulated drone stalled with it, so this run says "
@@ -146,7 +158,8 @@ def _print_landing(s: dict[str, Any]) -> None:
         failed = [k for k, ok in s["landing_checks"].items() if not ok]
         print(f"  landing checks: {'all pass' if not failed else 'failed ' + ', '.join(failed)}")
     if s["time_to_land_s"] is not None:
-        print(f"  time to land (from APPROACH): {s['time_to_land_s']:.2f} s")
+        what = "time to land" if s["landed"] else "time to touchdown"
+        print(f"  {what} (from APPROACH): {s['time_to_land_s']:.2f} s")
     print("  phases: " + " -> ".join(f"{p['name']}@{p['t_s']:.2f}" for p in s["phases"]))
     print(f"  aborts {s['aborts']}; safety events {len(s['safety_events'])}")
     for e in s["safety_events"][:10]:

@@ -159,3 +159,16 @@ def test_vehicle_errors_and_firmware_choices_are_refused_with_one_line(tmp_path,
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and expected in err[0], (argv, err)
     assert not (out / "results.jsonl").exists()
+
+
+def test_the_verdict_says_why_a_mission_that_came_down_did_not_land(capsys):
+    from flightctl.cli import landing_verdict
+
+    assert landing_verdict(LANDING_SUMMARY) == "LANDED on the deck"
+    off = {**LANDING_SUMMARY, "landed": False,
+           "landing_checks": {"on_deck": False, "stayed": False, "tilt": True}}
+    assert landing_verdict(off) == "NOT landed on the deck: came down, but failed on_deck, stayed"
+    cut = {**LANDING_SUMMARY, "landed": False, "landing_checks": None}
+    assert landing_verdict(cut).startswith("NOT judged")
+    aloft = {**LANDING_SUMMARY, "landed": False, "final_phase": "APPROACH"}
+    assert landing_verdict(aloft) == "NOT landed (ended in APPROACH)"

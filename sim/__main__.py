@@ -79,11 +79,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="deck surface height [m]")
     p.add_argument("--start", type=_pair, default=(-1.1, 0.0),
                    help="vehicle start X,Y relative to the deck start [m]")
-    p.add_argument("--platform-start", type=number(0.0, 1e4), default=2.0,
+    p.add_argument("--platform-start", type=number(0.0, 1e7), default=2.0,
                    help="the deck waits this long [s] before moving")
     p.add_argument("--battery-soc", type=number(0.0, 1.0), default=1.0,
                    help="initial state of charge")
-    p.add_argument("--battery-capacity-mah", type=number(10.0, 1e5), default=250.0,
+    p.add_argument("--battery-capacity-mah", type=number(1.0, 1e5), default=250.0,
                    help="battery capacity (small values drain in seconds, for fault tests)")
     p.add_argument("--beacon", type=hostport,
                    help="run the platform's signed MAVLink beacon, sending to HOST:PORT")

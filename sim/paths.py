@@ -160,7 +160,7 @@ def _check_samples(source: str, t: np.ndarray, xyz: np.ndarray) -> None:
         raise ConfigError(f"{source}: sample {far[0] + 1} is {np.abs(xyz[far[0]]).max():.3g} m "
                           f"from the origin (at most {MAX_COORDINATE_M:g} m: a local frame)")
     if t.max() - t.min() > MAX_DURATION_S:
-        raise ConfigError(f"{source}: the path lasts {t.max() - t.min():.3g} s (at most "
+        raise ConfigError(f"{source}: the samples span {t.max() - t.min():.3g} s (at most "
                           f"{MAX_DURATION_S:g} s)")
     # The interpolator sees times and positions relative to the first sample: a difference
     # may overflow, and a step may round away (|t| near 2**52).

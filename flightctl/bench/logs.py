@@ -23,8 +23,8 @@ from flightctl.fly import demo
 def run(flight_s: float = 60.0, repeats: int = 5, out_dir: str | Path | None = None
         ) -> dict[str, Any]:
     """Fly for ``flight_s`` (the descent gate is held longer than that, so the loop tracks
-    until its duration limit), then time ``load_dataframe`` (median of ``repeats``) and the
-    CSV export."""
+    until its duration limit, then lands in place: a few seconds more), then time
+    ``load_dataframe`` (median of ``repeats``) and the CSV export."""
     tmp = tempfile.TemporaryDirectory(prefix="flightctl-logbench-") if out_dir is None else None
     out = Path(tmp.name if tmp else out_dir)  # type: ignore[arg-type]
     try:

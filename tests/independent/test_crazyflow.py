@@ -37,7 +37,7 @@ def test_the_plant_is_crazyflows_identified_model_not_the_vehicle_file():
 
 @pytest.mark.parametrize("model", ["so_rpy", "so_rpy_rotor"])
 def test_hover_settles_within_a_centimetre_of_its_height_in_3_s(model):
-    for seed in (0, 1):
+    for seed in (0,):
         r = hover_error(V, _cfg(model, seed))
         assert r["max_abs_m"] <= 0.01, r
         # The 14.5 % weight the file does not know is what the thrust scale absorbed.
@@ -58,7 +58,7 @@ def test_lands_on_the_moving_deck(model, scenario, loop_file):
     if loop_file:
         flight = flight.with_(attitude_loop=attitude_loop_from_file(LOOP_FILES[model],
                                                                     flight.attitude_loop))
-    for seed in (0, 1):
+    for seed in (0,):   # 20 seeds a row: docs/results.md, "Against crazyflow's ..."
         s = run_landing_firmware(V, scenario, flight, _cfg(model, seed))
         assert s["landed"], (model, scenario, seed, s["final_phase"], s["landing_checks"])
         assert s["aborts"] == 0

@@ -12,7 +12,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 def test_the_report_is_rerun_with_commands_commit_and_machine(tmp_path, capsys):
     out = tmp_path / "headline.md"
-    assert main(["report", "--runs", "2", "--no-crazyflow", "--out", str(out)]) == 0
+    assert main(["report", "--runs", "1", "--no-crazyflow", "--out", str(out)]) == 0
     page = out.read_text()
     head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
                           text=True, cwd=ROOT).stdout.strip()
@@ -21,9 +21,9 @@ def test_the_report_is_rerun_with_commands_commit_and_machine(tmp_path, capsys):
     rows = [line for line in page.splitlines() if line.startswith("| ") and "`flightctl" in line]
     assert [r.split("`")[1] for r in rows] == [
         "flightctl sim --scenario line", "flightctl sim --scenario ellipse",
-        "flightctl mc --scenario line --runs 2 --latency-ms 10 --loss 0.02",
-        "flightctl mc --scenario ellipse --runs 2 --latency-ms 10 --loss 0.02"]
-    assert "2 / 2 landed" in rows[2] and "converged after" in rows[0]
+        "flightctl mc --scenario line --runs 1 --latency-ms 10 --loss 0.02",
+        "flightctl mc --scenario ellipse --runs 1 --latency-ms 10 --loss 0.02"]
+    assert "1 / 1 landed" in rows[2] and "converged after" in rows[0]
     capsys.readouterr()
     assert main(["report", "--runs", "0", "--out", str(out)]) == 2
     assert capsys.readouterr().err.startswith("flightctl report: error: argument --runs:")

@@ -11,7 +11,7 @@ import math
 import os
 import sys
 from collections.abc import Callable
-from typing import NoReturn
+from typing import Any, NoReturn
 
 
 def one_line(text: str) -> str:
@@ -36,39 +36,34 @@ def _bounds(lo: float | None, hi: float | None, lo_open: bool, hi_open: bool) ->
     return f"{left}{a}, {b}{right}"
 
 
+def _ranged(convert: Callable[[str], Any], what: str, lo: float | None, hi: float | None,
+            lo_open: bool, hi_open: bool) -> Callable[[str], Any]:
+    """An argparse type: ``convert(text)``, finite and within the bounds, else one message."""
+    message = f"must be {what} in {_bounds(lo, hi, lo_open, hi_open)}"
+
+    def parse(text: str) -> Any:
+        try:
+            v = convert(text)
+        except ValueError:
+            v = None
+        ok = v is not None and math.isfinite(v) \
+            and (lo is None or (v > lo if lo_open else v >= lo)) \
+            and (hi is None or (v < hi if hi_open else v <= hi))
+        if not ok:
+            raise argparse.ArgumentTypeError(f"{message}, got {text!r}")
+        return v
+    return parse
+
+
 def number(lo: float | None = None, hi: float | None = None, lo_open: bool = False,
            hi_open: bool = False) -> Callable[[str], float]:
     """A finite float within the bounds (None: unbounded on that side)."""
-    where = _bounds(lo, hi, lo_open, hi_open)
-
-    def parse(text: str) -> float:
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"must be a number in {where}, got {text!r}") \
-                from None
-        ok = math.isfinite(v) and (lo is None or (v > lo if lo_open else v >= lo)) \
-            and (hi is None or (v < hi if hi_open else v <= hi))
-        if not ok:
-            raise argparse.ArgumentTypeError(f"must be a finite number in {where}, got {text!r}")
-        return v
-    return parse
+    return _ranged(float, "a finite number", lo, hi, lo_open, hi_open)
 
 
 def integer(lo: int | None = None, hi: int | None = None) -> Callable[[str], int]:
     """An integer within [lo, hi]."""
-    where = _bounds(lo, hi, False, False)
-
-    def parse(text: str) -> int:
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"must be an integer in {where}, got {text!r}") \
-                from None
-        if (lo is not None and v < lo) or (hi is not None and v > hi):
-            raise argparse.ArgumentTypeError(f"must be an integer in {where}, got {text!r}")
-        return v
-    return parse
+    return _ranged(int, "an integer", lo, hi, False, False)
 
 
 def finite_vector(n: int, limit: float = 1e3) -> Callable[[str], tuple[float, ...]]:

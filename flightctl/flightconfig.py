@@ -41,9 +41,27 @@ class PlatformModel(enum.Enum):
     """Unscented KF on a turn model with varying turn rate and speed: for a beacon (10 Hz)."""
     JERK = "jerk"
     """Constant-jerk KF with coordinated-turn prediction: for a fix every control tick."""
+    IMM = "imm"
+    """The turn UKF as a two-mode IMM, steady and agile (flightctl.estimation.imm): noisy fixes
+    averaged while the deck drives straight or circles, turns still followed."""
     ROUTE = "route"
-    """The learned periodic route (flightctl.estimation.route) in front of the turn UKF: for a
-    beacon on a deck that repeats its course; falls back to the UKF whenever it does not."""
+    """The learned periodic route (flightctl.estimation.route) in front of the IMM turn filter:
+    for a beacon on a deck that repeats its course; falls back to the IMM whenever it does not."""
+
+
+CLEAN_FIX_VEL_SIGMA_MPS = 1e-3
+"""Below this velocity noise a fix counts as exact (a simulated deck, motion capture)."""
+
+
+def platform_model_for(configured: PlatformModel, fix_hz: float, tick_hz: float,
+                       vel_sigma_mps: float) -> PlatformModel:
+    """The platform estimator a feed gets: the jerk filter for exact fixes every control tick
+    (the paper's setup, where it is the better model), else the configured one (jerk
+    configured: the route model). The jerk filter fed 2 cm/s velocity noise at 100 Hz misses
+    the deck's velocity by 35 cm/s rms; the IMM under the route model by 1.4."""
+    if fix_hz >= tick_hz - 1e-9 and vel_sigma_mps < CLEAN_FIX_VEL_SIGMA_MPS:
+        return PlatformModel.JERK
+    return PlatformModel.ROUTE if configured == PlatformModel.JERK else configured
 
 
 @dataclass(frozen=True)

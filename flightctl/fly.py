@@ -24,7 +24,7 @@ import numpy as np
 from flightctl.beacon.bridge import BeaconBridge, BridgeConfig
 from flightctl.beacon.signing import generate_key_file, load_key_file
 from flightctl.errors import PreflightError
-from flightctl.flightconfig import FlightConfig, PlatformModel
+from flightctl.flightconfig import FlightConfig, PlatformModel, platform_model_for
 from flightctl.flightlog.plots import plot_log
 from flightctl.flightlog.recorder import (
     FlightRecorder,
@@ -244,7 +244,9 @@ def demo(scenario: str = "ellipse", speed_mps: float = 1.0, out_dir: str | Path 
     out.mkdir(parents=True, exist_ok=True)
     vehicle = load_vehicle()
     cfg = cfg or FlightConfig()
-    cfg = cfg.with_(platform_model=PlatformModel.JERK if beacon_hz >= 99 else PlatformModel.ROUTE,
+    cfg = cfg.with_(platform_model=platform_model_for(PlatformModel.ROUTE, beacon_hz,
+                                                      1.0 / cfg.mpc.ts_s,
+                                                      beacon_vel_noise_mps),
                     platform_sigma_m=beacon_noise_m,
                     platform_sigma_mps=max(beacon_vel_noise_mps, beacon_noise_m))
     clock = WallClock()

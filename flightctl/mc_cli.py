@@ -68,6 +68,18 @@ def register(sub: Any) -> None:
     p.add_argument("--actuation-delay-ms", type=float, default=0.0,
                    help="dead time every setpoint adds on top of the link latency, unknown to "
                         "the loop (an attitude loop slower than the one identified) [ms]")
+    p.add_argument("--beacon-rate", type=number(0.1, 1000.0), default=None,
+                   help="platform fixes from a beacon at this rate [Hz] (default: a fix every "
+                        "control tick with the noise profile's sigma)")
+    p.add_argument("--beacon-noise", type=number(0.0, 10.0),
+                   help="with --beacon-rate: horizontal sigma [m] (vertical 2x; default 0.02)")
+    p.add_argument("--beacon-vel-noise", type=number(0.0, 10.0),
+                   help="with --beacon-rate: velocity sigma [m/s] (default: the noise, per s)")
+    p.add_argument("--beacon-latency-ms", type=number(0.0, 5000.0), default=0.0,
+                   help="with --beacon-rate: measurement-to-arrival latency [ms]")
+    p.add_argument("--platform-model", choices=("route", "imm", "turn", "jerk"),
+                   help="the platform estimator (default: the flight config's; the jerk "
+                        "filter at a fix every tick)")
     p.add_argument("--duration", type=number(0.0, 3600.0, lo_open=True), default=30.0,
                    help="max seconds per run")
     p.add_argument("--workers", type=integer(1, 256), default=2)
@@ -95,6 +107,25 @@ def _attitude_loop(path: str | None) -> tuple[float, float, float] | None:
     return fit["tau_s"], fit["dead_time_s"], fit["gain"]
 
 
+def _beacon(args: argparse.Namespace) -> dict[str, Any]:
+    """The MCSpec fields of the beacon options; each needs --beacon-rate."""
+    from flightctl.errors import ConfigError
+
+    if args.beacon_rate is None:
+        for flag in ("beacon_noise", "beacon_vel_noise", "platform_model"):
+            if getattr(args, flag) is not None:
+                raise ConfigError(f"--{flag.replace('_', '-')} needs --beacon-rate")
+        if args.beacon_latency_ms:
+            raise ConfigError("--beacon-latency-ms needs --beacon-rate")
+        return {}
+    noise = 0.02 if args.beacon_noise is None else args.beacon_noise
+    return {"beacon_rate_hz": args.beacon_rate, "beacon_noise_m": noise,
+            "beacon_vel_noise_mps": noise if args.beacon_vel_noise is None
+            else args.beacon_vel_noise,
+            "beacon_latency_s": args.beacon_latency_ms / 1e3,
+            "platform_model": args.platform_model}
+
+
 def cmd_mc(args: argparse.Namespace) -> int:
     from flightctl.errors import ConfigError
     from flightctl.montecarlo import MCSpec, run_mc, run_sweep, sweep_values
@@ -112,7 +143,8 @@ def cmd_mc(args: argparse.Namespace) -> int:
                   firmware=args.firmware, mass_scale=args.mass_scale,
                   thrust_scale=args.thrust_scale,
                   actuation_delay_s=args.actuation_delay_ms / 1e3, plant=args.plant,
-                  attitude_loop=_attitude_loop(args.attitude_loop))
+                  attitude_loop=_attitude_loop(args.attitude_loop),
+                  **_beacon(args))
     if args.path:   # a bad path file fails here, in one line, not in every worker
         from sim.paths import make_path
 
@@ -166,6 +198,10 @@ def _print_mc(r: dict[str, Any]) -> None:
     print(f"{where}, {s['actuation']}, noise {s['noise']}, "
           f"latency {s['latency_s'] * 1e3:g} ms, loss {s['loss'] * 100:g} %, "
           f"wind {s['wind_mps']:g} m/s, seeds {s['seed']}..{s['seed'] + r['runs'] - 1}")
+    if s.get("beacon_rate_hz"):
+        print(f"  beacon {s['beacon_rate_hz']:g} Hz, {s['beacon_noise_m'] * 100:g} cm, "
+              f"{s['beacon_vel_noise_mps'] * 100:g} cm/s, {s['beacon_latency_s'] * 1e3:g} ms "
+              f"late; platform model {s['platform_model'] or 'default'}")
     print(f"  landed {r['landed']} / {r['runs']} ({100 * r['success_rate']:.1f} %, 95 % CI "
           f"{100 * lo:.1f}-{100 * hi:.1f} %)")
     t = r["time_to_land_s"]

@@ -70,6 +70,14 @@ class MCSpec:
     # The flight's attitude-loop model (tau [s], dead time [s], DC gain) from a `flightctl
     # identify` file; None: the default model.
     attitude_loop: tuple[float, float, float] | None = None
+    # The platform's fixes: 0 Hz is a fix every control tick with the noise profile's sigma;
+    # a rate gives a beacon of that rate, noise (horizontal sigma [m], velocity [m/s]) and
+    # measurement-to-arrival latency [s].
+    beacon_rate_hz: float = 0.0
+    beacon_noise_m: float = 0.02
+    beacon_vel_noise_mps: float = 0.02
+    beacon_latency_s: float = 0.0
+    platform_model: str | None = None   # None: the flight config's (turn below 100 Hz)
     _path_digest: str = field(default="", repr=False)
 
     def __post_init__(self) -> None:
@@ -97,6 +105,12 @@ class MCSpec:
         if not 0.0 <= self.actuation_delay_s <= 0.5:
             raise ConfigError(f"--actuation-delay-ms must be within [0, 500], got "
                               f"{self.actuation_delay_s * 1e3:g}")
+        if not (self.beacon_rate_hz == 0.0 or 0.1 <= self.beacon_rate_hz <= 1000.0):
+            raise ConfigError(f"--beacon-rate must be within [0.1, 1000] Hz, got "
+                              f"{self.beacon_rate_hz:g}")
+        if self.platform_model not in (None, "route", "imm", "turn", "jerk"):
+            raise ConfigError(f"platform model must be route, imm, turn or jerk, got "
+                              f"{self.platform_model!r}")
         if self.noise not in ("none", "seed"):
             raise ConfigError(f"noise must be none or seed, got {self.noise!r}")
         if not self.speed_mps >= 0:
@@ -159,7 +173,7 @@ def _path(spec: MCSpec) -> Any:
 
 def run_one(job: tuple[MCSpec, int]) -> dict[str, Any]:
     """Fly run ``index`` of ``spec``; the result row written to the results file."""
-    from flightctl.flightconfig import FlightConfig
+    from flightctl.flightconfig import FlightConfig, PlatformModel
     from flightctl.realtime import single_threaded_blas
     from sim.lockstep_landing import LandingRunConfig, run_landing, run_landing_firmware
 
@@ -168,8 +182,11 @@ def run_one(job: tuple[MCSpec, int]) -> dict[str, Any]:
                            duration_s=spec.duration_s, latency_s=spec.latency_s,
                            loss=spec.loss, wind_mps=spec.wind_mps, firmware=spec.firmware,
                            mass_scale=spec.mass_scale, thrust_scale=spec.thrust_scale,
-                           actuation_delay_s=spec.actuation_delay_s, plant=spec.plant)
+                           actuation_delay_s=spec.actuation_delay_s, plant=spec.plant,
+                           **beacon_fields(spec))
     flight = FlightConfig()
+    if spec.platform_model is not None:
+        flight = flight.with_(platform_model=PlatformModel(spec.platform_model))
     if spec.attitude_loop is not None:
         tau, dead, gain = spec.attitude_loop
         flight = flight.with_(attitude_loop=replace(flight.attitude_loop, tau_s=tau,
@@ -180,9 +197,18 @@ def run_one(job: tuple[MCSpec, int]) -> dict[str, Any]:
             s = run_landing_firmware(_vehicle(), spec.scenario, flight, cfg,
                                      spec.speed_mps, spec.path_file)
         else:
-            s = run_landing(_vehicle(), _path(spec), FlightConfig(), cfg)
+            s = run_landing(_vehicle(), _path(spec), flight, cfg)
     return row_from_summary(spec, index, s, time.perf_counter() - t0,
                             time.process_time() - c0)
+
+
+def beacon_fields(spec: MCSpec) -> dict[str, Any]:
+    """The LandingRunConfig fields of the spec's platform fixes."""
+    if spec.beacon_rate_hz == 0.0:
+        return {}
+    return {"fix_hz": spec.beacon_rate_hz, "beacon_noise_m": spec.beacon_noise_m,
+            "beacon_vel_noise_mps": spec.beacon_vel_noise_mps,
+            "beacon_latency_s": spec.beacon_latency_s}
 
 
 def row_from_summary(spec: MCSpec, index: int, s: dict[str, Any],

@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from flightctl.control.condensed import without_time_limit
-from flightctl.flightconfig import Actuation, FlightConfig, PlatformModel
+from flightctl.flightconfig import Actuation, FlightConfig, PlatformModel, platform_model_for
 from flightctl.landing import judge_touchdown
 from flightctl.link.units import thrust_command
 from flightctl.loop import FlightLoop
@@ -249,6 +249,15 @@ def _beacon(cfg: LandingRunConfig, truth: Any, sigma: float) -> DelayedFixFeed:
                                        bias_m=cfg.beacon_bias_m, seed=cfg.seed + 11), truth)
 
 
+def _platform_model(cfg: LandingRunConfig, flight: FlightConfig) -> PlatformModel:
+    """The flight's platform estimator for these fixes: a fix every tick with exact velocity
+    (no beacon, or a beacon with none) gets the jerk filter, anything else the configured one
+    (:func:`flightctl.flightconfig.platform_model_for`)."""
+    vel_sigma = 0.0 if cfg.beacon_noise_m is None else _vel_sigma(cfg, 0.0)
+    return platform_model_for(flight.platform_model, cfg.fix_hz, 1.0 / flight.mpc.ts_s,
+                              vel_sigma)
+
+
 def _vel_sigma(cfg: LandingRunConfig, profile_sigma: float) -> float:
     if cfg.beacon_noise_m is None:
         return profile_sigma
@@ -371,8 +380,7 @@ def run_landing(vehicle: Vehicle, path: PlatformPath, flight: FlightConfig,
     if cfg.beacon_noise_m is not None or cfg.beacon_latency_s > 0 or cfg.beacon_glitches \
             or any(cfg.beacon_bias_m):
         feed = _beacon(cfg, platform.motion, sp)
-    if cfg.fix_hz >= 1.0 / flight.mpc.ts_s - 1e-9:
-        flight = flight.with_(platform_model=PlatformModel.JERK)
+    flight = flight.with_(platform_model=_platform_model(cfg, flight))
     loop = loop_class(vehicle, io, feed, flight.with_(
         telemetry_sigma_m=sp, telemetry_sigma_mps=sv,
         platform_sigma_m=sp if cfg.beacon_noise_m is None else cfg.beacon_noise_m,
@@ -487,9 +495,7 @@ def run_landing_firmware(vehicle: Vehicle, scenario: str, flight: FlightConfig,
     feed: _Feed | DelayedFixFeed = _Feed(world.platform, rng, sp, cfg.fix_hz)
     if cfg.beacon_noise_m is not None or cfg.beacon_latency_s > 0 or any(cfg.beacon_bias_m):
         feed = _beacon(cfg, world.platform.motion, sp)
-    model = PlatformModel.JERK if cfg.fix_hz >= 1.0 / flight.mpc.ts_s - 1e-9 \
-        else PlatformModel.TURN if flight.platform_model == PlatformModel.JERK \
-        else flight.platform_model
+    model = _platform_model(cfg, flight)
     loop = loop_class(vehicle, io, feed, flight.with_(
         actuation=Actuation.ATTITUDE, platform_model=model,
         platform_sigma_m=sp if cfg.beacon_noise_m is None else cfg.beacon_noise_m,

@@ -145,6 +145,45 @@ class _RowsUKF(UnscentedKalmanFilter):
         return ((sigmas_f - x) * self.Wc[:, None]).T @ (sigmas_h - z)
 
 
+def turn_ukf(r_h: np.ndarray) -> _RowsUKF:
+    """The horizontal turn UKF (filterpy, scaled sigma points) with fix noise ``r_h``."""
+    points = _ArraySigmaPoints(NX, alpha=0.3, beta=2.0, kappa=0.0)
+    ukf = _RowsUKF(turn_propagate_rows, dim_x=NX, dim_z=4, dt=0.1,
+                   hx=lambda x: x[:4], points=points)
+    ukf.R = r_h.copy()
+    return ukf
+
+
+def reset_covariance(r_h: np.ndarray) -> np.ndarray:
+    """The covariance a restart on a fix begins with: the fix's for [p, v], then turn rate
+    2 rad/s, its rate 10 rad/s^2, tangential acceleration 1 m/s^2 (1 sigma)."""
+    return np.diag([*np.diag(r_h), 4.0, 100.0, 1.0])
+
+
+def turn_process_noise(dt: float, accel_sigma: float, turn_jerk_sigma: float,
+                       tangential_jerk_sigma: float) -> np.ndarray:
+    """Process noise over dt: white acceleration (accel_sigma^2 per s) on [p, v] per
+    horizontal axis, [[dt^3/3, dt^2/2], [dt^2/2, dt]] sa; the same integrated random walk on
+    [w, w_dot] with turn_jerk_sigma; a random walk on a_t, tangential_jerk_sigma^2 dt."""
+    q = np.zeros((NX, NX))
+    sa = accel_sigma ** 2
+    for i in range(2):
+        q[i, i] = sa * dt ** 3 / 3
+        q[i, i + 2] = q[i + 2, i] = sa * dt ** 2 / 2
+        q[i + 2, i + 2] = sa * dt
+    sj = turn_jerk_sigma ** 2
+    q[4, 4], q[4, 5], q[5, 4], q[5, 5] = sj * dt ** 3 / 3, sj * dt ** 2 / 2, \
+        sj * dt ** 2 / 2, sj * dt
+    q[6, 6] = tangential_jerk_sigma ** 2 * dt
+    return q
+
+
+def clamp_turn(x: np.ndarray) -> None:
+    """Hold the turn rate within MAX_TURN_RATE and its rate within MAX_TURN_ACCEL (in place)."""
+    x[4] = max(-MAX_TURN_RATE, min(MAX_TURN_RATE, x[4]))
+    x[5] = max(-MAX_TURN_ACCEL, min(MAX_TURN_ACCEL, x[5]))
+
+
 @dataclass(frozen=True)
 class TurnFilterConfig:
     pos_sigma_m: float = 0.02
@@ -184,11 +223,9 @@ class TurnPredictor:
 
     def __init__(self, cfg: TurnFilterConfig = TurnFilterConfig()) -> None:
         self.cfg = cfg
-        points = _ArraySigmaPoints(NX, alpha=0.3, beta=2.0, kappa=0.0)
-        ukf = _RowsUKF(turn_propagate_rows, dim_x=NX, dim_z=4, dt=0.1,
-                       hx=lambda x: x[:4], points=points)
-        ukf.R = np.diag([cfg.pos_sigma_m ** 2] * 2 + [cfg.vel_sigma_mps ** 2] * 2)
-        self.ukf = ukf
+        self.R_h = np.diag([cfg.pos_sigma_m ** 2] * 2 + [cfg.vel_sigma_mps ** 2] * 2)
+        """The horizontal fix's noise covariance, z = [px, py, vx, vy]."""
+        self.ukf: Any = turn_ukf(self.R_h)
         sz = cfg.pos_sigma_m if cfg.vertical_sigma_m is None else cfg.vertical_sigma_m
         a_z = cfg.accel_sigma_mps2 if cfg.vertical_accel_sigma_mps2 is None \
             else cfg.vertical_accel_sigma_mps2
@@ -204,25 +241,24 @@ class TurnPredictor:
     def _reset(self, t_s: float, z: np.ndarray) -> None:
         """Restart on a fix z = [p, v]: no turn, the fix's position and velocity."""
         self.ukf.x = np.r_[z[HORIZONTAL], 0.0, 0.0, 0.0]
-        self.ukf.P = np.diag([*np.diag(self.ukf.R), 4.0, 100.0, 1.0])
+        self.ukf.P = reset_covariance(self.R_h)
         self.vertical.reset(z[VERTICAL])
         self.t_fix = t_s
 
     def _q(self, dt: float) -> np.ndarray:
-        """Process noise over dt: white acceleration on [p, v] per horizontal axis, integrated
-        random walks on [w, w_dot] and on a_t."""
         c = self.cfg
-        q = np.zeros((NX, NX))
-        sa = c.accel_sigma_mps2 ** 2
-        for i in range(2):
-            q[i, i] = sa * dt ** 3 / 3
-            q[i, i + 2] = q[i + 2, i] = sa * dt ** 2 / 2
-            q[i + 2, i + 2] = sa * dt
-        sj = c.turn_jerk_sigma ** 2
-        q[4, 4], q[4, 5], q[5, 4], q[5, 5] = sj * dt ** 3 / 3, sj * dt ** 2 / 2, \
-            sj * dt ** 2 / 2, sj * dt
-        q[6, 6] = c.tangential_jerk_sigma ** 2 * dt
-        return q
+        return turn_process_noise(dt, c.accel_sigma_mps2, c.turn_jerk_sigma,
+                                  c.tangential_jerk_sigma)
+
+    def _predict_horizontal(self, dt: float) -> None:
+        """The horizontal filter's prior over dt."""
+        self.ukf.Q = self._q(dt)
+        self.ukf.predict(dt=dt)
+
+    def _update_horizontal(self, z_h: np.ndarray) -> None:
+        """Fuse the horizontal fix [px, py, vx, vy]; clamp the turn rate and its rate."""
+        self.ukf.update(z_h)
+        clamp_turn(self.ukf.x)
 
     def update(self, t_s: float, pos: np.ndarray, vel: np.ndarray) -> bool:
         """Fuse a fix measured at ``t_s``; return False when it is rejected (non-finite, out of
@@ -239,16 +275,14 @@ class TurnPredictor:
         if dt <= 0:
             self.rejected += 1
             return False
-        ukf = self.ukf
         try:
-            ukf.Q = self._q(dt)
-            ukf.predict(dt=dt)
-            vert = self.vertical
+            self._predict_horizontal(dt)
+            ukf, vert = self.ukf, self.vertical
             vert.predict(dt)
             self.t_fix = t_s
             innovation = np.r_[z[HORIZONTAL] - ukf.x[:4], z[VERTICAL] - vert.x]
             s = np.zeros((6, 6))
-            s[:4, :4] = ukf.P[:4, :4] + ukf.R
+            s[:4, :4] = ukf.P[:4, :4] + self.R_h
             s[4:, 4:] = vert.P + vert.R
             verdict = self.gate.decide(innovation, s)
             if verdict == "drop":
@@ -259,7 +293,7 @@ class TurnPredictor:
                 self._reset(t_s, z)
                 self.accepted += 1
                 return True
-            ukf.update(z[HORIZONTAL])
+            self._update_horizontal(z[HORIZONTAL])
             vert.update(z[VERTICAL])
         except np.linalg.LinAlgError:
             # The covariance lost positive definiteness (a violent manoeuvre): start over.
@@ -268,9 +302,8 @@ class TurnPredictor:
             self.accepted += 1
             return True
 
-        ukf.x[4] = max(-MAX_TURN_RATE, min(MAX_TURN_RATE, ukf.x[4]))
-        ukf.x[5] = max(-MAX_TURN_ACCEL, min(MAX_TURN_ACCEL, ukf.x[5]))
-        self.turn_mean += min(1.0, dt / self.cfg.turn_prior_mean_s) * (ukf.x[4] - self.turn_mean)
+        self.turn_mean += min(1.0, dt / self.cfg.turn_prior_mean_s) * (self.turn_rate
+                                                                       - self.turn_mean)
         self.accepted += 1
         return True
 

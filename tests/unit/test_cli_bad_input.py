@@ -20,6 +20,10 @@ CASES = [
     ("fly --uri garbage --insecure", "--uri"), ("identify --uri usb:// ", "--uri"),
     ("mc --loss 1", "--loss"), ("mc --runs 0", "--runs"), ("mc --latency-ms -1", "--latency-ms"),
     ("mc --wind nan", "--wind"), ("mc --workers 0", "--workers"),
+    ("mc --beacon-vel-noise 0.05", "--beacon-vel-noise needs --beacon-rate"),
+    ("mc --beacon-latency-ms 80", "--beacon-latency-ms needs --beacon-rate"),
+    ("mc --beacon-rate 10 --platform-model kalman", "--platform-model"),
+    ("mc --beacon-rate 0", "--beacon-rate"),
     ("report --runs 0", "--runs"), ("sim --path-scale 0", "--path-scale"),
 ]
 

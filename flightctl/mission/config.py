@@ -58,6 +58,11 @@ class MissionConfig:
     level); otherwise the descent waits at ``wait_height_m`` [m/s^2]."""
     final_gate_horizontal_m: float = 0.045
     """Below the wait height only within this horizontal distance of the deck centre [m]."""
+    final_gate_across_m: float = 0.03
+    """...and within this distance of the centre across the deck's direction of travel (its
+    long axis; a deck slower than 0.1 m/s has none: then radially). The deck is 10 cm wide:
+    a 4.5 cm radial gate let 9 in 100 RTK-beacon line landings touch down 4-9 cm across,
+    on or over its edge [m]."""
     wait_height_m: float = 0.08
     """Height above the deck where DESCEND waits for a calm deck [m]."""
     contact_height_m: float = 0.05

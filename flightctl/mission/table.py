@@ -13,13 +13,15 @@ from collections.abc import Callable
 from typing import NamedTuple
 
 from flightctl.mission.config import MissionConfig
-from flightctl.mission.geometry import horizontal_error, relative_speed
+from flightctl.mission.geometry import deck_frame_offset, horizontal_error, relative_speed
 from flightctl.mission.phases import Demand, Phase
 from flightctl.mission.state import MissionInputs, MissionState
 
 Predicate = Callable[[MissionState, MissionInputs, MissionConfig], bool]
 
 TIME_EPS_S = 1e-9
+HEADING_MIN_SPEED_MPS = 0.1
+"""Below this deck speed its direction of travel (the deck's long axis) is not known."""
 """Slack on elapsed-time comparisons so loop times summed from a period still trip on time."""
 
 STOP_SOURCES = frozenset({Phase.PREFLIGHT, Phase.TAKEOFF, Phase.APPROACH, Phase.DESCEND,
@@ -159,11 +161,22 @@ def below_touchdown_height(state: MissionState, inputs: MissionInputs,
 
 
 def final_descent_clear(inputs: MissionInputs, config: MissionConfig) -> bool:
-    """Below the wait height only over a calm deck and within the final-descent gate."""
+    """Below the wait height only over a calm deck and within the final-descent gate: the
+    horizontal distance to the deck centre within final_gate_horizontal_m and its component
+    across the deck's direction of travel, |-sin(h) dx + cos(h) dy| with h = atan2(v_y, v_x)
+    of the deck's velocity, within final_gate_across_m (a deck slower than
+    HEADING_MIN_SPEED_MPS: the whole distance)."""
     if inputs.platform_pos_m is None or not deck_calm(inputs, config):
         return False
-    return horizontal_error(inputs.vehicle_pos_m, inputs.platform_pos_m) \
-        <= config.final_gate_horizontal_m
+    distance = horizontal_error(inputs.vehicle_pos_m, inputs.platform_pos_m)
+    if distance > config.final_gate_horizontal_m:
+        return False
+    vel = inputs.platform_vel_mps
+    if vel is None or math.hypot(vel[0], vel[1]) < HEADING_MIN_SPEED_MPS:
+        return distance <= config.final_gate_across_m
+    _, across = deck_frame_offset(inputs.vehicle_pos_m, inputs.platform_pos_m,
+                                  math.atan2(vel[1], vel[0]))
+    return abs(across) <= config.final_gate_across_m
 
 
 def deck_calm(inputs: MissionInputs, config: MissionConfig) -> bool:

@@ -557,3 +557,21 @@ def test_takeoff_that_never_settles_lands_in_place_and_says_why():
     assert transition is not None and transition.condition == "takeoff_timeout"
     settled, _, _ = step(state, _inputs(t=T0 + CFG.takeoff_timeout_s), CFG)
     assert settled.phase is P.APPROACH
+
+
+@pytest.mark.parametrize(("deck_vel", "offset", "clear"), [
+    ((1.0, 0.0, 0.0), (0.04, 0.0), True),     # 4 cm along a 20 cm deck
+    ((1.0, 0.0, 0.0), (0.0, 0.04), False),    # 4 cm across a 10 cm one: off its edge soon
+    ((1.0, 0.0, 0.0), (0.02, 0.025), True),
+    ((0.0, 1.0, 0.0), (0.04, 0.0), False),    # travelling north: x is across
+    ((0.0, -1.0, 0.0), (0.0, 0.04), True),
+    ((0.05, 0.0, 0.0), (0.04, 0.0), False),   # too slow for a heading: radially
+    ((0.05, 0.0, 0.0), (0.0, 0.025), True),
+    ((1.0, 0.0, 0.0), (0.05, 0.0), False),    # the radial gate still holds
+])
+def test_the_final_gate_is_narrower_across_the_deck_than_along_it(deck_vel, offset, clear):
+    from flightctl.mission.table import final_descent_clear
+
+    pos = (DECK[0] + offset[0], DECK[1] + offset[1], DECK[2] + 0.05)
+    inputs = _inputs(pos=pos, deck_vel=deck_vel, vel=deck_vel)
+    assert final_descent_clear(inputs, CFG) is clear

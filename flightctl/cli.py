@@ -9,6 +9,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from flightctl.beacon import POSITION_MESSAGES
 from flightctl.cli_types import (
     OneLineParser,
     finite_vector,
@@ -328,7 +329,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     print(f"flightctl demo: SITL dry run, {args.scenario} at {args.speed} m/s, through cflib "
           "over udp://127.0.0.1", file=sys.stderr)
     summary = demo(args.scenario, args.speed, args.out, args.seed, cfg=cfg,
-                   plots=not args.no_plots)
+                   plots=not args.no_plots, beacon_message=args.beacon_message)
     if args.json:
         print(json.dumps(summary))
     else:
@@ -438,7 +439,7 @@ def _bridge_config(args: argparse.Namespace, listen: str) -> Any:
     key = load_key_file(args.key_file) if args.key_file else None
     origin = GeoOrigin.parse(args.origin) if args.origin else DEFAULT_ORIGIN
     return BridgeConfig(listen, key, args.insecure, origin, args.sysid,
-                        latency_s=args.beacon_latency_ms / 1e3)
+                        latency_s=args.beacon_latency_ms / 1e3, frame=args.platform_frame)
 
 
 def cmd_identify(args: argparse.Namespace) -> int:
@@ -495,6 +496,10 @@ def _add_beacon_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sysid", type=int, help="beacon system id (default: the first heard)")
     p.add_argument("--beacon-latency-ms", type=number(0.0, 5000.0), default=50.0,
                    help="the beacon's fixed measurement-to-arrival latency")
+    p.add_argument("--platform-frame", choices=("global", "local"), default="global",
+                   help="the platform's positions: GPS (GLOBAL_POSITION_INT / FOLLOW_TARGET "
+                        "at --origin), or a rover autopilot's local NED frame "
+                        "(LOCAL_POSITION_NED, ODOMETRY, ATT_POS_MOCAP)")
 
 
 def cmd_sitl(args: argparse.Namespace) -> int:
@@ -610,6 +615,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--config", help="flight config TOML: overrides of the defaults "
                    "(flightctl/flightconfig_file.py)")
+    p.add_argument("--beacon-message", choices=POSITION_MESSAGES, default="global_position_int",
+                   help="the platform's position message: GPS, or a rover autopilot's local "
+                        "NED one (read with --platform-frame local)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_demo)
 

@@ -234,12 +234,15 @@ def demo(scenario: str = "ellipse", speed_mps: float = 1.0, out_dir: str | Path 
          seed: int = 0, sitl_args: tuple[str, ...] = (), cfg: FlightConfig | None = None,
          plots: bool = True, beacon_hz: float = 100.0, beacon_noise_m: float = 0.005,
          beacon_latency_ms: float = 20.0, beacon_vel_noise_mps: float = 0.0,
-         operator_stop: Callable[[], bool] = lambda: False) -> dict[str, Any]:
+         operator_stop: Callable[[], bool] = lambda: False,
+         beacon_message: str = "global_position_int") -> dict[str, Any]:
     """A full SITL dry run: world up, fly, land, world down; summary with ground truth.
     The platform is seen only through the world's signed beacon and the bridge: by default
     100 Hz, 5 mm position noise (vertical 1 cm), exact velocity, 20 ms latency; below 100 Hz
     the route model predicts the deck (a 10 Hz / 2 cm / 50 ms beacon lands too, after the
-    route has been learned over two laps)."""
+    route has been learned over two laps). ``beacon_message``: the beacon as GPS, or as a
+    rover autopilot's local NED position (LOCAL_POSITION_NED, ODOMETRY, ATT_POS_MOCAP; its
+    frame the world's), which the bridge then reads in its local frame."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     vehicle = load_vehicle()
@@ -251,15 +254,18 @@ def demo(scenario: str = "ellipse", speed_mps: float = 1.0, out_dir: str | Path 
                     platform_sigma_mps=max(beacon_vel_noise_mps, beacon_noise_m))
     clock = WallClock()
     key_path = generate_key_file(out / "beacon.key", overwrite=True)
+    local = beacon_message != "global_position_int"
     bridge = BeaconBridge(BridgeConfig("udpin:127.0.0.1:0", load_key_file(key_path),
-                                       latency_s=beacon_latency_ms / 1e3),
+                                       latency_s=beacon_latency_ms / 1e3,
+                                       frame="local" if local else "global"),
                           lambda m: m - clock.t0)
     log_path = out / "flight.mcap"
     truth_path = out / "truth.csv"
     args = ["--scenario", scenario, "--speed", str(speed_mps), "--seed", str(seed),
             "--beacon", f"127.0.0.1:{bridge.address[1]}", "--beacon-key-file", str(key_path),
             "--beacon-rate", str(beacon_hz), "--beacon-noise", str(beacon_noise_m),
-            "--beacon-vel-noise", str(beacon_vel_noise_mps), "--beacon-follow-target",
+            "--beacon-vel-noise", str(beacon_vel_noise_mps),
+            *(["--beacon-message", beacon_message] if local else ["--beacon-follow-target"]),
             "--beacon-latency-ms", str(beacon_latency_ms), "--truth-log", str(truth_path),
             "--params", str(DEFAULT_PARAMS), "--state-noise", str(DEMO_STATE_NOISE_M),
             "--realtime", str(DEMO_WORLD_PRIORITY), *world_cpu_args(cfg), *sitl_args]
@@ -289,7 +295,8 @@ def demo(scenario: str = "ellipse", speed_mps: float = 1.0, out_dir: str | Path 
                     {"mode": "sitl", "scenario": scenario, "speed_mps": speed_mps,
                      "seed": seed, "beacon_hz": beacon_hz, "beacon_noise_m": beacon_noise_m,
                      "beacon_vel_noise_mps": beacon_vel_noise_mps,
-                     "beacon_latency_ms": beacon_latency_ms}, operator_stop,
+                     "beacon_latency_ms": beacon_latency_ms,
+                     "beacon_message": beacon_message}, operator_stop,
                     params_file=DEFAULT_PARAMS, final_summary=with_ground_truth)
     finally:
         bridge.close()

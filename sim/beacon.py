@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from flightctl.beacon import POSITION_MESSAGES
 from flightctl.beacon.geodesy import DEFAULT_ORIGIN, GeoOrigin
 from flightctl.beacon.mavlink import (
     MAV_AUTOPILOT_INVALID,
@@ -73,7 +74,15 @@ class BeaconConfig:
     boot_offset_s: float = 37.5          # the beacon was up before the world started
     follow_target: bool = False          # FOLLOW_TARGET per fix (float velocity), and
     gpi_rate_hz: float = 10.0            # then GLOBAL_POSITION_INT only at this rate
+    # The position message: GLOBAL_POSITION_INT (with GPS_RAW_INT; WGS84 at the origin) or a
+    # rover autopilot's local NED one (LOCAL_POSITION_NED, ODOMETRY with body-FRD velocity,
+    # ATT_POS_MOCAP), its frame the world's ENU: (x, y, z) = (north, east, -up).
+    message: str = "global_position_int"
     seed: int = 0
+
+
+
+MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_FRD = 1, 12
 
 
 @dataclass(frozen=True)
@@ -194,10 +203,33 @@ class SimBeacon:
         rel = alt - self.cfg.origin.alt_m
         return round(lat * 1e7), round(lon * 1e7), round(alt * 1000), round(rel * 1000)
 
+    def _local_frame(self, m: Measurement, boot_ms: int) -> Any:
+        """The fix as the configured local NED message (module docstring of the config)."""
+        mav, c = self.encoder.mav, self.cfg
+        e, n, u = (float(v) for v in m.pos)
+        ve, vn, vu = (float(v) for v in m.vel)
+        if c.message == "local_position_ned":
+            return mav.local_position_ned_encode(boot_ms, n, e, -u, vn, ve, -vu)
+        # The deck's yaw in NED from its heading (east of north): body x along travel.
+        yaw = math.atan2(ve, vn) if math.hypot(ve, vn) > 0.05 else 0.0
+        q = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+        if c.message == "att_pos_mocap":
+            return mav.att_pos_mocap_encode(boot_ms * 1000, q, n, e, -u, [math.nan] + [0.0] * 20)
+        cy, sy = math.cos(yaw), math.sin(yaw)   # NED velocity into body FRD: R_z(yaw)^T v
+        fwd, right = cy * vn + sy * ve, -sy * vn + cy * ve
+        return mav.odometry_encode(boot_ms * 1000, MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_FRD,
+                                   n, e, -u, q, fwd, right, -vu, 0.0, 0.0, 0.0,
+                                   [math.nan] + [0.0] * 20, [math.nan] + [0.0] * 20)
+
     def _encode_fixes(self, t_s: float) -> None:
         mav = self.encoder.mav
         c = self.cfg
         for m in self.measurer.due(t_s):
+            if c.message != "global_position_int":
+                boot_ms = round((m.t_s + c.boot_offset_s) * 1000)
+                self._push(m.t_s + self.measurer.delay(), self._local_frame(m, boot_ms))
+                self.sent[c.message.upper()] = self.sent.get(c.message.upper(), 0) + 1
+                continue
             lat, lon, alt, rel = self._wgs84(m)
             ve, vn, vu = (float(v) for v in m.vel)
             speed = math.hypot(ve, vn)
@@ -391,6 +423,10 @@ def add_beacon_arguments(p: argparse.ArgumentParser, prefix: str = "") -> None:
     p.add_argument(f"--{prefix}follow-target", action="store_true",
                    help="send FOLLOW_TARGET (float velocity) per fix, GLOBAL_POSITION_INT "
                         "at 10 Hz beside it")
+    p.add_argument(f"--{prefix}message", choices=POSITION_MESSAGES,
+                   default="global_position_int",
+                   help="the position message: GPS (default) or a rover autopilot's local NED "
+                        "one, its frame the world's (fly/demo: --platform-frame local)")
 
 
 def beacon_config(args: argparse.Namespace, prefix: str = "", seed: int = 0) -> BeaconConfig:
@@ -400,12 +436,17 @@ def beacon_config(args: argparse.Namespace, prefix: str = "", seed: int = 0) -> 
     origin = GeoOrigin.parse(g("origin"), f"--{prefix}origin") if g("origin") else \
         DEFAULT_ORIGIN
     noise = g("noise")
+    if g("follow_target") and g("message") != "global_position_int":
+        from flightctl.errors import ConfigError
+
+        raise ConfigError(f"--{prefix}follow-target sends GPS positions: not with "
+                          f"--{prefix}message {g('message')}")
     return BeaconConfig(rate_hz=g("rate"), sigma_h_m=noise, sigma_v_m=2 * noise,
                         sigma_vel_mps=noise if g("vel_noise") is None else g("vel_noise"),
                         latency_s=g("latency_ms") / 1e3,
                         jitter_s=g("jitter_ms") / 1e3, dropout=g("dropout"),
                         glitches=tuple(g("glitch")), origin=origin, sysid=g("sysid"), seed=seed,
-                        follow_target=g("follow_target"))
+                        follow_target=g("follow_target"), message=g("message"))
 
 
 def build_parser() -> argparse.ArgumentParser:

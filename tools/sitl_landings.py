@@ -2,7 +2,7 @@
 
     .venv/bin/python tools/sitl_landings.py --scenario ellipse --seeds 10 \
         [--latency-ms 10 --loss 0.02] [--beacon-rate 10 [--beacon-noise 0.02 \
-        --beacon-vel-noise 0.02 --beacon-latency-ms 50]] [--json]
+        --beacon-vel-noise 0.02 --beacon-latency-ms 50]] [--beacon-message MSG] [--json]
 
 The beacon defaults to the demo's (100 Hz FOLLOW_TARGET, 5 mm, exact velocity, 20 ms);
 below 100 Hz the loop predicts the deck with the route model.
@@ -34,6 +34,9 @@ def main() -> int:
     p.add_argument("--beacon-noise", type=float, default=0.005, help="horizontal sigma [m]")
     p.add_argument("--beacon-vel-noise", type=float, default=0.0, help="[m/s]")
     p.add_argument("--beacon-latency-ms", type=float, default=20.0)
+    p.add_argument("--beacon-message", default="global_position_int",
+                   help="global_position_int, or a rover autopilot's local_position_ned, "
+                        "odometry or att_pos_mocap (the bridge reads the local frame)")
     p.add_argument("--sitl-args", default="",
                    help="more world options, one string (e.g. '--realtime 5')")
     p.add_argument("--out", default="out/sitl_landings")
@@ -47,7 +50,7 @@ def main() -> int:
         s = demo(a.scenario, a.speed, f"{a.out}/{a.scenario}-{seed}", seed, extra, plots=False,
                  beacon_hz=a.beacon_rate, beacon_noise_m=a.beacon_noise,
                  beacon_latency_ms=a.beacon_latency_ms,
-                 beacon_vel_noise_mps=a.beacon_vel_noise)
+                 beacon_vel_noise_mps=a.beacon_vel_noise, beacon_message=a.beacon_message)
         row = {"seed": seed, "landed": s["landed"], "final_phase": s["final_phase"],
                "offset_m": s["touchdown_offset_m"], "rel_speed_mps": s["rel_speed_mps"],
                "tilt_deg": s["tilt_deg"], "time_to_land_s": s["time_to_land_s"],

@@ -5,3 +5,6 @@ checks signatures HMAC-first and manages key files; ``geodesy`` converts WGS84 f
 local ENU frame; ``bridge`` reads the link and turns accepted fixes into ``PlatformFix``;
 ``monitor`` is the ``flightctl beacon monitor`` command.
 """
+
+POSITION_MESSAGES = ("global_position_int", "local_position_ned", "odometry", "att_pos_mocap")
+"""The platform positions a beacon can send: GPS, or a rover autopilot's local NED frame."""

@@ -10,8 +10,15 @@ Per frame, in order (the first failing check names the rejection):
   ``insecure``);
 - ``wrong_source``: a system other than the selected beacon (``sysid``; by default the first
   system whose verified position arrives);
-- positions come from GLOBAL_POSITION_INT, or from FOLLOW_TARGET (float velocity) once a
-  source sends that, after which its GLOBAL_POSITION_INT is only counted;
+- positions, in the frame ``BridgeConfig.frame`` names (messages of the other frame are only
+  counted):
+  - ``global``: GLOBAL_POSITION_INT, or FOLLOW_TARGET (float velocity) once a source sends
+    that, after which its GLOBAL_POSITION_INT is only counted; ENU at ``origin``;
+  - ``local``: a rover autopilot's own local NED frame (its EKF origin; motion capture or
+    odometry indoors): LOCAL_POSITION_NED, ODOMETRY (pose in LOCAL_NED, velocity in LOCAL_NED
+    or BODY_FRD, rotated to NED by the pose's quaternion), ATT_POS_MOCAP (no velocity: the
+    difference of the source's last two positions over their times, which is the velocity
+    half an interval earlier: stream it at 100 Hz); ENU = (y, x, -z);
 - for positions: ``invalid_fix`` (lat = lon = 0, out of range), ``no_fix`` (the last
   GPS_RAW_INT reported less than a 3D fix), ``out_of_order`` (``time_boot_ms`` not increasing),
   ``stale_fix`` (measured longer than ``stale_s`` before it arrived).
@@ -57,6 +64,11 @@ from flightctl.errors import ConfigError
 from flightctl.types import PlatformFix
 
 OFFSET_WINDOW = 50
+PLATFORM_FRAMES = ("global", "local")
+GLOBAL_MESSAGES = frozenset({"GLOBAL_POSITION_INT", "FOLLOW_TARGET"})
+LOCAL_MESSAGES = frozenset({"LOCAL_POSITION_NED", "ODOMETRY", "ATT_POS_MOCAP"})
+MAV_FRAME_LOCAL_NED = 1
+MAV_FRAME_BODY_FRD = 12
 REBOOT_BACKSTEP_S = 1.0
 ALARM_INTERVAL_S = 1.0
 MAX_DATAGRAM = 2048
@@ -80,6 +92,12 @@ class BridgeConfig:
     stale_s: float = 0.5
     min_fix_type: int = GPS_FIX_TYPE_3D
     gcs_heartbeat_hz: float = 1.0
+    frame: str = "global"   # or "local" (module docstring)
+
+    def __post_init__(self) -> None:
+        if self.frame not in PLATFORM_FRAMES:
+            raise ConfigError(f"platform frame must be one of {', '.join(PLATFORM_FRAMES)}, "
+                              f"got {self.frame!r}")
 
 
 @dataclass(frozen=True)
@@ -152,6 +170,7 @@ class BeaconBridge:
         self._clocks: dict[int, _ClockMapper] = {}
         self._last_boot_ms: dict[int, int] = {}
         self._fix_type: dict[int, tuple[int, float | None]] = {}
+        self._mocap_last: dict[int, tuple[int, tuple[float, ...]]] = {}   # ATT_POS_MOCAP
         self._heartbeat_s: dict[int, float] = {}
         self._follow: dict[int, bool] = {}
         self._latest: PlatformFix | None = None
@@ -275,7 +294,11 @@ class BeaconBridge:
         kind = m.get_type()
         with self._lock:
             self.messages[kind] += 1
-        if kind == "HEARTBEAT":
+        if kind in (LOCAL_MESSAGES if self.cfg.frame == "global" else GLOBAL_MESSAGES):
+            return   # the other frame's position: counted only
+        if kind in LOCAL_MESSAGES:
+            self._local_message(kind, m, src, rx_s)
+        elif kind == "HEARTBEAT":
             self._heartbeat_s[src] = rx_s
         elif kind == "GPS_RAW_INT":
             h_acc = m.h_acc / 1000.0 if getattr(m, "h_acc", 0) else None
@@ -291,6 +314,38 @@ class BeaconBridge:
             self._position(src, rx_s, m.time_boot_ms, m.lat, m.lon, m.alt / 1000.0,
                            (m.vy / 100.0, m.vx / 100.0, -m.vz / 100.0))
 
+    def _local_message(self, kind: str, m: Any, src: int, rx_s: float) -> None:
+        """A local-frame position (module docstring) to NED position and velocity."""
+        if kind == "LOCAL_POSITION_NED":
+            self._local(src, rx_s, m.time_boot_ms, (m.x, m.y, m.z), (m.vx, m.vy, m.vz))
+            return
+        boot_ms = m.time_usec // 1000
+        if kind == "ODOMETRY":
+            if m.frame_id != MAV_FRAME_LOCAL_NED or m.child_frame_id not in (
+                    MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_FRD):
+                self._reject("unsupported_frame", src)
+                return
+            vel = (m.vx, m.vy, m.vz)
+            if m.child_frame_id == MAV_FRAME_BODY_FRD:
+                vel = rotate_by_quaternion(tuple(m.q), vel)
+            self._local(src, rx_s, boot_ms, (m.x, m.y, m.z), vel)
+            return
+        pos = (m.x, m.y, m.z)   # ATT_POS_MOCAP
+        last, self._mocap_last[src] = self._mocap_last.get(src), (boot_ms, pos)
+        if last is None or boot_ms <= last[0]:
+            return   # a velocity needs two positions
+        dt = (boot_ms - last[0]) / 1000.0
+        self._local(src, rx_s, boot_ms, pos, tuple((a - b) / dt for a, b in zip(pos, last[1],
+                                                                                 strict=True)))
+
+    def _local(self, src: int, rx_s: float, boot_ms: int, ned: tuple[float, ...],
+               ned_vel: tuple[float, ...]) -> None:
+        if not all(math.isfinite(v) for v in (*ned, *ned_vel)):
+            self._reject("invalid_fix", src)
+            return
+        self._accept(src, rx_s, int(boot_ms), (float(ned[1]), float(ned[0]), -float(ned[2])),
+                     (float(ned_vel[1]), float(ned_vel[0]), -float(ned_vel[2])), None, None)
+
     def _position(self, src: int, rx_s: float, boot_ms: int, lat_e7: int, lon_e7: int,
                   alt_m: float, vel: tuple[float, float, float] | None) -> None:
         """A position fix (GLOBAL_POSITION_INT, or FOLLOW_TARGET once a source sends it, as
@@ -305,6 +360,13 @@ class BeaconBridge:
         if fix_type is not None and fix_type < self.cfg.min_fix_type:
             self._reject("no_fix", src)
             return
+        self._accept(src, rx_s, boot_ms, self.cfg.origin.to_enu(lat, lon, alt_m), vel,
+                     fix_type, h_acc)
+
+    def _accept(self, src: int, rx_s: float, boot_ms: int, enu: tuple[float, float, float],
+                vel: tuple[float, float, float], fix_type: int | None,
+                h_acc: float | None) -> None:
+        """A position fix in ENU [m] with ENU velocity [m/s]: ordered, fresh, then latest."""
         last = self._last_boot_ms.get(src)
         boot_s = boot_ms / 1000.0
         rebooted = last is not None and boot_s < last / 1000.0 - REBOOT_BACKSTEP_S
@@ -320,8 +382,7 @@ class BeaconBridge:
         if self.sysid is None:
             self.sysid = src
             self._event(rx_s, "beacon_source", {"sysid": src})
-        e, n, u = self.cfg.origin.to_enu(lat, lon, alt_m)
-        fix = BeaconFix(self.to_loop_time(t_meas), (e, n, u), vel,
+        fix = BeaconFix(self.to_loop_time(t_meas), enu, vel,
                         fix_type if fix_type is not None else -1, src, int(boot_ms), h_acc)
         with self._lock:
             self.accepted += 1
@@ -367,6 +428,18 @@ class BeaconBridge:
             return {"accepted": self.accepted, "rejected": dict(sorted(self.rejected.items())),
                     "messages": dict(sorted(self.messages.items())),
                     "datagrams": self.datagrams}
+
+
+def rotate_by_quaternion(q: tuple[float, ...], v: tuple[float, ...]
+                         ) -> tuple[float, float, float]:
+    """v (body) in the parent frame: R(q) v with q = (w, x, y, z) (MAVLink's order),
+    R = I + 2 w [u]x + 2 [u]x^2, u = (x, y, z)."""
+    w, x, y, z = q
+    vx, vy, vz = v
+    # t = 2 u x v; v' = v + w t + u x t
+    tx, ty, tz = 2 * (y * vz - z * vy), 2 * (z * vx - x * vz), 2 * (x * vy - y * vx)
+    return (vx + w * tx + (y * tz - z * ty), vy + w * ty + (z * tx - x * tz),
+            vz + w * tz + (x * ty - y * tx))
 
 
 def _is_junk(m: Any) -> bool:

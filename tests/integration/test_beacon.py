@@ -4,6 +4,7 @@ the simulated beacon, the bridge, and what an attacker on the link can and canno
 from __future__ import annotations
 
 import json
+import math
 import os
 import secrets
 import socket
@@ -301,3 +302,70 @@ def test_car_track_replayed_through_the_bridge_turn_model_beats_constant_velocit
     assert r["turn"]["0.5"]["turning"]["rms_m"] < 0.9 * r["cv"]["0.5"]["turning"]["rms_m"]
     assert r["turn"]["0.05"]["all"]["rms_m"] <= r["cv"]["0.05"]["all"]["rms_m"]
     assert r["turn"]["0.05"]["all"]["rms_m"] < 0.02
+
+
+def _circle(t: float) -> tuple[np.ndarray, np.ndarray]:
+    """A deck circling at 1 m/s on a 1 m radius (every heading: the body-frame velocity of
+    ODOMETRY is rotated through all of them)."""
+    return (np.array([math.cos(t), math.sin(t), 0.3]),
+            np.array([-math.sin(t), math.cos(t), 0.0]))
+
+
+@pytest.mark.parametrize("message", ["local_position_ned", "odometry", "att_pos_mocap"])
+def test_a_rover_autopilots_local_frame_arrives_as_enu_fixes(message):
+    """The simulated beacon as a rover autopilot streaming its local NED position (signed),
+    the bridge reading the local frame: ENU position and velocity within the quantisation
+    (ATT_POS_MOCAP's velocity is differenced over 0.1 s: the tangent's half a fix earlier, to
+    under 1 cm/s on a 1 m/s circle); a GPS stream beside it is only counted."""
+    t0 = time.monotonic()
+    with BeaconBridge(BridgeConfig("udpin:127.0.0.1:0", KEY, frame="local"),
+                      lambda m: m - t0) as b:
+        cfg = BeaconConfig(sigma_h_m=0.0, sigma_v_m=0.0, sigma_vel_mps=0.0, latency_s=0.0,
+                           message=message)
+        gps = SimBeacon(BeaconConfig(sigma_h_m=0.0, sigma_v_m=0.0, sigma_vel_mps=0.0,
+                                     sysid=42), _circle, b.address, KEY)
+        beacon = SimBeacon(cfg, _circle, b.address, KEY)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            while (now := time.monotonic() - t0) < 1.5:
+                beacon.service(now, sock)
+                gps.service(now, sock)
+                time.sleep(0.002)
+            time.sleep(0.2)
+        fixes = []
+        while not b.fixes.empty():
+            fixes.append(b.fixes.get_nowait())
+        st = b.stats()
+    assert st["rejected"] == {}
+    assert st["messages"][message.upper()] == 15 and st["messages"]["GLOBAL_POSITION_INT"] > 0
+    assert len(fixes) == st["accepted"] == (14 if message == "att_pos_mocap" else 15)
+    for f in fixes:
+        # The measurement time from the autopilot's boot clock (the beacon booted 37.5 s
+        # before the world); the loop-clock stamp within a few ms of it.
+        t_meas = f.time_boot_ms / 1000.0 - cfg.boot_offset_s
+        assert abs(f.t_s + 0.05 - t_meas) < 0.01
+        pos, vel = _circle(t_meas)
+        assert np.allclose(f.pos, pos, atol=1e-4), (f.pos, pos)
+        if message == "att_pos_mocap":   # the chord's velocity: the tangent half a fix back
+            assert np.allclose(f.vel, _circle(t_meas - 0.05)[1], atol=0.01)
+        else:
+            assert np.allclose(f.vel, vel, atol=1e-4)
+
+
+def test_the_gps_frame_ignores_local_positions_and_odometry_in_another_frame_is_refused():
+    enc = Encoder(42, 1, KEY)
+    with BeaconBridge(BridgeConfig("udpin:127.0.0.1:0", KEY)) as b, \
+            socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.sendto(enc.encode(enc.mav.local_position_ned_encode(1000, 1.0, 2.0, -0.3,
+                                                                 0.0, 0.0, 0.0)), b.address)
+        wait_for(processed(b, 1))
+        assert b.stats()["accepted"] == 0 and b.stats()["rejected"] == {}
+    with BeaconBridge(BridgeConfig("udpin:127.0.0.1:0", KEY, frame="local")) as b, \
+            socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        odo = enc.mav.odometry_encode(1_000_000, 8, 12, 1.0, 2.0, -0.3, [1.0, 0, 0, 0],
+                                      0.0, 0.0, 0.0, 0.0, 0.0, 0.0, [math.nan] + [0.0] * 20,
+                                      [math.nan] + [0.0] * 20)   # frame 8: LOCAL_ENU
+        sock.sendto(enc.encode(odo), b.address)
+        wait_for(processed(b, 1))
+        assert b.stats()["rejected"] == {"unsupported_frame": 1}
+    with pytest.raises(ConfigError, match="platform frame"):
+        BridgeConfig("udpin:127.0.0.1:0", KEY, frame="enu")

@@ -340,6 +340,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_fly(args: argparse.Namespace) -> int:
+    from flightctl.alignment import AlignedFeed
     from flightctl.beacon.bridge import BeaconBridge
     from flightctl.errors import PreflightError
     from flightctl.fly import DEFAULT_PARAMS, fly_uri
@@ -363,14 +364,17 @@ def cmd_fly(args: argparse.Namespace) -> int:
         if not params.is_file():
             raise ConfigError(f"--params: no such file {params} (pass the firmware_params "
                               "file this vehicle flies with, or --no-params-check)")
+    alignment = _alignment(args)
     clock = WallClock()
     bridge = BeaconBridge(_bridge_config(args, args.beacon), lambda m: m - clock.t0)
     try:
         with bridge:
-            _, summary = fly_uri(args.uri, bridge, clock, cfg,
+            _, summary = fly_uri(args.uri, AlignedFeed(bridge, alignment), clock, cfg,
                                  load_vehicle(args.vehicle), args.log,
                                  {"mode": "fly", "beacon": args.beacon,
-                                  "beacon_insecure": args.insecure}, params_file=params)
+                                  "beacon_insecure": args.insecure,
+                                  "platform_frame": args.platform_frame,
+                                  "alignment": alignment.describe()}, params_file=params)
     except (LinkError, PreflightError) as exc:
         print(f"flightctl fly: {exc}", file=sys.stderr)
         return EXIT_FAILED
@@ -379,6 +383,57 @@ def cmd_fly(args: argparse.Namespace) -> int:
     else:
         _print_landing(summary)
     return EXIT_OK if summary["landed"] else EXIT_FAILED
+
+
+def _alignment(args: argparse.Namespace) -> Any:
+    """The alignment fly applies: the file's; one frame with --no-alignment (warns) or on a
+    SITL; a real vehicle without either is refused before any link opens."""
+    from flightctl.alignment import IDENTITY, load_alignment
+
+    if args.alignment:
+        return load_alignment(args.alignment)
+    if args.no_alignment:
+        print("flightctl fly: WARNING: --no-alignment: the platform's positions are used as "
+              "they come, in the drone's frame", file=sys.stderr)
+        return IDENTITY
+    if args.uri.startswith("radio://"):
+        raise ConfigError("--alignment: missing: run flightctl align (the drone on the deck "
+                          "while it is driven), or pass --no-alignment if the drone's "
+                          "positioning and the platform source share one frame")
+    return IDENTITY
+
+
+def cmd_align(args: argparse.Namespace) -> int:
+    from flightctl.align_link import align, describe
+    from flightctl.alignment import write_alignment
+    from flightctl.beacon.bridge import BeaconBridge
+    from flightctl.link.crazyflie import LinkError
+    from flightctl.link.options import TOC_CACHE_DIR
+    from flightctl.loop import WallClock
+    from flightctl.vehicle import load_vehicle
+
+    out = Path(args.out)
+    if out.is_dir():
+        raise ConfigError(f"--out {args.out}: is a directory (give a file name)")
+    clock = WallClock()
+    bridge = BeaconBridge(_bridge_config(args, args.beacon), lambda m: m - clock.t0)
+    print(f"flightctl align: the drone resting on the deck's centre, drive the deck for "
+          f"{args.duration:g} s", file=sys.stderr)
+    TOC_CACHE_DIR.mkdir(parents=True, exist_ok=True)
+    try:
+        with bridge:
+            fit = align(args.uri, load_vehicle(args.vehicle), bridge,
+                        lambda m: m - clock.t0, clock.now, args.duration,
+                        f"{args.beacon} ({args.platform_frame} frame)", str(TOC_CACHE_DIR))
+    except LinkError as exc:
+        print(f"flightctl align: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    write_alignment(fit, out)
+    if args.json:
+        print(json.dumps(fit.describe()))
+    else:
+        print(f"alignment: {describe(fit)}\n  written to {out} (fly --alignment {out})")
+    return EXIT_OK
 
 
 def _check_log_path(path: str | None) -> None:
@@ -632,6 +687,13 @@ def build_parser() -> argparse.ArgumentParser:
                                     "the package's data/firmware_params/crazyflie2.yaml)")
     p.add_argument("--attitude-loop", metavar="FILE",
                    help="the attitude-loop fit `flightctl identify` wrote for this vehicle")
+    aligned = p.add_mutually_exclusive_group()
+    aligned.add_argument("--alignment", metavar="FILE",
+                         help="the platform source's frame in the drone's (`flightctl align`; "
+                              "needed on radio://, refused when older than 12 h)")
+    aligned.add_argument("--no-alignment", action="store_true",
+                         help="the drone's positioning and the platform source share one "
+                              "frame (warns; the default on udp://, the SITL's frames are one)")
     p.add_argument("--no-params-check", action="store_true",
                    help="skip the firmware params preflight (warns)")
     p.add_argument("--vehicle", help="vehicle TOML file")
@@ -639,6 +701,19 @@ def build_parser() -> argparse.ArgumentParser:
                    "(flightctl/flightconfig_file.py)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_fly)
+
+    p = sub.add_parser("align", help="measure the platform source's frame against the drone's "
+                                     "(the drone resting on the deck while it is driven)")
+    p.add_argument("--uri", required=True, type=uri, help="radio://... or udp://HOST:PORT")
+    p.add_argument("--beacon", default="udpin:0.0.0.0:14550",
+                   help="platform beacon link: udpin:HOST:PORT or serial:DEVICE[:BAUD]")
+    _add_beacon_options(p)
+    p.add_argument("--duration", type=number(1.0, 600.0), default=10.0,
+                   help="seconds to record while the deck is driven [s]")
+    p.add_argument("--out", default="alignment.json", help="the alignment, for fly --alignment")
+    p.add_argument("--vehicle", help="vehicle TOML file")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_align)
 
     p = sub.add_parser("identify", help="identify the onboard attitude loop over the link "
                                         "(hover on the firmware, roll/pitch steps, land)")

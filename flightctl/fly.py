@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from flightctl.alignment import IDENTITY, AlignedFeed, Alignment
 from flightctl.beacon.bridge import BeaconBridge, BridgeConfig
 from flightctl.beacon.signing import generate_key_file, load_key_file
 from flightctl.errors import PreflightError
@@ -235,14 +236,17 @@ def demo(scenario: str = "ellipse", speed_mps: float = 1.0, out_dir: str | Path 
          plots: bool = True, beacon_hz: float = 100.0, beacon_noise_m: float = 0.005,
          beacon_latency_ms: float = 20.0, beacon_vel_noise_mps: float = 0.0,
          operator_stop: Callable[[], bool] = lambda: False,
-         beacon_message: str = "global_position_int") -> dict[str, Any]:
+         beacon_message: str = "global_position_int",
+         alignment: Alignment | None = None) -> dict[str, Any]:
     """A full SITL dry run: world up, fly, land, world down; summary with ground truth.
     The platform is seen only through the world's signed beacon and the bridge: by default
     100 Hz, 5 mm position noise (vertical 1 cm), exact velocity, 20 ms latency; below 100 Hz
     the route model predicts the deck (a 10 Hz / 2 cm / 50 ms beacon lands too, after the
     route has been learned over two laps). ``beacon_message``: the beacon as GPS, or as a
     rover autopilot's local NED position (LOCAL_POSITION_NED, ODOMETRY, ATT_POS_MOCAP; its
-    frame the world's), which the bridge then reads in its local frame."""
+    frame the world's), which the bridge then reads in its local frame. ``alignment`` moves
+    the beacon's fixes into the drone's frame (a world whose ``--platform-frame`` puts them
+    apart)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     vehicle = load_vehicle()
@@ -291,12 +295,14 @@ def demo(scenario: str = "ellipse", speed_mps: float = 1.0, out_dir: str | Path 
 
     try:
         with bridge, Sitl(args) as sitl:
-            fly_uri(sitl.uri, bridge, clock, cfg, vehicle, log_path,
+            fly_uri(sitl.uri, AlignedFeed(bridge, alignment or IDENTITY), clock, cfg,
+                    vehicle, log_path,
                     {"mode": "sitl", "scenario": scenario, "speed_mps": speed_mps,
                      "seed": seed, "beacon_hz": beacon_hz, "beacon_noise_m": beacon_noise_m,
                      "beacon_vel_noise_mps": beacon_vel_noise_mps,
                      "beacon_latency_ms": beacon_latency_ms,
-                     "beacon_message": beacon_message}, operator_stop,
+                     "beacon_message": beacon_message,
+                     "alignment": (alignment or IDENTITY).describe()}, operator_stop,
                     params_file=DEFAULT_PARAMS, final_summary=with_ground_truth)
     finally:
         bridge.close()

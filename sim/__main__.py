@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 
@@ -51,6 +52,20 @@ def _beacon_key(args: argparse.Namespace) -> bytes | None:
     return load_key_file(args.beacon_key_file)
 
 
+def _platform_frame(text: str) -> tuple[float, float, float, float]:
+    """X,Y,Z,YAW_DEG -> (x, y, z [m], yaw [rad]), each finite and within 1 km / 360 deg."""
+    parts = text.split(",")
+    try:
+        x, y, z, yaw = (float(v) for v in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected X,Y,Z,YAW_DEG, got {text!r}") from None
+    if not all(math.isfinite(v) and abs(v) <= 1000.0 for v in (x, y, z)) or \
+            not (math.isfinite(yaw) and abs(yaw) <= 360.0):
+        raise argparse.ArgumentTypeError(f"expected |X|, |Y|, |Z| <= 1000 m and |YAW_DEG| <= "
+                                         f"360, got {text!r}")
+    return x, y, z, math.radians(yaw)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = OneLineParser(prog="python -m sim", description=__doc__)
     p.add_argument("--host", default="127.0.0.1")
@@ -81,6 +96,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="vehicle start X,Y relative to the deck start [m]")
     p.add_argument("--platform-start", type=number(0.0, 1e7), default=2.0,
                    help="the deck waits this long [s] before moving")
+    p.add_argument("--start-on-deck", action="store_true",
+                   help="the vehicle starts resting on the deck's centre (flightctl align)")
+    p.add_argument("--platform-frame", type=_platform_frame, default=(0.0, 0.0, 0.0, 0.0),
+                   metavar="X,Y,Z,YAW_DEG",
+                   help="the platform source's frame in the drone's: its positions are "
+                        "reported there, p_drone = R(yaw) p_source + (X, Y, Z) [m, deg]")
     p.add_argument("--battery-soc", type=number(0.0, 1.0), default=1.0,
                    help="initial state of charge")
     p.add_argument("--battery-capacity-mah", type=number(1.0, 1e5), default=250.0,
@@ -140,6 +161,7 @@ def main(argv: list[str] | None = None) -> int:
             parent_pid=os.getppid() if args.exit_with_parent else None,
             deck=DeckGeometry(height_m=args.deck_height),
             start_xy_m=args.start, platform_start_s=args.platform_start,
+            start_on_deck=args.start_on_deck, platform_frame=args.platform_frame,
             battery_soc=args.battery_soc, battery_capacity_mah=args.battery_capacity_mah,
             beacon_target=args.beacon, beacon=beacon_config(args, "beacon-", args.seed + 4),
             beacon_key=_beacon_key(args), vehicle_file=args.vehicle,

@@ -139,6 +139,11 @@ class WorldConfig:
     parent_pid: int | None = None
     deck: DeckGeometry = field(default_factory=DeckGeometry)
     start_xy_m: tuple[float, float] = (-1.1, 0.0)    # vehicle start, relative to deck start
+    start_on_deck: bool = False      # the vehicle starts resting on the deck's centre
+    # Where the platform source's frame lies in the world (the drone's frame): p_world =
+    # R(yaw) p_source + (x, y, z). The beacon reports p_source = R(-yaw) (p_world - t), so a
+    # ground station that assumes one frame misses the deck (flightctl align finds it).
+    platform_frame: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)  # m, m, m, rad
     platform_start_s: float = 2.0
     battery_soc: float = 1.0
     battery_capacity_mah: float = 250.0
@@ -200,8 +205,9 @@ class World:
             body = self.plant.vehicle
         else:
             self.plant = QuadrotorPlant(body, DT_S, floor_z_m=floor)
-        x0, y0, _ = self.deck_pose.pos
-        self.plant.state.pos = np.array([x0 + cfg.start_xy_m[0], y0 + cfg.start_xy_m[1], floor])
+        x0, y0, deck_z = self.deck_pose.pos
+        self.plant.state.pos = np.array([x0, y0, deck_z]) if cfg.start_on_deck else \
+            np.array([x0 + cfg.start_xy_m[0], y0 + cfg.start_xy_m[1], floor])
         self.plant.support = self._deck_support
         hover = body.mass_kg * body.gravity_mps2
         self.fw = SimulatedCrazyflie(np.random.default_rng(cfg.seed + 1), cfg.state_noise_m,
@@ -226,7 +232,7 @@ class World:
         self.exit_reason = "stopped"
         self.sock: socket.socket | None = None
         self.client: tuple[str, int] | None = None
-        self.beacon = SimBeacon(cfg.beacon, self.platform.motion, cfg.beacon_target,
+        self.beacon = SimBeacon(cfg.beacon, self._source_motion, cfg.beacon_target,
                                 cfg.beacon_key) if cfg.beacon_target else None
         self._init_faults()
 
@@ -335,6 +341,16 @@ class World:
             self._active = still
 
     # ---- physics ----------------------------------------------------------------------
+    def _source_motion(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """The deck as the platform source sees it, in its own frame (``platform_frame``)."""
+        pos, vel = self.platform.motion(t_s)
+        tx, ty, tz, yaw = self.cfg.platform_frame
+        if (tx, ty, tz, yaw) == (0.0, 0.0, 0.0, 0.0):
+            return pos, vel
+        c, s = math.cos(yaw), math.sin(yaw)
+        back = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])   # R(-yaw)
+        return back @ (pos - np.array([tx, ty, tz])), back @ vel
+
     def _deck_support(self, x: float, y: float) -> tuple[float, float, float, str] | None:
         pose = self.deck_pose
         if self.platform.inside(pose, x, y):

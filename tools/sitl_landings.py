@@ -19,6 +19,7 @@ import shlex
 import sys
 import time
 
+from flightctl.alignment import load_alignment
 from flightctl.fly import demo
 
 
@@ -37,6 +38,8 @@ def main() -> int:
     p.add_argument("--beacon-message", default="global_position_int",
                    help="global_position_int, or a rover autopilot's local_position_ned, "
                         "odometry or att_pos_mocap (the bridge reads the local frame)")
+    p.add_argument("--alignment", help="an alignment file (flightctl align) applied to the "
+                                       "beacon's fixes")
     p.add_argument("--sitl-args", default="",
                    help="more world options, one string (e.g. '--realtime 5')")
     p.add_argument("--out", default="out/sitl_landings")
@@ -50,7 +53,8 @@ def main() -> int:
         s = demo(a.scenario, a.speed, f"{a.out}/{a.scenario}-{seed}", seed, extra, plots=False,
                  beacon_hz=a.beacon_rate, beacon_noise_m=a.beacon_noise,
                  beacon_latency_ms=a.beacon_latency_ms,
-                 beacon_vel_noise_mps=a.beacon_vel_noise, beacon_message=a.beacon_message)
+                 beacon_vel_noise_mps=a.beacon_vel_noise, beacon_message=a.beacon_message,
+                 alignment=load_alignment(a.alignment) if a.alignment else None)
         row = {"seed": seed, "landed": s["landed"], "final_phase": s["final_phase"],
                "offset_m": s["touchdown_offset_m"], "rel_speed_mps": s["rel_speed_mps"],
                "tilt_deg": s["tilt_deg"], "time_to_land_s": s["time_to_land_s"],

@@ -25,6 +25,12 @@ CASES = [
     ("mc --beacon-rate 10 --platform-model kalman", "--platform-model"),
     ("mc --beacon-rate 0", "--beacon-rate"),
     ("report --runs 0", "--runs"), ("sim --path-scale 0", "--path-scale"),
+    ("fly --uri radio://0/80/2M --insecure", "--alignment: missing"),
+    ("fly --uri udp://127.0.0.1:9 --insecure --alignment nope.json", "no alignment file"),
+    ("fly --uri udp://127.0.0.1:9 --insecure --alignment a.json --no-alignment",
+     "--no-alignment"),
+    ("align --uri udp://127.0.0.1:9 --insecure --duration 0", "--duration"),
+    ("fly --uri udp://127.0.0.1:9 --insecure --platform-frame enu", "--platform-frame"),
 ]
 
 

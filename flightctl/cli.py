@@ -148,7 +148,11 @@ def _print_landing(s: dict[str, Any]) -> None:
         print(f"  WARNING: {shortfall}; the simulated drone stalled with it, so this run says "
               "more about the host than the flight stack (rerun on an idle machine)")
     if s.get("preflight_failed"):
+        from flightctl.safety.rules import PREFLIGHT_HINTS
+
         print("  preflight gave up; still failing: " + ", ".join(s["preflight_failed"]))
+        for name in s["preflight_failed"]:
+            print(f"    {name}: {PREFLIGHT_HINTS.get(name, 'see docs/safety.md')}")
     if s["touchdown_offset_m"] is not None:
         dx, dy = s["touchdown_offset_m"]
         h, v = s["rel_speed_mps"]

@@ -183,6 +183,23 @@ def preflight_checks(inputs: SafetyInputs, config: SafetyConfig) -> list[str]:
     return [name for name, ok in checks.items() if not ok]
 
 
+PREFLIGHT_HINTS = {
+    "link": "the radio link is down",
+    "telemetry": "no fresh, finite telemetry from the Crazyflie",
+    "battery": "the battery is below the take-off voltage",
+    "estimator_variance": "no positioning system: the Crazyflie's own position estimate is "
+                          "unknown (fit a Lighthouse or Loco deck, or send motion capture as "
+                          "external position)",
+    "platform_feed": "no platform fix: the bridge accepts nothing from the deck's source "
+                     "(flightctl beacon monitor shows what arrives and why it is refused)",
+    "params_verified": "the firmware params were not verified",
+    "supervisor": "the supervisor reports tumbled, crashed or locked",
+    "geofence": "the drone is outside the geofence (or its position is not finite)",
+    "takeoff_plan": "the MPC could not plan the take-off",
+}
+"""What each failing preflight check means for the person at the bench."""
+
+
 _DEMANDS = {
     SafetyAction.NONE: Demand.NONE,
     SafetyAction.HOLD: Demand.HOLD,

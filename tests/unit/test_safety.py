@@ -344,3 +344,15 @@ def test_the_default_tilt_bound_admits_the_paper_ellipse_end_at_1_mps():
     need = math.atan2(8.0 * 1.0 ** 2, 9.81)
     out = override_attitude_setpoint(need, 0.0, 0.0, 0.4, A.NONE, SafetyConfig())
     assert not out.changed and out.roll_rad == need
+
+
+def test_every_preflight_check_tells_the_bench_what_is_missing():
+    from flightctl.safety.rules import PREFLIGHT_HINTS
+
+    nothing = _inputs(airborne=False, link_ok=False, telemetry_finite=False, battery_v=3.0,
+                      position_std_m=100.0, platform_age_s=math.inf, params_verified=False,
+                      tumbled=True, vehicle_pos_m=(math.nan,) * 3, takeoff_plan_ok=False)
+    failed = preflight_checks(nothing, CFG)
+    assert sorted(failed) == sorted(PREFLIGHT_HINTS)
+    assert "positioning system" in PREFLIGHT_HINTS["estimator_variance"]
+    assert "no platform fix" in PREFLIGHT_HINTS["platform_feed"]

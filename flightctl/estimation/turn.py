@@ -138,6 +138,20 @@ class _RowsUKF(UnscentedKalmanFilter):
             return
         self.sigmas_f[:] = self.fx_rows(self.points_fn.sigma_points(self.x, self.P), dt)
 
+    @property
+    def log_likelihood(self) -> float:
+        """log N(y; 0, S) = -(y' S^-1 y + log det S + dim_z log 2 pi) / 2 from the last
+        update's innovation, S and S^-1, written out (the IMM weighs its modes by it every
+        fix; filterpy builds a scipy multivariate_normal per call)."""
+        if self._log_likelihood is None:
+            y = np.ravel(self.y)
+            sign, log_det = np.linalg.slogdet(self.S)
+            if not (sign > 0 and math.isfinite(log_det) and np.isfinite(y).all()):
+                return float(super().log_likelihood)   # filterpy's own handling
+            self._log_likelihood = -0.5 * (float(y @ self.SI @ y) + log_det
+                                           + y.size * math.log(2.0 * math.pi))
+        return float(self._log_likelihood)
+
     def cross_variance(self, x: np.ndarray, z: np.ndarray, sigmas_f: np.ndarray,
                        sigmas_h: np.ndarray) -> np.ndarray:
         """P_xz = sum_i Wc_i (X_i - x)(Z_i - z)' as one product (plain residuals: the

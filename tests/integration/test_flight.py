@@ -279,7 +279,7 @@ def test_radio_uri_without_a_crazyradio_fails_fast_with_a_clear_message():
     t0 = time.monotonic()
     out = subprocess.run([sys.executable, "-m", "flightctl", "fly", "--uri",
                           "radio://0/80/2M/E7E7E7E7E7", "--beacon", "udpin:127.0.0.1:0",
-                          "--insecure"],
+                          "--insecure", "--no-alignment"],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode != 0
     assert "no Crazyradio found" in out.stderr and "Traceback" not in out.stderr

@@ -140,3 +140,15 @@ def test_the_vertical_models_likelihood_is_filterpys_gaussian():
         reference._log_likelihood = None     # filterpy's lazily computed value, not cached
         assert model.log_likelihood == pytest.approx(reference.log_likelihood, rel=1e-12)
     assert vf.level_probability < 0.5        # the climbing fix made the level model unlikely
+
+
+def test_the_written_out_log_likelihood_is_filterpys():
+    """The IMM weighs its modes by each UKF's fix likelihood: the closed form the filter
+    computes must equal filterpy's scipy density on the same innovation."""
+    from filterpy.stats import logpdf
+
+    tp = TurnPredictor()
+    for k in range(20):
+        tp.update(k * 0.1, np.array([k * 0.1, 0.01 * math.sin(k), 0.1]),
+                  np.array([1.0, 0.0, 0.0]))
+    assert tp.ukf.log_likelihood == pytest.approx(logpdf(x=tp.ukf.y, cov=tp.ukf.S), rel=1e-12)

@@ -127,6 +127,8 @@ class _RowsUKF(UnscentedKalmanFilter):
     rows function (``fx_rows(sigmas, dt)``), not one Python call per point: 15 points of the
     turn model over a 0.1 s fix interval cost 1 ms one at a time."""
 
+    _log_likelihood: float | None
+
     def __init__(self, fx_rows: Callable[[np.ndarray, float], np.ndarray],
                  **kwargs: Any) -> None:
         super().__init__(fx=lambda x, dt: fx_rows(x[None, :], dt)[0], **kwargs)

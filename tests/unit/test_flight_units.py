@@ -127,6 +127,16 @@ class _RaisingFeed:
         raise RuntimeError("feed parser broke")
 
 
+@pytest.fixture(autouse=True)
+def _short_timeout_landing(monkeypatch):
+    """The runner's backstop after the time limit, 15 s in flight, at 1 s here: the loops in
+    this module fly still or hovering in-test vehicles that never come down, so each flew out
+    the whole backstop (the rule is the same at any length; its own test checks it)."""
+    import flightctl.runner
+
+    monkeypatch.setattr(flightctl.runner, "TIMEOUT_LANDING_S", 1.0)
+
+
 class _StillVehicle:
     """An in-test vehicle interface (flightctl's own protocol, not cflib)."""
 

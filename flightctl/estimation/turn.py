@@ -29,6 +29,7 @@ import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
 from flightctl.estimation.gate import GATE_CHI2_6DOF, GlitchGate
+from flightctl.estimation.gaussian import WrittenOutLikelihood
 from flightctl.estimation.vertical import VerticalConfig, VerticalFilter
 
 NX = 7
@@ -122,12 +123,11 @@ class _ArraySigmaPoints(MerweScaledSigmaPoints):
         return np.vstack((x, x + u, x - u))
 
 
-class _RowsUKF(UnscentedKalmanFilter):
+class _RowsUKF(WrittenOutLikelihood, UnscentedKalmanFilter):
     """filterpy's UKF with the process model applied to every sigma point in one call of a
     rows function (``fx_rows(sigmas, dt)``), not one Python call per point: 15 points of the
-    turn model over a 0.1 s fix interval cost 1 ms one at a time."""
-
-    _log_likelihood: float | None
+    turn model over a 0.1 s fix interval cost 1 ms one at a time; the fix likelihood the IMM
+    weighs its modes by is written out (:mod:`flightctl.estimation.gaussian`)."""
 
     def __init__(self, fx_rows: Callable[[np.ndarray, float], np.ndarray],
                  **kwargs: Any) -> None:
@@ -139,20 +139,6 @@ class _RowsUKF(UnscentedKalmanFilter):
             super().compute_process_sigmas(dt, fx, **fx_args)
             return
         self.sigmas_f[:] = self.fx_rows(self.points_fn.sigma_points(self.x, self.P), dt)
-
-    @property
-    def log_likelihood(self) -> float:
-        """log N(y; 0, S) = -(y' S^-1 y + log det S + dim_z log 2 pi) / 2 from the last
-        update's innovation, S and S^-1, written out (the IMM weighs its modes by it every
-        fix; filterpy builds a scipy multivariate_normal per call)."""
-        if self._log_likelihood is None:
-            y = np.ravel(self.y)
-            sign, log_det = np.linalg.slogdet(self.S)
-            if not (sign > 0 and math.isfinite(log_det) and np.isfinite(y).all()):
-                return float(super().log_likelihood)   # filterpy's own handling
-            self._log_likelihood = -0.5 * (float(y @ self.SI @ y) + log_det
-                                           + y.size * math.log(2.0 * math.pi))
-        return float(self._log_likelihood)
 
     def cross_variance(self, x: np.ndarray, z: np.ndarray, sigmas_f: np.ndarray,
                        sigmas_h: np.ndarray) -> np.ndarray:

@@ -16,36 +16,17 @@ fixes, and the climbing model carries on as before.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 from filterpy.kalman import IMMEstimator, KalmanFilter
 
-_LOG_2PI = math.log(2.0 * math.pi)
+from flightctl.estimation.gaussian import WrittenOutLikelihood
 
 
-class _GaussianKalmanFilter(KalmanFilter):
-    """filterpy's linear KF whose measurement log-likelihood (what the IMM weighs its models
-    by) is the Gaussian density written out,
-
-        log N(y; 0, S) = -(y' S^-1 y + log det S + dim_z log 2 pi) / 2,
-
-    from the innovation y, S and S^-1 its update computed, instead of a scipy
-    multivariate_normal built per call (0.2 ms each, two per fix)."""
-
-    _log_likelihood: float | None
-
-    @property
-    def log_likelihood(self) -> float:
-        if self._log_likelihood is None:
-            y = np.ravel(self.y)
-            sign, log_det = np.linalg.slogdet(self.S)
-            if not (sign > 0 and math.isfinite(log_det) and np.isfinite(y).all()):
-                return float(super().log_likelihood)   # filterpy's own handling
-            self._log_likelihood = -0.5 * (float(y @ self.SI @ y) + log_det
-                                           + y.size * _LOG_2PI)
-        return float(self._log_likelihood)
+class _GaussianKalmanFilter(WrittenOutLikelihood, KalmanFilter):
+    """filterpy's linear KF with the written-out measurement log-likelihood
+    (:mod:`flightctl.estimation.gaussian`)."""
 
 
 @dataclass(frozen=True)

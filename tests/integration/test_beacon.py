@@ -75,6 +75,21 @@ class Sender:
         return data
 
 
+def fly_beacons(b: BeaconBridge, t0: float, seconds: float, *beacons: SimBeacon) -> list:
+    """Run the simulated beacons in real time from ``t0`` for ``seconds`` into the bridge,
+    let the last frames land, and return every fix it accepted."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        while (now := time.monotonic() - t0) < seconds:
+            for beacon in beacons:
+                beacon.service(now, sock)
+            time.sleep(0.002)
+        time.sleep(0.2)
+    fixes = []
+    while not b.fixes.empty():
+        fixes.append(b.fixes.get_nowait())
+    return fixes
+
+
 def processed(b: BeaconBridge, n: int) -> Callable[[], bool]:
     return lambda: b.stats()["datagrams"] >= n
 
@@ -218,14 +233,7 @@ def test_simulated_beacon_end_to_end_with_a_glitch_gated_by_the_estimator():
         beacon = SimBeacon(cfg, lambda t: (path.sample(t).pos, path.sample(t).vel),
                            b.address, KEY)
         est = TurnPredictor(TurnFilterConfig(vertical_sigma_m=0.04))
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-            while (now := time.monotonic() - t0) < 2.0:
-                beacon.service(now, sock)
-                time.sleep(0.002)
-            time.sleep(0.2)
-        fixes = []
-        while not b.fixes.empty():
-            fixes.append(b.fixes.get_nowait())
+        fixes = fly_beacons(b, t0, 2.0, beacon)
         st = b.stats()
     assert st["rejected"] == {}
     assert st["messages"]["HEARTBEAT"] == 2 and st["messages"]["GPS_RAW_INT"] == 10
@@ -325,15 +333,7 @@ def test_a_rover_autopilots_local_frame_arrives_as_enu_fixes(message):
         gps = SimBeacon(BeaconConfig(sigma_h_m=0.0, sigma_v_m=0.0, sigma_vel_mps=0.0,
                                      sysid=42), _circle, b.address, KEY)
         beacon = SimBeacon(cfg, _circle, b.address, KEY)
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-            while (now := time.monotonic() - t0) < 1.5:
-                beacon.service(now, sock)
-                gps.service(now, sock)
-                time.sleep(0.002)
-            time.sleep(0.2)
-        fixes = []
-        while not b.fixes.empty():
-            fixes.append(b.fixes.get_nowait())
+        fixes = fly_beacons(b, t0, 1.5, beacon, gps)
         st = b.stats()
     assert st["rejected"] == {}
     assert st["messages"][message.upper()] == 15 and st["messages"]["GLOBAL_POSITION_INT"] > 0

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from flightctl.alignment import Alignment, fit_alignment
+from flightctl.alignment import Alignment, fit_alignment, travel_m
 from flightctl.link.crazyflie import CrazyflieLink, LinkError
 from flightctl.link.io import LinkVehicleIO
 from flightctl.vehicle import Vehicle
@@ -72,7 +72,7 @@ def record(uri: str, vehicle: Vehicle, feed: Any, to_loop_time: Callable[[float]
                 rec.deck.append((fix.t_s, *fix.pos))
             if progress is not None and t >= next_report:
                 next_report += PROGRESS_EVERY_S
-                moved = _travel(rec.deck)
+                moved = travel_m(np.array([f[1:3] for f in rec.deck]).reshape(-1, 2))
                 progress(f"align: {t - start:4.1f} / {duration_s:g} s, {len(rec.drone)} drone "
                          f"samples, {len(rec.deck)} deck fixes, deck moved {moved:.2f} m")
             time.sleep(0.01)
@@ -81,13 +81,6 @@ def record(uri: str, vehicle: Vehicle, feed: Any, to_loop_time: Callable[[float]
     if not rec.drone:
         raise LinkError(f"{uri}: no telemetry during the alignment")
     return rec
-
-
-def _travel(deck: list[tuple[float, float, float, float]]) -> float:
-    if len(deck) < 2:
-        return 0.0
-    xy = np.array([(x, y) for _, x, y, _ in deck])
-    return float(np.ptp(xy, axis=0).max())
 
 
 def align(uri: str, vehicle: Vehicle, feed: Any, to_loop_time: Callable[[float], float],

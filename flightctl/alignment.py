@@ -72,6 +72,12 @@ class Alignment:
 IDENTITY = Alignment(0.0, (0.0, 0.0, 0.0), source="identity: the frames are one")
 
 
+def travel_m(xy: np.ndarray) -> float:
+    """How far the deck travelled: the largest extent of its (n, 2+) positions on x or y [m]."""
+    xy = np.asarray(xy, float)
+    return float(np.ptp(xy[:, :2], axis=0).max()) if xy.shape[0] >= 2 else 0.0
+
+
 def fit_alignment(drone_xyz: np.ndarray, source_xyz: np.ndarray, source: str = "",
                   now_unix_s: float | None = None) -> Alignment:
     """The least-squares transform (module docstring) from matched (n, 3) positions; raises
@@ -80,7 +86,7 @@ def fit_alignment(drone_xyz: np.ndarray, source_xyz: np.ndarray, source: str = "
     if a.shape != b.shape or a.ndim != 2 or a.shape[1] != 3 or a.shape[0] < 10:
         raise ConfigError(f"alignment: need >= 10 matched positions, got {a.shape[0]}")
     ca, cb = a[:, :2] - a[:, :2].mean(axis=0), b[:, :2] - b[:, :2].mean(axis=0)
-    spread = float(np.ptp(a[:, :2], axis=0).max())
+    spread = travel_m(a)
     if spread < MIN_SPREAD_M:
         raise ConfigError(f"alignment: the deck moved {spread:.2f} m; drive it at least "
                           f"{MIN_SPREAD_M} m with the drone resting on it")

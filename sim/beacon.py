@@ -38,6 +38,8 @@ from flightctl.beacon.geodesy import DEFAULT_ORIGIN, GeoOrigin
 from flightctl.beacon.mavlink import (
     MAV_AUTOPILOT_INVALID,
     MAV_COMP_ID_GPS,
+    MAV_FRAME_BODY_FRD,
+    MAV_FRAME_LOCAL_NED,
     MAV_STATE_ACTIVE,
     MAV_TYPE_GPS,
     UNKNOWN_HEADING,
@@ -82,7 +84,6 @@ class BeaconConfig:
 
 
 
-MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_FRD = 1, 12
 
 
 @dataclass(frozen=True)

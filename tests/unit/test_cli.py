@@ -172,3 +172,25 @@ def test_the_verdict_says_why_a_mission_that_came_down_did_not_land(capsys):
     assert landing_verdict(cut).startswith("NOT judged")
     aloft = {**LANDING_SUMMARY, "landed": False, "final_phase": "APPROACH"}
     assert landing_verdict(aloft) == "NOT landed (ended in APPROACH)"
+
+
+def test_a_southern_or_western_origin_after_a_space_is_a_value_everywhere():
+    # argparse alone takes "-35.36,149.16,584" for an unknown option: every parser here
+    # reads it as --origin's value, written with a space or with "=".
+    from flightctl.cli import build_parser
+    from sim.__main__ import build_parser as world_parser
+    from sim.beacon import build_parser as beacon_parser
+
+    origin = "-35.36,149.16,584"
+    cli = build_parser()
+    for argv in (["beacon", "monitor", "--listen", "udpin:127.0.0.1:0", "--insecure",
+                  "--origin", origin],
+                 ["fly", "--uri", "udp://127.0.0.1:1", "--insecure", "--origin", origin],
+                 ["align", "--uri", "udp://127.0.0.1:1", "--insecure", "--origin", origin]):
+        assert cli.parse_args(argv).origin == origin, argv
+    assert beacon_parser().parse_args(["--to", "127.0.0.1:9", "--origin", origin]).origin \
+        == origin
+    assert world_parser().parse_args(["--beacon-origin", origin]).beacon_origin == origin
+    assert cli.parse_args(["sim", "--start", "-0.5,-1e-1,0.3"]).start == (-0.5, -0.1, 0.3)
+    assert cli.parse_args(["fly", "--uri", "udp://h:1", "--insecure",
+                           f"--origin={origin}"]).origin == origin

@@ -157,7 +157,8 @@ class AlignedFeed:
             return self._seen[1]
         pos, vel = self.alignment.apply(np.asarray(fix.pos), np.asarray(fix.vel))
         (px, py, pz), (vx, vy, vz) = pos.tolist(), vel.tolist()
-        moved = PlatformFix(fix.seq, fix.t_s, (px, py, pz), (vx, vy, vz))
+        moved = PlatformFix(fix.seq, fix.t_s, (px, py, pz), (vx, vy, vz), fix.landing_ok,
+                            fix.sigma_m)
         self._seen = (fix.seq, moved)
         return moved
 

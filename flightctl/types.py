@@ -35,12 +35,16 @@ class VehicleObservation:
 
 @dataclass(frozen=True)
 class PlatformFix:
-    """One platform (deck) fix: deck surface centre [m] and velocity [m/s], world ENU."""
+    """One platform (deck) fix: deck surface centre [m] and velocity [m/s], world ENU.
+    ``landing_ok``: the source's quality allows a landing on it (a GPS fix: RTK fixed);
+    ``sigma_m``: the horizontal accuracy the source reported [m], if any."""
 
     seq: int
     t_s: float
     pos: tuple[float, float, float]
     vel: tuple[float, float, float]
+    landing_ok: bool = True
+    sigma_m: float | None = None
 
 
 class CommandKind(enum.Enum):

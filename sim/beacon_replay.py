@@ -45,7 +45,7 @@ def replay_through_bridge(path: Any, duration_s: float, beacon_cfg: Any,
     clock = _VirtualClock()
     fixes: list[BeaconFix] = []
     with BeaconBridge(BridgeConfig("udpin:127.0.0.1:0", key, latency_s=beacon_cfg.latency_s,
-                                   gcs_heartbeat_hz=0.0), clock=clock) as bridge:
+                                   heartbeat_hz=0.0), clock=clock) as bridge:
         beacon = SimBeacon(beacon_cfg, lambda t: (path.sample(t).pos, path.sample(t).vel),
                            bridge.address, key)
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:

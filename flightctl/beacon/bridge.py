@@ -1,15 +1,18 @@
-"""The beacon bridge: reads the platform beacon's MAVLink, verifies it, and turns each accepted
-GLOBAL_POSITION_INT into a :class:`BeaconFix` (local ENU, loop-clock measurement time).
+"""The beacon bridge: reads the platform source's MAVLink, verifies it, and turns each accepted
+position into a :class:`BeaconFix` (local ENU, loop-clock measurement time, fix quality).
 
-Per frame, in order (the first failing check names the rejection):
+Frames decode in the ``ardupilotmega`` dialect (a superset of PX4's ``common``). Per frame, in
+order (the first failing check names the rejection):
 
-- ``malformed``: bytes that are not a MAVLink frame (bad prefix, length, CRC) or an unknown
-  message id; counted once per datagram however many pieces it breaks into;
-- the signature (:mod:`flightctl.beacon.signing`): ``unsigned``, ``bad_signature``,
-  ``future_timestamp``, ``replay``, ``stale_timestamp`` (unsigned frames pass only with
-  ``insecure``);
-- ``wrong_source``: a system other than the selected beacon (``sysid``; by default the first
-  system whose verified position arrives);
+- ``malformed``: bytes that are not a MAVLink frame (bad prefix, length, CRC); counted once per
+  datagram however many pieces it breaks into. Whole frames of a message id the dialect does
+  not know are counted apart (``ignored``: ``unknown_message``), without an alarm;
+- ``other_system`` (``ignored``, no alarm, one ``beacon_other_system`` event per system): a
+  system other than the selected source (``sysid``; by default the first system whose verified
+  position arrives); its frames are not verified, since nothing of them is used;
+- the signature (:mod:`flightctl.beacon.signing`): ``mavlink1``, ``unsigned``,
+  ``bad_signature``, ``future_timestamp``, ``replay``, ``stale_timestamp`` (unsigned frames
+  pass only with ``insecure``);
 - positions, in the frame ``BridgeConfig.frame`` names (messages of the other frame are only
   counted):
   - ``global``: GLOBAL_POSITION_INT, or FOLLOW_TARGET (float velocity) once a source sends
@@ -19,16 +22,25 @@ Per frame, in order (the first failing check names the rejection):
     or BODY_FRD, rotated to NED by the pose's quaternion), ATT_POS_MOCAP (no velocity: the
     difference of the source's last two positions over their times, which is the velocity
     half an interval earlier: stream it at 100 Hz); ENU = (y, x, -z);
-- for positions: ``invalid_fix`` (lat = lon = 0, out of range), ``no_fix`` (the last
-  GPS_RAW_INT reported less than a 3D fix), ``out_of_order`` (``time_boot_ms`` not increasing),
-  ``stale_fix`` (measured longer than ``stale_s`` before it arrived).
+- for positions: ``invalid_fix`` (out of range, not finite), ``no_fix`` (lat = lon = 0, or
+  the fix quality of :mod:`flightctl.beacon.quality`: less than a 3D fix, the estimator without
+  an absolute position), ``out_of_order`` (not newer than the last: a duplicate, a late
+  packet, or a clock that went back and is not yet known to have rebooted), ``stale_fix``
+  (measured longer before it arrived than the link's jitter explains);
+  :mod:`flightctl.beacon.timing` has the clock.
 
-Measurement time: the beacon stamps fixes with its boot clock; the local arrival time is
-t_rx = t_boot + offset + latency. The offset is tracked as the minimum of t_rx - t_boot over the
-last ``OFFSET_WINDOW`` fixes (the least-delayed arrival carries the least jitter), so
-t_meas = t_boot + min(t_rx - t_boot) - latency_s, with ``latency_s`` the beacon's fixed
-pipeline latency (configured; it cannot be observed from one-way traffic). A boot clock that
-jumps back (a beacon reboot) restarts the estimate.
+Each accepted GPS fix says whether it is landing grade (RTK fixed by default) and, when not,
+why; a ``platform_fix_quality`` event marks each change. The mission does not descend on a fix
+that is not (:class:`flightctl.types.PlatformFix` ``landing_ok``).
+
+What the bridge sends: a signed HEARTBEAT at ``heartbeat_hz`` as an onboard controller
+(MAV_TYPE_ONBOARD_CONTROLLER, autopilot invalid) with its own system id (``own_sysid``, 245 by
+default: not 255, the GCS id ArduPilot's GCS failsafe follows, and not a GCS type, which PX4's
+counts), and to an autopilot the stream requests of :mod:`flightctl.beacon.streams`.
+
+Measurement time: t_meas = t_local - ``latency_s``, with t_local from the source's boot clock
+(:mod:`flightctl.beacon.timing`) and ``latency_s`` the source's fixed pipeline latency
+(configured; it cannot be observed from one-way traffic).
 
 Velocities arrive in NED cm/s and leave in ENU m/s: (ve, vn, vu) = (vy, vx, -vz) / 100.
 """
@@ -44,44 +56,74 @@ import socket
 import termios
 import threading
 import time
-from collections import Counter, deque
+from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from flightctl.beacon.geodesy import DEFAULT_ORIGIN, GeoOrigin
 from flightctl.beacon.mavlink import (
-    GPS_FIX_TYPE_3D,
     MAV_AUTOPILOT_INVALID,
-    MAV_COMP_ID_MISSIONPLANNER,
+    MAV_COMP_ID_ONBOARD_COMPUTER,
     MAV_FRAME_BODY_FRD,
     MAV_FRAME_LOCAL_NED,
     MAV_STATE_ACTIVE,
-    MAV_TYPE_GCS,
+    MAV_TYPE_ONBOARD_CONTROLLER,
     Encoder,
     new_parser,
 )
-from flightctl.beacon.signing import SignatureVerifier
+from flightctl.beacon.quality import FixQuality, Judgement, QualityConfig
+from flightctl.beacon.signing import SignatureVerifier, SigningState
+from flightctl.beacon.streams import StreamRequester
+from flightctl.beacon.timing import BootClock
 from flightctl.errors import ConfigError
 from flightctl.types import PlatformFix
 
-OFFSET_WINDOW = 50
 PLATFORM_FRAMES = ("global", "local")
 GLOBAL_MESSAGES = frozenset({"GLOBAL_POSITION_INT", "FOLLOW_TARGET"})
 LOCAL_MESSAGES = frozenset({"LOCAL_POSITION_NED", "ODOMETRY", "ATT_POS_MOCAP"})
-REBOOT_BACKSTEP_S = 1.0
 ALARM_INTERVAL_S = 1.0
 MAX_DATAGRAM = 2048
-GCS_SYSID = 255
+DEFAULT_OWN_SYSID = 245
+DEFAULT_LISTEN_PORT = 14560
+"""Not 14550, the port every ground station listens on: give the rover a telemetry output of
+its own to this port (module docstring of the bridge, docs/hardware.md)."""
 BAUD_RATES = {9600: termios.B9600, 19200: termios.B19200, 38400: termios.B38400,
               57600: termios.B57600, 115200: termios.B115200, 230400: termios.B230400,
               460800: termios.B460800, 921600: termios.B921600}
+LOCAL_JUDGEMENT = Judgement(None, True, "local frame", None, None)
+"""A local-frame source (mocap, odometry) reports no GPS quality: every fix is taken as is."""
+
+REJECTION_HINTS = {
+    "malformed": "bytes that are no MAVLink frame: a wrong baud rate, or another protocol",
+    "mavlink1": "the source speaks MAVLink 1, which cannot be signed: set its port to MAVLink 2 "
+                "(ArduPilot: SERIALn_PROTOCOL 2; PX4: MAV_n_PROTO 2... or MAVLink 2 forced)",
+    "unsigned": "the source does not sign: set its signing key (the same 32 bytes as "
+                "--key-file) or, on a bench only, pass --insecure",
+    "bad_signature": "signed with another key: the source and --key-file differ",
+    "future_timestamp": "the source's signing clock is ahead of ours by over a minute",
+    "replay": "signed frames seen before, sent again",
+    "stale_timestamp": "the source's signing clock is over a minute behind ours (ArduPilot "
+                       "signs from a saved clock until GPS time: it catches up from our "
+                       "signed heartbeats, or at GPS lock)",
+    "no_fix": "the source has no position fix (no GPS, less than 3D, or its estimator has no "
+              "absolute position)",
+    "out_of_order": "fixes that arrived late, after newer ones (or a rebooted source's "
+                    "first, until its new clock carries on)",
+    "stale_fix": "fixes measured too long before they arrived",
+    "invalid_fix": "positions out of range or not finite",
+    "unsupported_frame": "ODOMETRY in a frame other than LOCAL_NED / BODY_FRD",
+}
+"""What each rejection means at the bench (``flightctl beacon monitor`` prints them)."""
 
 
 @dataclass(frozen=True)
 class BridgeConfig:
-    """How to read the beacon. ``listen``: ``udpin:HOST:PORT`` (port 0 picks a free one) or
-    ``serial:DEVICE[:BAUD]``. ``key``: the 32-byte signing key; None only with ``insecure``."""
+    """How to read the platform source. ``listen``: ``udpin:HOST:PORT`` (port 0 picks a free
+    one) or ``serial:DEVICE[:BAUD]``. ``key``: the 32-byte signing key; None only with
+    ``insecure``. ``signing_state``: the file the signing streams persist in (beside the key
+    file; None keeps them in memory only). ``stream_hz``: the position rate asked of an
+    autopilot (0: ask nothing)."""
 
     listen: str
     key: bytes | None = None
@@ -90,20 +132,29 @@ class BridgeConfig:
     sysid: int | None = None
     latency_s: float = 0.05
     stale_s: float = 0.5
-    min_fix_type: int = GPS_FIX_TYPE_3D
-    gcs_heartbeat_hz: float = 1.0
+    quality: QualityConfig = field(default_factory=QualityConfig)
+    heartbeat_hz: float = 1.0
     frame: str = "global"   # or "local" (module docstring)
+    own_sysid: int = DEFAULT_OWN_SYSID
+    own_compid: int = MAV_COMP_ID_ONBOARD_COMPUTER
+    stream_hz: float = 10.0
+    signing_state: str | None = None
 
     def __post_init__(self) -> None:
         if self.frame not in PLATFORM_FRAMES:
             raise ConfigError(f"platform frame must be one of {', '.join(PLATFORM_FRAMES)}, "
                               f"got {self.frame!r}")
+        if not 1 <= self.own_sysid <= 255 or not 0 <= self.own_compid <= 255:
+            raise ConfigError(f"own system/component id must be 1-255/0-255, got "
+                              f"{self.own_sysid}/{self.own_compid}")
+        if self.sysid is not None and self.sysid == self.own_sysid:
+            raise ConfigError(f"--sysid {self.sysid}: that is the bridge's own system id")
 
 
 @dataclass(frozen=True)
 class BeaconFix:
     """One accepted platform fix: ENU position [m] and velocity [m/s] at the configured origin,
-    measured at ``t_s`` on the loop clock."""
+    measured at ``t_s`` on the loop clock; its quality (``landing_ok``, ``why``)."""
 
     t_s: float
     pos: tuple[float, float, float]
@@ -112,21 +163,8 @@ class BeaconFix:
     sysid: int
     time_boot_ms: int
     h_acc_m: float | None
-
-
-class _ClockMapper:
-    """Beacon boot time to local time (module docstring)."""
-
-    def __init__(self) -> None:
-        self.offsets: deque[float] = deque(maxlen=OFFSET_WINDOW)
-        self.last_boot_s: float | None = None
-
-    def local_time(self, boot_s: float, rx_s: float) -> float:
-        if self.last_boot_s is not None and boot_s < self.last_boot_s - REBOOT_BACKSTEP_S:
-            self.offsets.clear()
-        self.last_boot_s = boot_s
-        self.offsets.append(rx_s - boot_s)
-        return boot_s + min(self.offsets)
+    landing_ok: bool = True
+    why: str = ""
 
 
 def parse_listen(text: str) -> tuple[str, str, int]:
@@ -149,9 +187,9 @@ def parse_listen(text: str) -> tuple[str, str, int]:
 
 
 class BeaconBridge:
-    """A background reader of the beacon link (one thread); ``latest()`` gives the flight loop
-    the newest fix, ``fixes`` queues every accepted fix, ``stats()`` counts what was accepted
-    and rejected by reason, and ``drain_events()`` hands alarms to the log."""
+    """A background reader of the platform link (one thread); ``latest()`` gives the flight
+    loop the newest fix, ``fixes`` queues every accepted fix, ``stats()`` counts what was
+    accepted, rejected and ignored by reason, and ``drain_events()`` hands alarms to the log."""
 
     def __init__(self, cfg: BridgeConfig, to_loop_time: Callable[[float], float] = lambda m: m,
                  clock: Callable[[], float] = time.monotonic) -> None:
@@ -159,20 +197,26 @@ class BeaconBridge:
             raise ConfigError("beacon: signing is required; give a key file (flightctl keygen "
                               "makes one) or --insecure to accept unsigned traffic")
         self.cfg, self.to_loop_time, self.clock = cfg, to_loop_time, clock
-        self.verifier = SignatureVerifier(cfg.key) if cfg.key is not None else None
-        self.encoder = Encoder(GCS_SYSID, MAV_COMP_ID_MISSIONPLANNER, cfg.key, link_id=1)
+        self.verifier = SignatureVerifier(
+            cfg.key, state=SigningState(cfg.signing_state) if cfg.signing_state else None) \
+            if cfg.key is not None else None
+        self.encoder = Encoder(cfg.own_sysid, cfg.own_compid, cfg.key, link_id=1)
+        self.quality = FixQuality(cfg.quality)
+        self.streams = StreamRequester(cfg.frame, cfg.stream_hz)
         self.rejected: Counter[str] = Counter()
+        self.ignored: Counter[str] = Counter()
         self.messages: Counter[str] = Counter()
         self.accepted = 0
         self.datagrams = 0
         self.fixes: queue.Queue[BeaconFix] = queue.Queue(maxsize=10_000)
         self.sysid = cfg.sysid
-        self._clocks: dict[int, _ClockMapper] = {}
-        self._last_boot_ms: dict[int, int] = {}
-        self._fix_type: dict[int, tuple[int, float | None]] = {}
+        self._clocks: dict[int, BootClock] = {}
+        self._last_rx: dict[int, float] = {}
         self._mocap_last: dict[int, tuple[int, tuple[float, ...]]] = {}   # ATT_POS_MOCAP
         self._heartbeat_s: dict[int, float] = {}
         self._follow: dict[int, bool] = {}
+        self._others: set[int] = set()
+        self._landing: tuple[bool, str] | None = None
         self._latest: PlatformFix | None = None
         self._events: list[tuple[float, str, dict[str, Any]]] = []
         self._alarm_s: dict[str, float] = {}
@@ -206,10 +250,12 @@ class BeaconBridge:
         return self
 
     def close(self) -> None:
-        """Stop the reader and release the port (idempotent)."""
+        """Stop the reader, keep the signing state, release the port (idempotent)."""
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(timeout=2.0)
+        if self.verifier is not None:
+            self.verifier.save(force=True)
         if self._sock is not None:
             self._sock.close()
         if self._serial_fd is not None:
@@ -241,19 +287,25 @@ class BeaconBridge:
                         self.handle_stream(os.read(self._serial_fd, 4096), self.clock())
                 except OSError:
                     return
-            self._maybe_heartbeat()
+            self.service(self.clock())
 
-    def _maybe_heartbeat(self) -> None:
-        """A signed GCS heartbeat to the beacon's address at ``gcs_heartbeat_hz``."""
-        now = self.clock()
-        if self._sock is None or self._peer is None or now < self._next_heartbeat or \
-                self.cfg.gcs_heartbeat_hz <= 0:
-            return
-        self._next_heartbeat = now + 1.0 / self.cfg.gcs_heartbeat_hz
-        msg = self.encoder.mav.heartbeat_encode(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0,
-                                                MAV_STATE_ACTIVE)
-        with contextlib.suppress(OSError):  # the beacon may be gone; reading goes on
-            self._sock.sendto(self.encoder.encode(msg), self._peer)
+    def service(self, now: float) -> None:
+        """Send what is due: the heartbeat at ``heartbeat_hz``, the stream requests."""
+        out = []
+        if self.cfg.heartbeat_hz > 0 and now >= self._next_heartbeat:
+            self._next_heartbeat = now + 1.0 / self.cfg.heartbeat_hz
+            out.append(self.encoder.mav.heartbeat_encode(
+                MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE))
+        out += self.streams.poll(self.encoder.mav, now)
+        for msg in out:
+            self._send(self.encoder.encode(msg))
+
+    def _send(self, frame: bytes) -> None:
+        with contextlib.suppress(OSError):  # the source may be gone; reading goes on
+            if self._sock is not None and self._peer is not None:
+                self._sock.sendto(frame, self._peer)
+            elif self._serial_fd is not None:
+                os.write(self._serial_fd, frame)
 
     # ---- parsing ----------------------------------------------------------------------
     def handle_datagram(self, data: bytes, rx_s: float) -> None:
@@ -264,45 +316,63 @@ class BeaconBridge:
         parser = new_parser()
         msgs = parser.parse_buffer(data) or []
         junk = parser.buf_len() > 0 or not data   # an empty datagram is no frame either
+        unknown = [m for m in msgs if _is_unknown(m)]
+        junk = junk or any(m.get_type() == "BAD_DATA" for m in msgs)
         for m in msgs:
-            if _is_junk(m):
-                junk = True
-            else:
+            if m.get_type() != "BAD_DATA" and not _is_unknown(m):
                 self._handle_frame(m, rx_s)
         if junk:
             self._reject("malformed", None)
+        elif unknown:
+            self._ignore("unknown_message", len(unknown))
 
     def handle_stream(self, data: bytes, rx_s: float) -> None:
         """Bytes from a serial stream (frames may span reads)."""
         for m in self._serial_parser.parse_buffer(data) or []:
-            if _is_junk(m):
+            if m.get_type() == "BAD_DATA":
                 self._reject("malformed", None)
+            elif _is_unknown(m):
+                self._ignore("unknown_message", 1)
             else:
                 self._handle_frame(m, rx_s)
 
     def _handle_frame(self, m: Any, rx_s: float) -> None:
-        frame = bytes(m.get_msgbuf())
         src = m.get_srcSystem()
+        if self.sysid is not None and src != self.sysid:
+            self._other_system(src, rx_s)
+            return
         if self.verifier is not None:
-            reason = self.verifier.check(frame, src, m.get_srcComponent())
-            if reason is not None and not (reason == "unsigned" and self.cfg.insecure):
+            reason = self.verifier.check(bytes(m.get_msgbuf()), src, m.get_srcComponent())
+            if reason is not None and not (reason in ("unsigned", "mavlink1")
+                                           and self.cfg.insecure):
                 self._reject(reason, src)
                 return
-        if self.sysid is not None and src != self.sysid:
-            self._reject("wrong_source", src)
-            return
         kind = m.get_type()
         with self._lock:
             self.messages[kind] += 1
         if kind in (LOCAL_MESSAGES if self.cfg.frame == "global" else GLOBAL_MESSAGES):
             return   # the other frame's position: counted only
+        if kind in LOCAL_MESSAGES or kind in GLOBAL_MESSAGES:
+            self.streams.arrived("GLOBAL_POSITION_INT" if kind == "FOLLOW_TARGET" else kind,
+                                 rx_s)
         if kind in LOCAL_MESSAGES:
             self._local_message(kind, m, src, rx_s)
         elif kind == "HEARTBEAT":
             self._heartbeat_s[src] = rx_s
+            if src == self.sysid:
+                self.streams.heartbeat(src, m.get_srcComponent(), m.autopilot, rx_s)
+        elif kind == "COMMAND_ACK":
+            self.streams.acked(m.command, m.result, rx_s)
         elif kind == "GPS_RAW_INT":
-            h_acc = m.h_acc / 1000.0 if getattr(m, "h_acc", 0) else None
-            self._fix_type[src] = (int(m.fix_type), h_acc)
+            self.streams.arrived(kind, rx_s)
+            self.quality.gps_raw(src, rx_s, m.fix_type, getattr(m, "h_acc", 0),
+                                 m.satellites_visible)
+        elif kind == "EKF_STATUS_REPORT":
+            self.streams.arrived(kind, rx_s)
+            self.quality.ekf_status(src, rx_s, m.flags)
+        elif kind == "ESTIMATOR_STATUS":
+            self.streams.arrived(kind, rx_s)
+            self.quality.estimator_status(src, rx_s, m.flags)
         elif kind == "FOLLOW_TARGET":
             self._follow[src] = True
             if not m.est_capabilities & 0b01:
@@ -313,6 +383,13 @@ class BeaconBridge:
         elif kind == "GLOBAL_POSITION_INT" and not self._follow.get(src):
             self._position(src, rx_s, m.time_boot_ms, m.lat, m.lon, m.alt / 1000.0,
                            (m.vy / 100.0, m.vx / 100.0, -m.vz / 100.0))
+
+    def _other_system(self, src: int, rx_s: float) -> None:
+        """A frame of another system: counted apart, one event the first time."""
+        self._ignore("other_system", 1)
+        if src not in self._others:
+            self._others.add(src)
+            self._event(rx_s, "beacon_other_system", {"sysid": src, "source": self.sysid})
 
     def _local_message(self, kind: str, m: Any, src: int, rx_s: float) -> None:
         """A local-frame position (module docstring) to NED position and velocity."""
@@ -344,54 +421,70 @@ class BeaconBridge:
             self._reject("invalid_fix", src)
             return
         self._accept(src, rx_s, int(boot_ms), (float(ned[1]), float(ned[0]), -float(ned[2])),
-                     (float(ned_vel[1]), float(ned_vel[0]), -float(ned_vel[2])), None, None)
+                     (float(ned_vel[1]), float(ned_vel[0]), -float(ned_vel[2])),
+                     LOCAL_JUDGEMENT)
 
     def _position(self, src: int, rx_s: float, boot_ms: int, lat_e7: int, lon_e7: int,
                   alt_m: float, vel: tuple[float, float, float] | None) -> None:
         """A position fix (GLOBAL_POSITION_INT, or FOLLOW_TARGET once a source sends it, as
-        ArduPilot's follow mode does), velocity already ENU [m/s]."""
+        ArduPilot's follow mode does), velocity already ENU [m/s]. lat = lon = 0 is what an
+        autopilot sends before it has any position: no fix, not a bad one."""
         lat, lon = lat_e7 * 1e-7, lon_e7 * 1e-7
-        if vel is None or (lat_e7 == 0 and lon_e7 == 0) or \
-                not (-90 <= lat <= 90 and -180 <= lon <= 180) or \
+        if lat_e7 == 0 and lon_e7 == 0:
+            self._reject("no_fix", src)
+            return
+        if vel is None or not (-90 <= lat <= 90 and -180 <= lon <= 180) or \
                 not all(math.isfinite(v) for v in (alt_m, *vel)):
             self._reject("invalid_fix", src)
             return
-        fix_type, h_acc = self._fix_type.get(src, (None, None))
-        if fix_type is not None and fix_type < self.cfg.min_fix_type:
-            self._reject("no_fix", src)
+        judged = self.quality.judge(src, rx_s)
+        if judged.reject is not None:
+            self._reject(judged.reject, src)
             return
-        self._accept(src, rx_s, boot_ms, self.cfg.origin.to_enu(lat, lon, alt_m), vel,
-                     fix_type, h_acc)
+        self._accept(src, rx_s, boot_ms, self.cfg.origin.to_enu(lat, lon, alt_m), vel, judged)
 
     def _accept(self, src: int, rx_s: float, boot_ms: int, enu: tuple[float, float, float],
-                vel: tuple[float, float, float], fix_type: int | None,
-                h_acc: float | None) -> None:
+                vel: tuple[float, float, float], judged: Judgement) -> None:
         """A position fix in ENU [m] with ENU velocity [m/s]: ordered, fresh, then latest."""
-        last = self._last_boot_ms.get(src)
-        boot_s = boot_ms / 1000.0
-        rebooted = last is not None and boot_s < last / 1000.0 - REBOOT_BACKSTEP_S
-        if last is not None and boot_ms <= last and not rebooted:
-            self._reject("out_of_order", src)
+        clock = self._clocks.setdefault(src, BootClock())
+        silent = rx_s - self._last_rx.get(src, rx_s)
+        self._last_rx[src] = rx_s
+        reboots = clock.reboots
+        stale_limit = clock.stale_limit(self.cfg.stale_s)
+        reason, t_local = clock.admit(int(boot_ms), rx_s, silent)
+        if reason is not None:
+            self._reject(reason, src)
             return
-        t_local = self._clocks.setdefault(src, _ClockMapper()).local_time(boot_s, rx_s)
+        if clock.reboots > reboots:
+            self.streams.rebooted(rx_s)
+            self._event(rx_s, "beacon_rebooted", {"sysid": src, "time_boot_ms": int(boot_ms)})
         t_meas = t_local - self.cfg.latency_s
-        if rx_s - t_meas > self.cfg.stale_s:
+        if rx_s - t_meas > stale_limit:
             self._reject("stale_fix", src)
             return
-        self._last_boot_ms[src] = boot_ms
         if self.sysid is None:
             self.sysid = src
             self._event(rx_s, "beacon_source", {"sysid": src})
+        if self._landing != (judged.landing_ok, judged.why):
+            self._landing = (judged.landing_ok, judged.why)
+            self._event(rx_s, "platform_fix_quality", {"landing_ok": judged.landing_ok,
+                                                       "why": judged.why, "sysid": src})
         fix = BeaconFix(self.to_loop_time(t_meas), enu, vel,
-                        fix_type if fix_type is not None else -1, src, int(boot_ms), h_acc)
+                        judged.fix_type if judged.fix_type is not None else -1, src,
+                        int(boot_ms), judged.sigma_m, judged.landing_ok, judged.why)
         with self._lock:
             self.accepted += 1
-            self._latest = PlatformFix(self.accepted, fix.t_s, fix.pos, fix.vel)
+            self._latest = PlatformFix(self.accepted, fix.t_s, fix.pos, fix.vel,
+                                       judged.landing_ok, judged.sigma_m)
         # Nobody drains the queue in flight (the loop reads latest()): drop when full.
         with contextlib.suppress(queue.Full):
             self.fixes.put_nowait(fix)
 
     # ---- accounting -------------------------------------------------------------------
+    def _ignore(self, reason: str, n: int) -> None:
+        with self._lock:
+            self.ignored[reason] += n
+
     def _reject(self, reason: str, src: int | None) -> None:
         with self._lock:
             self.rejected[reason] += 1
@@ -424,10 +517,24 @@ class BeaconBridge:
         return self.clock() - self._heartbeat_s[self.sysid]
 
     def stats(self) -> dict[str, Any]:
+        """accepted; rejected and ignored by reason; messages of the source by type;
+        datagrams; the stream requests with their measured rates; reboots seen; the fix
+        quality of the newest fix."""
+        now = self.clock()
         with self._lock:
             return {"accepted": self.accepted, "rejected": dict(sorted(self.rejected.items())),
+                    "ignored": dict(sorted(self.ignored.items())),
                     "messages": dict(sorted(self.messages.items())),
-                    "datagrams": self.datagrams}
+                    "datagrams": self.datagrams, "streams": self.streams.describe(now),
+                    "reboots": sum(c.reboots for c in self._clocks.values()),
+                    "landing_ok": None if self._landing is None else self._landing[0],
+                    "fix_quality": None if self._landing is None else self._landing[1]}
+
+    def position_rate_hz(self) -> float:
+        """The measured rate of the source's position messages [Hz]."""
+        now = self.clock()
+        return max((self.streams.rate_hz(k, now) for k in (*GLOBAL_MESSAGES, *LOCAL_MESSAGES)
+                    if k != "FOLLOW_TARGET"), default=0.0)
 
 
 def rotate_by_quaternion(q: tuple[float, ...], v: tuple[float, ...]
@@ -442,10 +549,9 @@ def rotate_by_quaternion(q: tuple[float, ...], v: tuple[float, ...]
             vz + w * tz + (x * ty - y * tx))
 
 
-def _is_junk(m: Any) -> bool:
-    """Bytes that are no frame of a known message (bad prefix/length/CRC, unknown id)."""
-    kind = m.get_type()
-    return bool(kind == "BAD_DATA" or kind.startswith("UNKNOWN"))
+def _is_unknown(m: Any) -> bool:
+    """A whole frame of a message id the dialect does not know (its CRC cannot be checked)."""
+    return bool(m.get_type().startswith("UNKNOWN"))
 
 
 def _open_serial(device: str, baud: int) -> int:

@@ -1,8 +1,10 @@
-"""The single import point of pymavlink in flightctl, with MAVLink 2 selected first.
+"""The single import point of pymavlink in flightctl, with MAVLink 2 selected first, in the
+``ardupilotmega`` dialect: a superset of ``common`` (which PX4 speaks), so an ArduPilot rover's
+AHRS, EKF_STATUS_REPORT or HWSTATUS decode as the messages they are, not as junk.
 
 pymavlink picks its wire version from the ``MAVLINK20`` environment variable when a dialect is
 first loaded; a connection that starts on MAVLink 1 silently discards its signing setup when
-it upgrades. Importing the v2.0 ``common`` dialect module directly (after setting the variable,
+it upgrades. Importing the v2.0 dialect module directly (after setting the variable,
 for any later ``mavutil`` user in the process) makes every parser and encoder here MAVLink 2.
 """
 
@@ -14,7 +16,7 @@ from typing import Any
 
 os.environ["MAVLINK20"] = "1"
 
-from pymavlink.dialects.v20 import common as mavlink2
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 SIGNING_EPOCH_UNIX_S = 1420070400.0
 """MAVLink signing timestamps count 10 microsecond units since 2015-01-01 00:00:00 UTC."""
@@ -24,13 +26,37 @@ SIGNING_TICKS_PER_S = 100_000
 MAV_TYPE_GPS = mavlink2.MAV_TYPE_GPS
 MAV_AUTOPILOT_INVALID = mavlink2.MAV_AUTOPILOT_INVALID
 MAV_STATE_ACTIVE = mavlink2.MAV_STATE_ACTIVE
-MAV_TYPE_GCS = mavlink2.MAV_TYPE_GCS
+MAV_TYPE_ONBOARD_CONTROLLER = mavlink2.MAV_TYPE_ONBOARD_CONTROLLER
+MAV_TYPE_GROUND_ROVER = mavlink2.MAV_TYPE_GROUND_ROVER
+MAV_AUTOPILOT_ARDUPILOTMEGA = mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA
+MAV_AUTOPILOT_PX4 = mavlink2.MAV_AUTOPILOT_PX4
+MAV_COMP_ID_AUTOPILOT1 = mavlink2.MAV_COMP_ID_AUTOPILOT1
 MAV_COMP_ID_GPS = 220
-MAV_COMP_ID_MISSIONPLANNER = 190
+MAV_COMP_ID_ONBOARD_COMPUTER = mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER
+MAV_CMD_SET_MESSAGE_INTERVAL = mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL
+MAV_RESULT_ACCEPTED = mavlink2.MAV_RESULT_ACCEPTED
+MAV_RESULT_UNSUPPORTED = mavlink2.MAV_RESULT_UNSUPPORTED
+MAV_DATA_STREAM_POSITION = mavlink2.MAV_DATA_STREAM_POSITION
+MAV_DATA_STREAM_EXTENDED_STATUS = mavlink2.MAV_DATA_STREAM_EXTENDED_STATUS
+MAV_DATA_STREAM_EXTRA3 = mavlink2.MAV_DATA_STREAM_EXTRA3
+EKF_POS_HORIZ_ABS = mavlink2.EKF_POS_HORIZ_ABS
+EKF_UNINITIALIZED = mavlink2.EKF_UNINITIALIZED
+EKF_GPS_GLITCHING = mavlink2.EKF_GPS_GLITCHING
+ESTIMATOR_POS_HORIZ_ABS = mavlink2.ESTIMATOR_POS_HORIZ_ABS
+ESTIMATOR_GPS_GLITCH = mavlink2.ESTIMATOR_GPS_GLITCH
+V1_MARKER = 0xFE
 MAV_FRAME_LOCAL_NED = mavlink2.MAV_FRAME_LOCAL_NED
 MAV_FRAME_BODY_FRD = mavlink2.MAV_FRAME_BODY_FRD
 GPS_FIX_TYPE_3D = 3
+GPS_FIX_TYPE_RTK_FLOAT = 5
 GPS_FIX_TYPE_RTK_FIXED = 6
+GPS_FIX_NAMES = {0: "no GPS", 1: "no fix", 2: "2D fix", 3: "3D fix", 4: "DGPS",
+                 5: "RTK float", 6: "RTK fixed", 7: "static", 8: "PPP"}
+
+
+def message_id(name: str) -> int:
+    """The MAVLink message id of ``name`` (e.g. GLOBAL_POSITION_INT -> 33)."""
+    return int(getattr(mavlink2, f"MAVLINK_MSG_ID_{name}"))
 UNKNOWN_HEADING = 65535
 
 

@@ -2,7 +2,10 @@
 
 With ``--json`` each accepted fix is one line ``{"t", "e", "n", "u", "ve", "vn", "vu", "fix",
 "sysid"}`` (t: measurement time [s] since the monitor started; ENU metres and m/s at the
-origin) and the last line is ``{"stats": {"accepted": N, "rejected": {reason: N}}}``.
+origin) and the last line is ``{"stats": {"accepted": N, "rejected": {reason: N}, "ignored":
+{reason: N}, "streams": {message: {"asked_hz", "rate_hz", "state"}}, "reboots": N,
+"landing_ok": bool, "fix_quality": str}}``; without it the counts are followed by the source's
+streams and fix quality and what each rejection means.
 """
 
 from __future__ import annotations
@@ -14,7 +17,7 @@ import sys
 import time
 from typing import Any, TextIO
 
-from flightctl.beacon.bridge import BeaconBridge, BeaconFix, BridgeConfig
+from flightctl.beacon.bridge import REJECTION_HINTS, BeaconBridge, BeaconFix, BridgeConfig
 
 
 class _StopRequestedError(Exception):
@@ -31,6 +34,24 @@ def fix_record(fix: BeaconFix, t0: float) -> dict[str, Any]:
     return {"t": round(fix.t_s - t0, 4), "e": round(e, 4), "n": round(n, 4), "u": round(u, 4),
             "ve": round(ve, 3), "vn": round(vn, 3), "vu": round(vu, 3), "fix": fix.fix_type,
             "sysid": fix.sysid}
+
+
+def source_line(stats: dict[str, Any]) -> str:
+    """One line on the platform source: each requested stream's measured rate against the
+    asked one, and the newest fix's quality."""
+    streams = stats.get("streams") or {}
+    rates = ", ".join(f"{name} {s['rate_hz']:.1f} Hz (asked {s['asked_hz']:g}, {s['state']})"
+                      for name, s in streams.items()) or "nothing asked (not an autopilot)"
+    quality = stats.get("fix_quality")
+    landing = "no fix yet" if quality is None else \
+        f"fix {quality}: {'landing grade' if stats.get('landing_ok') else 'not landing grade'}"
+    return f"platform source: {stats.get('accepted', 0)} fixes; {landing}; streams: {rates}"
+
+
+def rejection_lines(rejected: dict[str, int]) -> list[str]:
+    """Per rejection reason seen: its count and what it means at the bench."""
+    return [f"  {reason} {n}: {REJECTION_HINTS.get(reason, '')}".rstrip(": ")
+            for reason, n in rejected.items()]
 
 
 def run_monitor(cfg: BridgeConfig, count: int | None = None, duration_s: float | None = None,
@@ -66,10 +87,15 @@ def run_monitor(cfg: BridgeConfig, count: int | None = None, duration_s: float |
     finally:
         signal.signal(signal.SIGTERM, previous)
     s = bridge.stats()
-    stats = {"accepted": s["accepted"], "rejected": s["rejected"]}
+    stats = {k: s[k] for k in ("accepted", "rejected", "ignored", "streams", "reboots",
+                               "landing_ok", "fix_quality")}
     if as_json:
         print(json.dumps({"stats": stats}), file=out, flush=True)
     else:
         rej = ", ".join(f"{k} {v}" for k, v in stats["rejected"].items()) or "none"
-        print(f"accepted {stats['accepted']}; rejected: {rej}", file=out, flush=True)
+        ign = ", ".join(f"{k} {v}" for k, v in stats["ignored"].items()) or "none"
+        print(f"accepted {stats['accepted']}; rejected: {rej}; ignored: {ign}", file=out,
+              flush=True)
+        for line in [source_line(s), *rejection_lines(stats["rejected"])]:
+            print(line, file=out, flush=True)
     return stats

@@ -11,12 +11,27 @@ accepted when, in this order:
    correctly keyed sender with a broken clock would otherwise drag our clock into the future);
 3. on a known stream (link_id, sysid, compid) the timestamp increased (``replay``), and a new
    stream is at most ``window_s`` behind our clock (``stale_timestamp``).
+
+A MAVLink 1 frame cannot carry a signature: with a key it is refused as ``mavlink1`` (the
+sender's port must be switched to MAVLink 2), not as plain ``unsigned``.
+
+The streams' last timestamps persist (:class:`SigningState`, a file beside the key, written at
+most every ``SAVE_PERIOD_S`` and on close), so a restarted bridge knows them: signed bytes
+recorded before the restart are replays, not new streams inside the 60 s window. Loaded, each
+stream's timestamp is advanced by SAVE_PERIOD_S, covering what was accepted after the last
+save. A stream known from the file is also taken when its timestamp is older than our clock
+by more than the window, as long as it increased: an ArduPilot autopilot signs with the
+timestamp it saved at shutdown until it has GPS time, which may be days behind (our signed
+heartbeats also move its clock forward: it adopts a newer timestamp from any signed frame it
+accepts).
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import hmac
+import json
 import os
 import secrets
 import stat
@@ -29,8 +44,11 @@ from flightctl.errors import ConfigError
 
 KEY_LEN = 32
 SIGNATURE_BLOCK_LEN = 13
+V1_MARKER = 0xFE
 V2_MARKER = 0xFD
 IFLAG_SIGNED = 0x01
+SAVE_PERIOD_S = 1.0
+STATE_SUFFIX = ".signing-state.json"
 
 
 def is_signed(frame: bytes) -> bool:
@@ -38,22 +56,88 @@ def is_signed(frame: bytes) -> bool:
         bool(frame[2] & IFLAG_SIGNED)
 
 
+Stream = tuple[int, int, int]
+"""(link_id, sysid, compid)."""
+
+
+def state_path_for(key_path: str | Path) -> Path:
+    """Where the signing state of the key at ``key_path`` is kept: beside it."""
+    p = Path(key_path)
+    return p.with_name(p.name + STATE_SUFFIX)
+
+
+class SigningState:
+    """The streams' last timestamps in a JSON file (module docstring), written atomically with
+    mode 0600. A file that cannot be read is an error naming it: a bridge that forgot it would
+    reopen the replay window."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self._saved_s = -float("inf")
+
+    def load(self) -> tuple[dict[Stream, int], int]:
+        """(streams, timestamp), each advanced by SAVE_PERIOD_S; empty without a file."""
+        if not self.path.exists():
+            return {}, 0
+        try:
+            data = json.loads(self.path.read_text(encoding="utf-8"))
+            margin = int(SAVE_PERIOD_S * SIGNING_TICKS_PER_S)
+            streams = {(int(s["link"]), int(s["sysid"]), int(s["compid"])):
+                       int(s["timestamp"]) + margin for s in data["streams"]}
+            return streams, int(data["timestamp"]) + margin
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise ConfigError(f"{self.path}: unreadable signing state ({exc}); remove it only "
+                              "if no recorded beacon traffic can reach this bridge") from exc
+
+    def save(self, streams: dict[Stream, int], timestamp: int, now_s: float,
+             force: bool = False) -> None:
+        """Write the state, at most every SAVE_PERIOD_S unless ``force``."""
+        if not force and now_s - self._saved_s < SAVE_PERIOD_S:
+            return
+        self._saved_s = now_s
+        body = json.dumps({"timestamp": timestamp, "streams": [
+            {"link": k[0], "sysid": k[1], "compid": k[2], "timestamp": v}
+            for k, v in sorted(streams.items())]})
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        with contextlib.suppress(OSError):   # a full disk must not stop the beacon link
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+            try:
+                os.write(fd, body.encode())
+            finally:
+                os.close(fd)
+            os.replace(tmp, self.path)
+
+
 class SignatureVerifier:
-    """Checks signed frames against one key (module docstring for the order of checks)."""
+    """Checks signed frames against one key (module docstring for the order of checks);
+    with ``state`` the streams persist across restarts."""
 
     def __init__(self, key: bytes, window_s: float = 60.0, future_s: float = 60.0,
-                 clock: Callable[[], float] = time.time) -> None:
+                 clock: Callable[[], float] = time.time,
+                 state: SigningState | None = None) -> None:
         if len(key) != KEY_LEN:
             raise ValueError(f"a MAVLink signing key is {KEY_LEN} bytes, got {len(key)}")
         self.key = key
         self.window = int(window_s * SIGNING_TICKS_PER_S)
         self.future = int(future_s * SIGNING_TICKS_PER_S)
         self.clock = clock
-        self.streams: dict[tuple[int, int, int], int] = {}
+        self.state = state
+        self.streams: dict[Stream, int] = {}
         self.timestamp = 0
+        self.persisted: set[Stream] = set()
+        if state is not None:
+            self.streams, self.timestamp = state.load()
+            self.persisted = set(self.streams)
+
+    def save(self, force: bool = False) -> None:
+        """Persist the streams (at most every SAVE_PERIOD_S unless ``force``)."""
+        if self.state is not None:
+            self.state.save(self.streams, self.timestamp, self.clock(), force)
 
     def check(self, frame: bytes, sysid: int, compid: int) -> str | None:
         """None when the frame is accepted, else the rejection reason."""
+        if frame[:1] == bytes([V1_MARKER]):
+            return "mavlink1"
         if not is_signed(frame):
             return "unsigned"
         expected = hashlib.sha256(self.key + frame[:-6]).digest()[:6]
@@ -71,7 +155,10 @@ class SignatureVerifier:
         if last is None and ts + self.window < own:
             return "stale_timestamp"
         self.streams[stream] = ts
+        # A persisted stream behind our clock (an autopilot before GPS time) must not pull
+        # our timestamp back; a live one pushes it forward as before.
         self.timestamp = max(own, ts)
+        self.save()
         return None
 
 

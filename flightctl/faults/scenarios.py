@@ -190,6 +190,19 @@ def forged(reason: str) -> Judge:
     return judge
 
 
+def other_system(r: Run) -> Verdict:
+    """A second, correctly keyed system: ignored and counted apart, named once, no alarm."""
+    ignored = r.bridge.get("ignored", {}).get("other_system", 0)
+    named = {e.get("sysid") for e in r.kinds("beacon_other_system")}
+    alarms = r.kinds("beacon_rejected")
+    sources = {e.get("sysid") for e in r.kinds("beacon_source")}
+    return _all(_ended(r), (ignored > 0, f"{ignored} ignored as other_system"),
+                (named == {43}, f"other systems named {sorted(s for s in named if s)}"),
+                (not alarms, f"{len(alarms)} beacon_rejected alarms"),
+                (sources == {42}, f"source {sorted(s for s in sources if s is not None)}"),
+                _landed(r, deck=True))
+
+
 def corrupt_telemetry(prefixes: tuple[str, ...], bound_s: float) -> Judge:
     def judge(r: Run) -> Verdict:
         return _all(_ended(r), _detected(r, prefixes, bound_s),
@@ -392,8 +405,8 @@ SCENARIOS: tuple[Scenario, ...] = (
       for mode, reason in (("unsigned", "unsigned"), ("wrong_key", "bad_signature"),
                            ("replay", "replay"), ("future", "bad_signature"))),
     Scenario("beacon_second_sysid", "beacon",
-             "the other system ignored (wrong_source), alarm raised; lands on the deck",
-             forged("wrong_source"), actions=(sitl(A, "beacon_rogue", 0.0, 6.0,
+             "the other system ignored and counted apart (other_system), named once, no "
+             "alarm; lands on the deck", other_system, actions=(sitl(A, "beacon_rogue", 0.0, 6.0,
                                                    "other_sysid"),)),
     Scenario("telemetry_nan", "telemetry",
              "detected within 100 ms, hold then land in place; lands",

@@ -66,12 +66,13 @@ def new_bridge() -> BeaconBridge:
 
 def totals(b: BeaconBridge) -> tuple[int, int, int, int]:
     st_ = b.stats()
-    return (st_["datagrams"], st_["accepted"], sum(st_["rejected"].values()),
+    return (st_["datagrams"], st_["accepted"],
+            sum(st_["rejected"].values()) + sum(st_["ignored"].values()),
             sum(st_["messages"].values()))
 
 
 def feed(b: BeaconBridge, data: bytes, rx_s: float) -> None:
-    """One datagram; it must be counted, and accepted, verified or rejected."""
+    """One datagram; it must be counted, and accepted, verified, rejected or ignored."""
     n0, acc0, rej0, msg0 = totals(b)
     with time_limit(2.0, f"handle_datagram({data[:40].hex()}...)"):
         b.handle_datagram(data, rx_s)

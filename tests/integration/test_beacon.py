@@ -178,7 +178,7 @@ def test_random_byte_flood_is_counted_as_malformed_and_genuine_keeps_flowing(bri
     assert st["rejected"] == {"malformed": n_flood}
 
 
-def test_other_systems_and_out_of_order_or_stale_fixes_are_rejected(bridge, tx):
+def test_other_systems_are_ignored_and_out_of_order_or_stale_fixes_rejected(bridge, tx):
     genuine = Sender(tx, bridge.address, KEY)
     other = Sender(tx, bridge.address, KEY, sysid=7)
     second_link = Sender(tx, bridge.address, KEY, link_id=1)   # same beacon, another radio
@@ -192,7 +192,12 @@ def test_other_systems_and_out_of_order_or_stale_fixes_are_rejected(bridge, tx):
     wait_for(processed(bridge, 5))
     st = bridge.stats()
     assert st["accepted"] == 2
-    assert st["rejected"] == {"wrong_source": 1, "out_of_order": 1, "stale_fix": 1}
+    assert st["rejected"] == {"out_of_order": 1, "stale_fix": 1}
+    assert st["ignored"] == {"other_system": 1}     # counted apart: no alarm
+    events = bridge.drain_events()
+    assert [e[2]["sysid"] for e in events if e[1] == "beacon_other_system"] == [7]
+    assert {e[2]["reason"] for e in events if e[1] == "beacon_rejected"} == \
+        {"out_of_order", "stale_fix"}
 
 
 def test_signing_is_required_unless_insecure_is_explicit(tx):
@@ -282,7 +287,10 @@ def test_monitor_cli_prints_fixes_and_final_stats(tmp_path):
     lines = [json.loads(x) for x in stdout.strip().splitlines()]
     assert len(lines) == 4
     assert set(lines[0]) == {"t", "e", "n", "u", "ve", "vn", "vu", "fix", "sysid"}
-    assert lines[-1] == {"stats": {"accepted": 3, "rejected": {"bad_signature": 1}}}
+    assert lines[-1] == {"stats": {"accepted": 3, "rejected": {"bad_signature": 1},
+                                   "ignored": {}, "streams": {}, "reboots": 0,
+                                   "landing_ok": False,
+                                   "fix_quality": "no fix quality: no GPS_RAW_INT"}}
 
 
 def test_monitor_cli_refuses_to_start_without_a_key_or_insecure():

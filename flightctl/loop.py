@@ -185,7 +185,8 @@ class FlightLoop:
             platform_pos_m=tuple(pp[0].tolist()) if platform_ok else None,
             platform_vel_mps=tuple(pv[0].tolist()) if platform_ok else None,
             floor_z_m=self.cfg.floor_z_m, preflight_ok=not self.preflight_failed,
-            demand=to_demand(action), airborne=airborne, deck_acc_mps2=deck_acc)
+            demand=to_demand(action), airborne=airborne, deck_acc_mps2=deck_acc,
+            platform_landing_ok=self.deck.fix is None or self.deck.fix.landing_ok)
 
     def _solver_fails(self, now: float) -> bool:
         return self.faults is not None and self.faults.solver_fails(now)

@@ -100,8 +100,11 @@ class ImmTurnPredictor(TurnPredictor):
         imm._compute_mixing_probabilities()   # omega from this interval's switching
         imm.predict(dt)                       # each mode's UKF: predict(dt=dt)
 
-    def _update_horizontal(self, z_h: np.ndarray) -> None:
+    def _update_horizontal(self, z_h: np.ndarray, r_h: np.ndarray) -> None:
+        for f in (self.agile, self.steady):
+            f.R = r_h
         self.ukf.update(z_h)
         for f in (self.agile, self.steady):
             clamp_turn(f.x)
+            f.R = self.R_h
         self.ukf._compute_state_estimate()

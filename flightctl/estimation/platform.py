@@ -293,7 +293,10 @@ class JerkPredictor:
         self.accepted = 0
         self.gate = GlitchGate()
 
-    def update(self, t_s: float, pos: np.ndarray, vel: np.ndarray) -> bool:
+    def update(self, t_s: float, pos: np.ndarray, vel: np.ndarray,
+               pos_sigma_m: float | None = None) -> bool:
+        """Fuse a fix measured at ``t_s``. ``pos_sigma_m`` is not used: this filter is for
+        exact fixes every tick (the paper's setup)."""
         if not (np.isfinite(pos).all() and np.isfinite(vel).all()) or \
                 (self.t_fix is not None and t_s <= self.t_fix):
             self.rejected += 1

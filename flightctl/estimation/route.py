@@ -161,11 +161,13 @@ class RoutePredictor:
     def rejected(self) -> int:
         return self.base.rejected
 
-    def update(self, t_s: float, pos: np.ndarray, vel: np.ndarray) -> bool:
-        """Fuse a fix into the local predictor; an accepted fix is checked against the route
-        model, joins the history (at most one per ``history_dt_s``), may start a refit, and
-        advances the refit in progress by one stage."""
-        if not self.base.update(t_s, pos, vel):
+    def update(self, t_s: float, pos: np.ndarray, vel: np.ndarray,
+               pos_sigma_m: float | None = None) -> bool:
+        """Fuse a fix into the local predictor (``pos_sigma_m`` as its own); an accepted fix
+        is checked against the route model, joins the history (at most one per
+        ``history_dt_s``), may start a refit, and advances the refit in progress by one
+        stage."""
+        if not self.base.update(t_s, pos, vel, pos_sigma_m):
             return False
         pos, vel = np.asarray(pos, float), np.asarray(vel, float)
         if self.model is not None:

@@ -257,14 +257,27 @@ class TurnPredictor:
         self.ukf.Q = self._q(dt)
         self.ukf.predict(dt=dt)
 
-    def _update_horizontal(self, z_h: np.ndarray) -> None:
-        """Fuse the horizontal fix [px, py, vx, vy]; clamp the turn rate and its rate."""
-        self.ukf.update(z_h)
+    def _update_horizontal(self, z_h: np.ndarray, r_h: np.ndarray) -> None:
+        """Fuse the horizontal fix [px, py, vx, vy] with noise ``r_h``; clamp the turn rate
+        and its rate."""
+        self.ukf.update(z_h, R=r_h)
         clamp_turn(self.ukf.x)
 
-    def update(self, t_s: float, pos: np.ndarray, vel: np.ndarray) -> bool:
-        """Fuse a fix measured at ``t_s``; return False when it is rejected (non-finite, out of
-        order, or gated out as a glitch)."""
+    def fix_noise(self, pos_sigma_m: float | None) -> np.ndarray:
+        """The horizontal fix noise: R_h, with the position variance the source reported when
+        that is worse, max(sigma, pos_sigma_m)^2 (a source never makes the filter surer than
+        its configuration)."""
+        if pos_sigma_m is None or not pos_sigma_m > self.cfg.pos_sigma_m:
+            return self.R_h
+        r = self.R_h.copy()
+        r[0, 0] = r[1, 1] = pos_sigma_m ** 2
+        return r
+
+    def update(self, t_s: float, pos: np.ndarray, vel: np.ndarray,
+               pos_sigma_m: float | None = None) -> bool:
+        """Fuse a fix measured at ``t_s`` (horizontal accuracy ``pos_sigma_m`` where the
+        source reports one, :meth:`fix_noise`); return False when it is rejected (non-finite,
+        out of order, or gated out as a glitch)."""
         z = np.r_[pos, vel]
         if not np.all(np.isfinite(z)):
             self.rejected += 1
@@ -283,8 +296,9 @@ class TurnPredictor:
             vert.predict(dt)
             self.t_fix = t_s
             innovation = np.r_[z[HORIZONTAL] - ukf.x[:4], z[VERTICAL] - vert.x]
+            r_h = self.fix_noise(pos_sigma_m)
             s = np.zeros((6, 6))
-            s[:4, :4] = ukf.P[:4, :4] + self.R_h
+            s[:4, :4] = ukf.P[:4, :4] + r_h
             s[4:, 4:] = vert.P + vert.R
             verdict = self.gate.decide(innovation, s)
             if verdict == "drop":
@@ -295,7 +309,7 @@ class TurnPredictor:
                 self._reset(t_s, z)
                 self.accepted += 1
                 return True
-            self._update_horizontal(z[HORIZONTAL])
+            self._update_horizontal(z[HORIZONTAL], r_h)
             vert.update(z[VERTICAL])
         except np.linalg.LinAlgError:
             # The covariance lost positive definiteness (a violent manoeuvre): start over.

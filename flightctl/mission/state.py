@@ -36,6 +36,9 @@ class MissionInputs:
     deck_acc_mps2: float | None = None
     """Peak predicted horizontal deck acceleration over the touchdown window [m/s^2]; None
     when unknown (then the deck is taken as calm)."""
+    platform_landing_ok: bool = True
+    """The platform source's fix quality allows a landing (a GPS fix: RTK fixed); tracking
+    goes on without it, the descent does not."""
 
     @property
     def feed_valid(self) -> bool:

@@ -62,8 +62,10 @@ def deck_surface_z(state: MissionState, inputs: MissionInputs) -> float:
 
 
 def gates_ok(inputs: MissionInputs, config: MissionConfig) -> bool:
-    """All three DESCEND entry gates hold right now (False without a feed or on NaN)."""
-    if inputs.platform_pos_m is None or inputs.platform_vel_mps is None:
+    """All three DESCEND entry gates hold right now (False without a feed, on NaN, or on a
+    platform fix that is not landing grade)."""
+    if inputs.platform_pos_m is None or inputs.platform_vel_mps is None or \
+            not inputs.platform_landing_ok:
         return False
     return (horizontal_error(inputs.vehicle_pos_m, inputs.platform_pos_m)
             <= config.gate_horizontal_m
@@ -113,6 +115,11 @@ def gates_held(state: MissionState, inputs: MissionInputs, config: MissionConfig
 def feed_lost(state: MissionState, inputs: MissionInputs, config: MissionConfig) -> bool:
     """No valid platform feed."""
     return not inputs.feed_valid
+
+
+def fix_degraded(state: MissionState, inputs: MissionInputs, config: MissionConfig) -> bool:
+    """The platform fix is no longer landing grade (an RTK fix fell back to float or 3D)."""
+    return not inputs.platform_landing_ok
 
 
 def horizontal_exceeded(state: MissionState, inputs: MissionInputs,
@@ -247,6 +254,7 @@ TRANSITIONS: tuple[Row, ...] = (
     Row(Phase.TAKEOFF, "takeoff_timeout", takeoff_timed_out, Phase.LAND_IN_PLACE),
     Row(Phase.APPROACH, "gates_held", gates_held, Phase.DESCEND),
     Row(Phase.DESCEND, "feed_lost", feed_lost, Phase.ABORT),
+    Row(Phase.DESCEND, "fix_degraded", fix_degraded, Phase.ABORT),
     Row(Phase.DESCEND, "abort_horizontal", horizontal_exceeded, Phase.ABORT),
     Row(Phase.DESCEND, "abort_rel_speed", rel_speed_exceeded, Phase.ABORT),
     Row(Phase.DESCEND, "touchdown_height", below_touchdown_height, Phase.TOUCHDOWN),

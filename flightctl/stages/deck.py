@@ -153,7 +153,8 @@ class DeckStage:
         fix = self.feed.latest()
         if fix is not None and fix.seq != self.fix_seq:
             self.fix_seq = fix.seq
-            if self.predictor.update(fix.t_s, np.asarray(fix.pos), np.asarray(fix.vel)):
+            if self.predictor.update(fix.t_s, np.asarray(fix.pos), np.asarray(fix.vel),
+                                     fix.sigma_m):
                 self.fix = fix
             else:
                 self.event(now, "platform_fix_rejected", {"t_s": fix.t_s, "pos": fix.pos})

@@ -297,3 +297,39 @@ def test_a_5m_beacon_glitch_is_gated_out_logged_and_the_landing_goes_on():
     assert len(rejected) == 1
     assert 2.4 <= rejected[0]["t_s"] <= 2.6 and rejected[0]["pos"][0] > 4.0
     assert s["landed"]
+
+
+class _RtkFloatUntil:
+    """A platform feed whose fixes are not landing grade (RTK float) before ``until_s``."""
+
+    def __init__(self, feed, until_s: float) -> None:
+        self.feed, self.until_s = feed, until_s
+
+    def latest(self):
+        from dataclasses import replace
+
+        fix = self.feed.latest()
+        return None if fix is None else replace(fix, landing_ok=fix.t_s >= self.until_s)
+
+
+def _loop_with_float_fix(until_s: float):
+    from flightctl.loop import FlightLoop
+
+    class FloatFixLoop(FlightLoop):
+        def __init__(self, vehicle, io, feed, *args, **kwargs) -> None:
+            super().__init__(vehicle, io, _RtkFloatUntil(feed, until_s), *args, **kwargs)
+
+    return FloatFixLoop
+
+
+def test_a_fix_that_is_not_landing_grade_is_tracked_but_never_descended_on():
+    s = run_landing(VEHICLE, make_path("line", speed_mps=1.0), FlightConfig(),
+                    LandingRunConfig(noise="seed", seed=1), loop_class=_loop_with_float_fix(4.0))
+    phases = {p["name"]: p["t_s"] for p in s["phases"]}
+    assert s["landed"] and phases["APPROACH"] < 2.5, s["phases"]   # tracking from the start
+    assert phases["DESCEND"] >= 4.0                                 # the landing waited
+    never = run_landing(VEHICLE, make_path("line", speed_mps=1.0),
+                        FlightConfig().with_(max_duration_s=8.0),
+                        LandingRunConfig(noise="seed", seed=1, duration_s=8.0),
+                        loop_class=_loop_with_float_fix(1e9))
+    assert "DESCEND" not in {p["name"] for p in never["phases"]} and not never["landed"]

@@ -28,10 +28,12 @@ T0 = 100.0  # when the phase under test was entered
 
 
 def _inputs(t=T0 + 0.1, pos=(DECK[0], DECK[1], HOVER_Z), vel=DECK_V, std=0.01, deck=DECK,
-            deck_vel=DECK_V, floor=0.0, ok=True, demand=Demand.NONE, airborne=True):
+            deck_vel=DECK_V, floor=0.0, ok=True, demand=Demand.NONE, airborne=True,
+            landing_fix=True):
     return MissionInputs(t_s=t, vehicle_pos_m=pos, vehicle_vel_mps=vel, position_std_m=std,
                          platform_pos_m=deck, platform_vel_mps=deck_vel, floor_z_m=floor,
-                         preflight_ok=ok, demand=demand, airborne=airborne)
+                         preflight_ok=ok, demand=demand, airborne=airborne,
+                         platform_landing_ok=landing_fix)
 
 
 def _state(phase, since=T0, **changes):
@@ -87,6 +89,10 @@ CASES = {
     "gates_held_but_uncertain": ({"gates_ok_since_s": T0 - 0.15}, {"std": 0.05}, NOMINAL),
     "gates_held_but_drifting": ({"gates_ok_since_s": T0 - 0.15},
                                 {"vel": (DECK_V[0], 0.2, 0.0)}, {**NOMINAL, P.TAKEOFF: None}),
+    # An RTK fix fallen back to float: tracked, never descended on; a descent turns back.
+    "fix_not_landing_grade": ({"gates_ok_since_s": T0 - 0.15}, {"landing_fix": False}, {
+        **NOMINAL, P.DESCEND: (P.ABORT, "fix_degraded"),
+    }),
     "feed_lost": ({}, {"deck": None, "deck_vel": None}, {
         P.PREFLIGHT: (P.TAKEOFF, "preflight_ok"),
         P.DESCEND: (P.ABORT, "feed_lost"),

@@ -346,6 +346,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 def cmd_fly(args: argparse.Namespace) -> int:
     from flightctl.alignment import AlignedFeed
     from flightctl.beacon.bridge import BeaconBridge
+    from flightctl.beacon.monitor import source_line
     from flightctl.errors import PreflightError
     from flightctl.fly import DEFAULT_PARAMS, fly_uri
     from flightctl.link.crazyflie import LinkError
@@ -378,7 +379,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
                                  {"mode": "fly", "beacon": args.beacon,
                                   "beacon_insecure": args.insecure,
                                   "platform_frame": args.platform_frame,
-                                  "alignment": alignment.describe()}, params_file=params)
+                                  "alignment": alignment.describe()}, params_file=params,
+                                 source_report=lambda: source_line(bridge.stats()))
     except (LinkError, PreflightError) as exc:
         print(f"flightctl fly: {exc}", file=sys.stderr)
         return EXIT_FAILED
@@ -490,15 +492,21 @@ def cmd_config(args: argparse.Namespace) -> int:
 def _bridge_config(args: argparse.Namespace, listen: str) -> Any:
     from flightctl.beacon.bridge import BridgeConfig
     from flightctl.beacon.geodesy import DEFAULT_ORIGIN, GeoOrigin
-    from flightctl.beacon.signing import load_key_file
+    from flightctl.beacon.quality import QualityConfig
+    from flightctl.beacon.signing import load_key_file, state_path_for
 
     if args.insecure:
         print("flightctl: WARNING: --insecure: unsigned beacon traffic is accepted; anyone on "
               "the link can steer the landing", file=sys.stderr)
     key = load_key_file(args.key_file) if args.key_file else None
     origin = GeoOrigin.parse(args.origin) if args.origin else DEFAULT_ORIGIN
+    quality = QualityConfig(landing_fix_type=LANDING_FIX_TYPES[args.landing_fix],
+                            max_h_acc_m=args.max_h_acc_cm / 100.0)
     return BridgeConfig(listen, key, args.insecure, origin, args.sysid,
-                        latency_s=args.beacon_latency_ms / 1e3, frame=args.platform_frame)
+                        latency_s=args.beacon_latency_ms / 1e3, frame=args.platform_frame,
+                        quality=quality, own_sysid=args.own_sysid, stream_hz=args.stream_hz,
+                        signing_state=str(state_path_for(args.key_file)) if args.key_file
+                        else None)
 
 
 def cmd_identify(args: argparse.Namespace) -> int:
@@ -559,6 +567,19 @@ def _add_beacon_options(p: argparse.ArgumentParser) -> None:
                    help="the platform's positions: GPS (GLOBAL_POSITION_INT / FOLLOW_TARGET "
                         "at --origin), or a rover autopilot's local NED frame "
                         "(LOCAL_POSITION_NED, ODOMETRY, ATT_POS_MOCAP)")
+    p.add_argument("--stream-hz", type=number(0.0, 200.0), default=10.0,
+                   help="the position rate asked of an autopilot source (SET_MESSAGE_INTERVAL; "
+                        "0: ask nothing) [Hz]")
+    p.add_argument("--landing-fix", choices=tuple(LANDING_FIX_TYPES), default="rtk_fixed",
+                   help="the least GPS fix a landing is made on (tracking goes on below it)")
+    p.add_argument("--max-h-acc-cm", type=number(0.1, 1000.0), default=5.0,
+                   help="the largest reported horizontal accuracy a landing is made on [cm]")
+    p.add_argument("--own-sysid", type=integer(1, 255), default=245,
+                   help="the bridge's own MAVLink system id (not 255: a GCS's)")
+
+
+LANDING_FIX_TYPES = {"rtk_fixed": 6, "rtk_float": 5, "3d": 3}
+"""--landing-fix: the GPS fix types (GPS_RAW_INT fix_type) a landing may be made on."""
 
 
 def cmd_sitl(args: argparse.Namespace) -> int:
@@ -683,7 +704,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("fly", help="fly a Crazyflie (radio://) or the SITL (udp://)")
     p.add_argument("--uri", required=True, type=uri,
                    help="radio://0/80/2M/E7E7E7E7E7 or udp://HOST:PORT")
-    p.add_argument("--beacon", default="udpin:0.0.0.0:14550",
+    p.add_argument("--beacon", default="udpin:0.0.0.0:14560",
                    help="platform beacon link: udpin:HOST:PORT or serial:DEVICE[:BAUD]")
     _add_beacon_options(p)
     p.add_argument("--log", default="out/fly/flight.mcap", help="flight log (MCAP)")
@@ -709,7 +730,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("align", help="measure the platform source's frame against the drone's "
                                      "(the drone resting on the deck while it is driven)")
     p.add_argument("--uri", required=True, type=uri, help="radio://... or udp://HOST:PORT")
-    p.add_argument("--beacon", default="udpin:0.0.0.0:14550",
+    p.add_argument("--beacon", default="udpin:0.0.0.0:14560",
                    help="platform beacon link: udpin:HOST:PORT or serial:DEVICE[:BAUD]")
     _add_beacon_options(p)
     p.add_argument("--duration", type=number(1.0, 600.0), default=10.0,

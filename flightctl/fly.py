@@ -93,13 +93,16 @@ def fly_uri(uri: str, feed: PlatformFeed, clock: WallClock, cfg: FlightConfig,
             params_file: str | Path | None = None,
             final_summary: Callable[[FlightLoop], dict[str, Any]] | None = None,
             on_loop: Callable[[FlightLoop], None] | None = None,
+            source_report: Callable[[], str] | None = None,
             ) -> tuple[FlightLoop, dict[str, Any]]:
     """Fly one mission; return (loop, summary). Ctrl-C lands in place (on the ground: stops),
     a second Ctrl-C or ``operator_stop`` asks for the supervisor emergency stop. With
     ``params_file`` the vehicle's firmware params are verified against it before anything
     flies (``PreflightError``). ``final_summary`` (default: the
     loop's own, without ground truth) is called after the link is down, and what it returns
-    is stored in the log and returned."""
+    is stored in the log and returned. ``source_report`` (the platform source's streams and
+    fix quality, measured while the link connected) is printed and logged before the loop
+    starts."""
     # cflib's threads and the feed share the GIL with the loop: a short switch interval keeps a
     # tick from waiting up to the default 5 ms for one of them.
     sys.setswitchinterval(0.0005)
@@ -128,6 +131,10 @@ def fly_uri(uri: str, feed: PlatformFeed, clock: WallClock, cfg: FlightConfig,
     collector: CollectorPauses | None = None
     if on_loop is not None:  # a hook for the fault scenarios (flightctl faults)
         on_loop(loop)
+    if source_report is not None:
+        line = source_report()
+        print(f"flightctl: {line}", file=sys.stderr, flush=True)
+        loop.event(clock.now(), "platform_source", {"report": line})
     try:
         link.unlock_thrust()
         deadline = time.monotonic() + FIRST_TELEMETRY_TIMEOUT_S

@@ -153,6 +153,13 @@ def _print_landing(s: dict[str, Any]) -> None:
         print("  preflight gave up; still failing: " + ", ".join(s["preflight_failed"]))
         for name in s["preflight_failed"]:
             print(f"    {name}: {PREFLIGHT_HINTS.get(name, 'see docs/safety.md')}")
+        rejected = (s.get("beacon") or {}).get("bridge", {}).get("rejected", {})
+        if "platform_feed" in s["preflight_failed"] and rejected:
+            from flightctl.beacon.monitor import rejection_lines
+
+            print("    the bridge refused:")
+            for line in rejection_lines(rejected):
+                print(f"    {line}")
     if s["touchdown_offset_m"] is not None:
         dx, dy = s["touchdown_offset_m"]
         h, v = s["rel_speed_mps"]
@@ -332,8 +339,15 @@ def cmd_demo(args: argparse.Namespace) -> int:
     cfg = _flight_config(args.config)
     print(f"flightctl demo: SITL dry run, {args.scenario} at {args.speed} m/s, through cflib "
           "over udp://127.0.0.1", file=sys.stderr)
+    rover = args.platform_source == "autopilot"
+    if rover and args.beacon_message != "global_position_int":
+        raise ConfigError("--platform-source autopilot sends GLOBAL_POSITION_INT: not with "
+                          f"--beacon-message {args.beacon_message}")
     summary = demo(args.scenario, args.speed, args.out, args.seed, cfg=cfg,
-                   plots=not args.no_plots, beacon_message=args.beacon_message)
+                   plots=not args.no_plots, beacon_message=args.beacon_message,
+                   autopilot=rover, rtk_after_s=args.rtk_after,
+                   **({"beacon_hz": 10.0, "beacon_noise_m": 0.02,
+                       "beacon_vel_noise_mps": 0.02} if rover else {}))
     if args.json:
         print(json.dumps(summary))
     else:
@@ -346,7 +360,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 def cmd_fly(args: argparse.Namespace) -> int:
     from flightctl.alignment import AlignedFeed
     from flightctl.beacon.bridge import BeaconBridge
-    from flightctl.beacon.monitor import source_line
+    from flightctl.beacon.monitor import settled_stats, source_line
     from flightctl.errors import PreflightError
     from flightctl.fly import DEFAULT_PARAMS, fly_uri
     from flightctl.link.crazyflie import LinkError
@@ -380,10 +394,11 @@ def cmd_fly(args: argparse.Namespace) -> int:
                                   "beacon_insecure": args.insecure,
                                   "platform_frame": args.platform_frame,
                                   "alignment": alignment.describe()}, params_file=params,
-                                 source_report=lambda: source_line(bridge.stats()))
+                                 source_report=lambda: source_line(settled_stats(bridge)))
     except (LinkError, PreflightError) as exc:
         print(f"flightctl fly: {exc}", file=sys.stderr)
         return EXIT_FAILED
+    summary.setdefault("beacon", {"bridge": bridge.stats()})
     if args.json:
         print(json.dumps(summary))
     else:
@@ -501,7 +516,8 @@ def _bridge_config(args: argparse.Namespace, listen: str) -> Any:
     key = load_key_file(args.key_file) if args.key_file else None
     origin = GeoOrigin.parse(args.origin) if args.origin else DEFAULT_ORIGIN
     quality = QualityConfig(landing_fix_type=LANDING_FIX_TYPES[args.landing_fix],
-                            max_h_acc_m=args.max_h_acc_cm / 100.0)
+                            max_h_acc_m=args.max_h_acc_cm / 100.0,
+                            min_satellites=args.min_satellites)
     return BridgeConfig(listen, key, args.insecure, origin, args.sysid,
                         latency_s=args.beacon_latency_ms / 1e3, frame=args.platform_frame,
                         quality=quality, own_sysid=args.own_sysid, stream_hz=args.stream_hz,
@@ -574,6 +590,8 @@ def _add_beacon_options(p: argparse.ArgumentParser) -> None:
                    help="the least GPS fix a landing is made on (tracking goes on below it)")
     p.add_argument("--max-h-acc-cm", type=number(0.1, 1000.0), default=5.0,
                    help="the largest reported horizontal accuracy a landing is made on [cm]")
+    p.add_argument("--min-satellites", type=integer(0, 64), default=6,
+                   help="the fewest satellites (where reported) a landing is made on")
     p.add_argument("--own-sysid", type=integer(1, 255), default=245,
                    help="the bridge's own MAVLink system id (not 255: a GCS's)")
 
@@ -698,6 +716,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--beacon-message", choices=POSITION_MESSAGES, default="global_position_int",
                    help="the platform's position message: GPS, or a rover autopilot's local "
                         "NED one (read with --platform-frame local)")
+    p.add_argument("--platform-source", choices=("beacon", "autopilot"), default="beacon",
+                   help="the deck's position from the GPS beacon (100 Hz), or from a "
+                        "simulated ArduPilot rover asked for 10 Hz (2 cm RTK)")
+    p.add_argument("--rtk-after", type=number(0.0, 600.0), default=0.0, metavar="S",
+                   help="with --platform-source autopilot: RTK float (no landing) for S s")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_demo)
 

@@ -23,6 +23,7 @@ import numpy as np
 
 from flightctl.alignment import IDENTITY, AlignedFeed, Alignment
 from flightctl.beacon.bridge import BeaconBridge, BridgeConfig
+from flightctl.beacon.monitor import settled_stats, source_line
 from flightctl.beacon.signing import generate_key_file, load_key_file
 from flightctl.errors import PreflightError
 from flightctl.flightconfig import FlightConfig, PlatformModel, platform_model_for
@@ -244,7 +245,8 @@ def demo(scenario: str = "ellipse", speed_mps: float = 1.0, out_dir: str | Path 
          beacon_latency_ms: float = 20.0, beacon_vel_noise_mps: float = 0.0,
          operator_stop: Callable[[], bool] = lambda: False,
          beacon_message: str = "global_position_int",
-         alignment: Alignment | None = None) -> dict[str, Any]:
+         alignment: Alignment | None = None, autopilot: bool = False,
+         rtk_after_s: float = 0.0) -> dict[str, Any]:
     """A full SITL dry run: world up, fly, land, world down; summary with ground truth.
     The platform is seen only through the world's signed beacon and the bridge: by default
     100 Hz, 5 mm position noise (vertical 1 cm), exact velocity, 20 ms latency; below 100 Hz
@@ -253,7 +255,9 @@ def demo(scenario: str = "ellipse", speed_mps: float = 1.0, out_dir: str | Path 
     rover autopilot's local NED position (LOCAL_POSITION_NED, ODOMETRY, ATT_POS_MOCAP; its
     frame the world's), which the bridge then reads in its local frame. ``alignment`` moves
     the beacon's fixes into the drone's frame (a world whose ``--platform-frame`` puts them
-    apart)."""
+    apart). ``autopilot``: the platform source is a simulated rover autopilot instead
+    (:mod:`sim.autopilot`: ArduPilot's dialect at its 3 Hz default until the bridge asks for
+    ``beacon_hz``; 2 cm RTK; RTK float until ``rtk_after_s``)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     vehicle = load_vehicle()
@@ -268,16 +272,19 @@ def demo(scenario: str = "ellipse", speed_mps: float = 1.0, out_dir: str | Path 
     local = beacon_message != "global_position_int"
     bridge = BeaconBridge(BridgeConfig("udpin:127.0.0.1:0", load_key_file(key_path),
                                        latency_s=beacon_latency_ms / 1e3,
-                                       frame="local" if local else "global"),
+                                       frame="local" if local else "global",
+                                       stream_hz=beacon_hz),
                           lambda m: m - clock.t0)
+    source = ["--beacon-autopilot", "--beacon-rtk-after", str(rtk_after_s)] if autopilot \
+        else ["--beacon-rate", str(beacon_hz), "--beacon-noise", str(beacon_noise_m),
+              "--beacon-vel-noise", str(beacon_vel_noise_mps),
+              *(["--beacon-message", beacon_message] if local else ["--beacon-follow-target"])]
     log_path = out / "flight.mcap"
     truth_path = out / "truth.csv"
     args = ["--scenario", scenario, "--speed", str(speed_mps), "--seed", str(seed),
             "--beacon", f"127.0.0.1:{bridge.address[1]}", "--beacon-key-file", str(key_path),
-            "--beacon-rate", str(beacon_hz), "--beacon-noise", str(beacon_noise_m),
-            "--beacon-vel-noise", str(beacon_vel_noise_mps),
-            *(["--beacon-message", beacon_message] if local else ["--beacon-follow-target"]),
-            "--beacon-latency-ms", str(beacon_latency_ms), "--truth-log", str(truth_path),
+            *source, "--beacon-latency-ms", str(beacon_latency_ms),
+            "--truth-log", str(truth_path),
             "--params", str(DEFAULT_PARAMS), "--state-noise", str(DEMO_STATE_NOISE_M),
             "--realtime", str(DEMO_WORLD_PRIORITY), *world_cpu_args(cfg), *sitl_args]
     info: dict[str, Any] = {}
@@ -308,9 +315,10 @@ def demo(scenario: str = "ellipse", speed_mps: float = 1.0, out_dir: str | Path 
                      "seed": seed, "beacon_hz": beacon_hz, "beacon_noise_m": beacon_noise_m,
                      "beacon_vel_noise_mps": beacon_vel_noise_mps,
                      "beacon_latency_ms": beacon_latency_ms,
-                     "beacon_message": beacon_message,
+                     "beacon_message": beacon_message, "autopilot": autopilot,
                      "alignment": (alignment or IDENTITY).describe()}, operator_stop,
-                    params_file=DEFAULT_PARAMS, final_summary=with_ground_truth)
+                    params_file=DEFAULT_PARAMS, final_summary=with_ground_truth,
+                    source_report=lambda: source_line(settled_stats(bridge)))
     finally:
         bridge.close()
     summary = info.get("summary", {})

@@ -12,7 +12,7 @@ from flightctl.beacon.signing import load_key_file
 from flightctl.cli_types import OneLineParser, number
 from flightctl.errors import ConfigError
 from flightctl.realtime import other_cpus
-from sim.beacon import add_beacon_arguments, beacon_config, hostport
+from sim.beacon import add_beacon_arguments, autopilot_config, beacon_config, hostport
 from sim.crazyflie.real_firmware import FirmwareBindingsMissingError
 from sim.impair import Impairments
 from sim.path_options import SPEED_HELP, platform_speed
@@ -165,6 +165,7 @@ def main(argv: list[str] | None = None) -> int:
             battery_soc=args.battery_soc, battery_capacity_mah=args.battery_capacity_mah,
             beacon_target=args.beacon, beacon=beacon_config(args, "beacon-", args.seed + 4),
             beacon_key=_beacon_key(args), vehicle_file=args.vehicle,
+            beacon_autopilot=autopilot_config(args, "beacon-", args.seed + 4),
             faults=tuple(args.fault), fault_control=args.fault_control,
             firmware=args.firmware, thrust_model=args.thrust_model, plant=args.plant)
         world = World(cfg)

@@ -102,8 +102,9 @@ class SimAutopilot:
     socket in real time."""
 
     def __init__(self, cfg: AutopilotConfig, truth: Truth, key: bytes | None = None,
-                 wall: Callable[[], float] = time.time) -> None:
-        self.cfg, self.truth, self.key = cfg, truth, key
+                 wall: Callable[[], float] = time.time,
+                 target: tuple[str, int] | None = None) -> None:
+        self.cfg, self.truth, self.key, self.target = cfg, truth, key, target
         self.rng = np.random.default_rng(cfg.seed)
         self._wall = wall
         self._sign_offset_s = -cfg.sign_behind_s
@@ -278,6 +279,41 @@ class SimAutopilot:
             start = max(s for s, k in self.cfg.fix_schedule if s <= t)
             pos = pos + np.array([DEAD_RECKONING_DRIFT_MPS * (t - start), 0.0, 0.0])
         return self.cfg.origin.to_geodetic(*(float(v) for v in pos))
+
+    # ---- in a world ---------------------------------------------------------------------
+    def service(self, t_s: float, sock: socket.socket, measure: bool = True) -> float:
+        """Send what is due at world time ``t_s`` to ``target`` over ``sock`` (the SITL
+        world's beacon socket, read back with :meth:`receive`); when to run next."""
+        for frame in self.frames_due(t_s) if measure else []:
+            with contextlib.suppress(OSError):   # nobody listening: a radio would not know
+                assert self.target is not None
+                sock.sendto(frame, self.target)
+        return self.next_wake(t_s)
+
+    def receive(self, sock: socket.socket, t_s: float) -> None:
+        """Take what the ground station sent back to ``sock`` (non-blocking)."""
+        while True:
+            try:
+                data = sock.recv(2048)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                return
+            self.handle(data, t_s)
+
+    def next_wake(self, t_s: float) -> float:
+        if self._rebooting_until is not None:
+            return self._rebooting_until
+        due = [self.next_s[n] for n, hz in self.rates.items() if hz > 0]
+        if self._queue:
+            due.append(self._queue[0][0])
+        if self._reboot_pending is not None:
+            due.append(self._reboot_pending)
+        return min(due, default=t_s + 0.1)
+
+    def stats(self) -> dict[str, object]:
+        return {"sent": dict(self.sent), "rates_hz": dict(self.rates),
+                "commands": len(self.commands)}
 
     # ---- real time ----------------------------------------------------------------------
     def serve(self, target: tuple[str, int], seconds: float,

@@ -424,10 +424,34 @@ def add_beacon_arguments(p: argparse.ArgumentParser, prefix: str = "") -> None:
     p.add_argument(f"--{prefix}follow-target", action="store_true",
                    help="send FOLLOW_TARGET (float velocity) per fix, GLOBAL_POSITION_INT "
                         "at 10 Hz beside it")
+    p.add_argument(f"--{prefix}autopilot", action="store_true",
+                   help="the platform source is a rover autopilot (sim/autopilot.py): the "
+                        "ardupilotmega dialect at a port's 1-4 Hz defaults until asked for "
+                        f"more, RTK from the start or after --{prefix}rtk-after")
+    p.add_argument(f"--{prefix}rtk-after", type=number(0.0, 1e6), default=0.0, metavar="S",
+                   help=f"with --{prefix}autopilot: RTK float before S seconds, RTK fixed "
+                        "after")
     p.add_argument(f"--{prefix}message", choices=POSITION_MESSAGES,
                    default="global_position_int",
                    help="the position message: GPS (default) or a rover autopilot's local NED "
                         "one, its frame the world's (fly/demo: --platform-frame local)")
+
+
+def autopilot_config(args: argparse.Namespace, prefix: str = "", seed: int = 0
+                     ) -> Any:
+    """The rover autopilot the options ask for (``--autopilot``), else None."""
+    from sim.autopilot import AutopilotConfig
+
+    def g(name: str) -> Any:
+        return getattr(args, prefix.replace("-", "_") + name)
+
+    if not g("autopilot"):
+        return None
+    rtk = g("rtk_after")
+    origin = GeoOrigin.parse(g("origin"), f"--{prefix}origin") if g("origin") else \
+        DEFAULT_ORIGIN
+    return AutopilotConfig(origin=origin, seed=seed, latency_s=g("latency_ms") / 1e3,
+                           fix_schedule=((0.0, 5), (rtk, 6)) if rtk > 0 else ((0.0, 6),))
 
 
 def beacon_config(args: argparse.Namespace, prefix: str = "", seed: int = 0) -> BeaconConfig:
@@ -493,6 +517,17 @@ def main(argv: list[str] | None = None) -> int:
         s = path.sample(t)
         return s.pos, s.vel
 
+    rover = autopilot_config(args, seed=args.seed)
+    if rover is not None:
+        from sim.autopilot import SimAutopilot
+
+        ap = SimAutopilot(rover, truth, key)
+        print(f"autopilot sending to {args.to[0]}:{args.to[1]} for {duration:.1f} s",
+              flush=True)
+        with contextlib.suppress(KeyboardInterrupt):
+            ap.serve(args.to, duration)
+        print(ap.stats(), flush=True)
+        return 0
     beacon = SimBeacon(cfg, truth, args.to, key)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     t0 = time.monotonic()

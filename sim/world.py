@@ -24,8 +24,10 @@ from typing import Any
 
 import numpy as np
 
+from flightctl.errors import ConfigError
 from flightctl.realtime import CollectorPauses
 from flightctl.vehicle import Vehicle, load_vehicle
+from sim.autopilot import AutopilotConfig, SimAutopilot
 from sim.beacon import ROGUE_MODES, BeaconConfig, RogueBeacon, SimBeacon
 from sim.crazyflie import supervisor as sup
 from sim.crazyflie.firmware import Sensors, SimulatedCrazyflie
@@ -150,6 +152,8 @@ class WorldConfig:
     beacon_target: tuple[str, int] | None = None     # where the platform beacon sends
     beacon: BeaconConfig = field(default_factory=BeaconConfig)
     beacon_key: bytes | None = None                  # None: unsigned (--beacon-insecure)
+    # The platform source as a rover autopilot (sim/autopilot.py) instead of a GPS beacon.
+    beacon_autopilot: AutopilotConfig | None = None
     vehicle_file: str | None = None
     faults: tuple[Fault, ...] = ()                   # scheduled faults (world time)
     fault_control: tuple[str, int] | None = None     # UDP address taking JSON faults
@@ -232,8 +236,17 @@ class World:
         self.exit_reason = "stopped"
         self.sock: socket.socket | None = None
         self.client: tuple[str, int] | None = None
-        self.beacon = SimBeacon(cfg.beacon, self._source_motion, cfg.beacon_target,
-                                cfg.beacon_key) if cfg.beacon_target else None
+        self.beacon: SimBeacon | None = None
+        self.autopilot: SimAutopilot | None = None
+        if cfg.beacon_autopilot is not None and any(
+                f.kind.startswith("beacon_") for f in cfg.faults):
+            raise ConfigError("the beacon faults act on the GPS beacon, not on --beacon-autopilot")
+        if cfg.beacon_target and cfg.beacon_autopilot is not None:
+            self.autopilot = SimAutopilot(cfg.beacon_autopilot, self._source_motion,
+                                          cfg.beacon_key, target=cfg.beacon_target)
+        elif cfg.beacon_target:
+            self.beacon = SimBeacon(cfg.beacon, self._source_motion, cfg.beacon_target,
+                                    cfg.beacon_key)
         self._init_faults()
 
     # ---- fault injection ---------------------------------------------------------------
@@ -419,7 +432,10 @@ class World:
         sock = self.sock
         assert sock is not None
         beacon_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM) \
-            if self.beacon is not None else None
+            if self.beacon is not None or self.autopilot is not None else None
+        if self.autopilot is not None and beacon_sock is not None:
+            beacon_sock.bind(("127.0.0.1", 0))   # the bridge answers here
+            beacon_sock.setblocking(False)
         beacon_wake = 0.0
         ctrl = None
         if self.cfg.fault_control is not None:
@@ -493,6 +509,10 @@ class World:
                         sock.sendto(data, self.client)
             if self.beacon is not None and beacon_sock is not None and now >= beacon_wake:
                 beacon_wake = self.beacon.service(now, beacon_sock)
+            if self.autopilot is not None and beacon_sock is not None:
+                self.autopilot.receive(beacon_sock, now)
+                if now >= beacon_wake:
+                    beacon_wake = self.autopilot.service(now, beacon_sock)
             if beacon_sock is not None:
                 for rogue in self.rogues:
                     beacon_wake = min(beacon_wake, rogue.service(now, beacon_sock))
@@ -505,7 +525,8 @@ class World:
                 wake = min(wake, outbound[0][0])
             timeout = wake - (time.perf_counter() - epoch)
             if timeout > 0:
-                waiting = [x for x in (sock, ctrl) if x is not None and x.fileno() >= 0]
+                listened = (sock, ctrl, beacon_sock if self.autopilot is not None else None)
+                waiting = [x for x in listened if x is not None and x.fileno() >= 0]
                 with contextlib.suppress(InterruptedError):
                     select.select(waiting, [], [], timeout)
         self.collector.__exit__()
@@ -593,7 +614,8 @@ class World:
             "refused_param_writes": fw.params.refused_writes,
             "touchdowns": [asdict(t) for t in self.tracker.touchdowns],
             "final_position_m": [float(v) for v in self.plant.state.pos],
-            "beacon": self.beacon.stats() if self.beacon is not None else None,
+            "beacon": self.beacon.stats() if self.beacon is not None else
+            self.autopilot.stats() if self.autopilot is not None else None,
             "faults": self.fault_log,
             "rogue_beacons": [r.stats() for r in self.rogues],
             "supervisor_history": self.supervisor_history,

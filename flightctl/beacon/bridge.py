@@ -9,7 +9,8 @@ order (the first failing check names the rejection):
   not know are counted apart (``ignored``: ``unknown_message``), without an alarm;
 - ``other_system`` (``ignored``, no alarm, one ``beacon_other_system`` event per system): a
   system other than the selected source (``sysid``; by default the first system whose verified
-  position arrives); its frames are not verified, since nothing of them is used;
+  position or autopilot heartbeat arrives); its frames are not verified, since nothing of them
+  is used;
 - the signature (:mod:`flightctl.beacon.signing`): ``mavlink1``, ``unsigned``,
   ``bad_signature``, ``future_timestamp``, ``replay``, ``stale_timestamp`` (unsigned frames
   pass only with ``insecure``);
@@ -359,6 +360,8 @@ class BeaconBridge:
             self._local_message(kind, m, src, rx_s)
         elif kind == "HEARTBEAT":
             self._heartbeat_s[src] = rx_s
+            if self.sysid is None and m.autopilot != MAV_AUTOPILOT_INVALID:
+                self._select(src, rx_s)   # an autopilot may send no position until asked
             if src == self.sysid:
                 self.streams.heartbeat(src, m.get_srcComponent(), m.autopilot, rx_s)
         elif kind == "COMMAND_ACK":
@@ -383,6 +386,10 @@ class BeaconBridge:
         elif kind == "GLOBAL_POSITION_INT" and not self._follow.get(src):
             self._position(src, rx_s, m.time_boot_ms, m.lat, m.lon, m.alt / 1000.0,
                            (m.vy / 100.0, m.vx / 100.0, -m.vz / 100.0))
+
+    def _select(self, src: int, rx_s: float) -> None:
+        self.sysid = src
+        self._event(rx_s, "beacon_source", {"sysid": src})
 
     def _other_system(self, src: int, rx_s: float) -> None:
         """A frame of another system: counted apart, one event the first time."""
@@ -463,8 +470,7 @@ class BeaconBridge:
             self._reject("stale_fix", src)
             return
         if self.sysid is None:
-            self.sysid = src
-            self._event(rx_s, "beacon_source", {"sysid": src})
+            self._select(src, rx_s)
         if self._landing != (judged.landing_ok, judged.why):
             self._landing = (judged.landing_ok, judged.why)
             self._event(rx_s, "platform_fix_quality", {"landing_ok": judged.landing_ok,

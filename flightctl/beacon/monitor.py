@@ -48,6 +48,19 @@ def source_line(stats: dict[str, Any]) -> str:
     return f"platform source: {stats.get('accepted', 0)} fixes; {landing}; streams: {rates}"
 
 
+def settled_stats(bridge: BeaconBridge, timeout_s: float = 5.0) -> dict[str, Any]:
+    """The bridge's stats once the source is settled: a fix accepted and every requested
+    stream at 80 % of its asked rate or refused for good (``timeout_s`` at most)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        s = bridge.stats()
+        streams = s["streams"].values()
+        if s["accepted"] and all(v["rate_hz"] >= 0.8 * v["asked_hz"] for v in streams) or \
+                time.monotonic() >= deadline:
+            return s
+        time.sleep(0.1)
+
+
 def rejection_lines(rejected: dict[str, int]) -> list[str]:
     """Per rejection reason seen: its count and what it means at the bench."""
     return [f"  {reason} {n}: {REJECTION_HINTS.get(reason, '')}".rstrip(": ")

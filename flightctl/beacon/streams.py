@@ -18,7 +18,7 @@ the component whose heartbeat it heard, and waits for its COMMAND_ACK:
   rate is low.
 
 Measured rate: the arrivals of each message over the last ``RATE_WINDOW_S``,
-(n - 1) / (t_last - t_first).
+(n - 1) / (t_last - t_first), once they span ``RATE_MIN_SPAN_S``.
 """
 
 from __future__ import annotations
@@ -44,6 +44,7 @@ RETRIES = 3
 CHECK_PERIOD_S = 5.0
 LOW_RATE_FRACTION = 0.8
 RATE_WINDOW_S = 3.0
+RATE_MIN_SPAN_S = 1.0
 QUALITY_HZ = 5.0
 """GPS_RAW_INT's rate: the fix quality changes slowly."""
 ESTIMATOR_HZ = 2.0
@@ -104,9 +105,11 @@ class StreamRequester:
             q.popleft()
 
     def rate_hz(self, kind: str, now_s: float) -> float:
-        """The measured rate of ``kind`` [Hz] over the last RATE_WINDOW_S (0 without two)."""
+        """The measured rate of ``kind`` [Hz] over the last RATE_WINDOW_S (0 before the
+        arrivals span RATE_MIN_SPAN_S: a few frames close together say nothing)."""
         q = [t for t in self.arrivals.get(kind, ()) if t >= now_s - RATE_WINDOW_S]
-        return (len(q) - 1) / (q[-1] - q[0]) if len(q) >= 2 and q[-1] > q[0] else 0.0
+        return (len(q) - 1) / (q[-1] - q[0]) if len(q) >= 2 and \
+            q[-1] - q[0] >= RATE_MIN_SPAN_S else 0.0
 
     def acked(self, command: int, result: int, rx_s: float) -> None:
         """A COMMAND_ACK: SET_MESSAGE_INTERVAL accepted or refused. One ack answers the oldest

@@ -333,3 +333,24 @@ def test_a_fix_that_is_not_landing_grade_is_tracked_but_never_descended_on():
                         LandingRunConfig(noise="seed", seed=1, duration_s=8.0),
                         loop_class=_loop_with_float_fix(1e9))
     assert "DESCEND" not in {p["name"] for p in never["phases"]} and not never["landed"]
+
+
+def test_a_rover_autopilot_is_asked_for_its_streams_and_the_landing_waits_for_rtk(tmp_path):
+    # The deck's source a simulated ArduPilot rover at its 3 Hz default, RTK float for its
+    # first 4 s: the bridge asks for 10 Hz, the drone tracks, and descends only on RTK fixed.
+    from flightctl.flightlog.recorder import open_log
+
+    s = demo("line", 1.0, tmp_path, 0, plots=False, autopilot=True, rtk_after_s=4.0,
+             beacon_hz=10.0, beacon_noise_m=0.02, beacon_vel_noise_mps=0.02)
+    assert s["landed"], (s["final_phase"], s["landing_checks"], s["phases"])
+    streams = s["beacon"]["bridge"]["streams"]
+    assert streams["GLOBAL_POSITION_INT"]["state"] == "accepted"
+    assert s["beacon"]["sent"]["rates_hz"]["GLOBAL_POSITION_INT"] == 10.0
+    assert s["beacon"]["bridge"]["rejected"].get("malformed", 0) == 0
+    events = open_log(s["log"]).events
+    report = [e["report"] for e in events if e["kind"] == "platform_source"]
+    assert report and "GLOBAL_POSITION_INT" in report[0] and "not landing grade" in report[0]
+    rtk = [e["t"] for e in events if e["kind"] == "platform_fix_quality" and e["landing_ok"]]
+    descend = [e["t"] for e in events if e["kind"] == "phase" and e["to"] == "DESCEND"]
+    approach = [e["t"] for e in events if e["kind"] == "phase" and e["to"] == "APPROACH"]
+    assert rtk and descend and descend[0] >= rtk[0] > approach[0]

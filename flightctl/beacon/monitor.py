@@ -55,8 +55,8 @@ def settled_stats(bridge: BeaconBridge, timeout_s: float = 5.0) -> dict[str, Any
     while True:
         s = bridge.stats()
         streams = s["streams"].values()
-        if s["accepted"] and all(v["rate_hz"] >= 0.8 * v["asked_hz"] for v in streams) or \
-                time.monotonic() >= deadline:
+        settled = s["accepted"] and all(v["rate_hz"] >= 0.8 * v["asked_hz"] for v in streams)
+        if settled or time.monotonic() >= deadline:
             return s
         time.sleep(0.1)
 

@@ -343,11 +343,12 @@ def cmd_demo(args: argparse.Namespace) -> int:
     if rover and args.beacon_message != "global_position_int":
         raise ConfigError("--platform-source autopilot sends GLOBAL_POSITION_INT: not with "
                           f"--beacon-message {args.beacon_message}")
+    # The rover: asked for 10 Hz of 2 cm RTK fixes with velocity noise (the route model).
     summary = demo(args.scenario, args.speed, args.out, args.seed, cfg=cfg,
                    plots=not args.no_plots, beacon_message=args.beacon_message,
                    autopilot=rover, rtk_after_s=args.rtk_after,
-                   **({"beacon_hz": 10.0, "beacon_noise_m": 0.02,
-                       "beacon_vel_noise_mps": 0.02} if rover else {}))
+                   beacon_hz=10.0 if rover else 100.0, beacon_noise_m=0.02 if rover else 0.005,
+                   beacon_vel_noise_mps=0.02 if rover else 0.0)
     if args.json:
         print(json.dumps(summary))
     else:

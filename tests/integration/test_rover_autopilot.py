@@ -40,7 +40,7 @@ def wait_for(pred: Callable[[], bool], timeout: float = 3.0) -> None:
     while not pred():
         if time.monotonic() > deadline:
             raise AssertionError("timed out waiting for the bridge")
-        time.sleep(0.001)
+        time.sleep(0.0002)
 
 
 def tlog_frames(path: Path) -> list[tuple[float, bytes]]:
@@ -139,42 +139,66 @@ def _drive(t: float) -> tuple[np.ndarray, np.ndarray]:
     return np.array([0.5 * t, 0.0, 0.3]), np.array([0.5, 0.0, 0.0])
 
 
-def _rate(bridge: BeaconBridge, name: str) -> float:
-    return float(bridge.stats()["streams"][name]["rate_hz"])
+def _on_virtual_time(ap: SimAutopilot, cfg: BridgeConfig, seconds: float,
+                     step_s: float = 0.005) -> tuple[dict, list]:
+    """The autopilot and the bridge over UDP on 127.0.0.1, on one virtual clock: each step
+    sends what the autopilot has due, waits until the bridge read it, and hands the
+    autopilot what the bridge sent back (its requests). (stats, accepted fixes)."""
+    clock = _VirtualClock()
+    with BeaconBridge(cfg, clock=clock) as bridge, \
+            socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as port:
+        port.bind(("127.0.0.1", 0))
+        port.setblocking(False)
+        sent = 0
+        for k in range(round(seconds / step_s) + 1):
+            clock.t = k * step_s
+            for frame in ap.frames_due(clock.t):
+                port.sendto(frame, bridge.address)
+                sent += 1
+            wait_for(lambda n=sent: bridge.stats()["datagrams"] >= n)
+            ap.receive(port, clock.t)
+        st = bridge.stats()
+    fixes = []
+    while not bridge.fixes.empty():
+        fixes.append(bridge.fixes.get_nowait())
+    return st, fixes
 
 
-@pytest.mark.parametrize("legacy", [False, True], ids=["message_interval", "data_stream"])
-def test_the_bridge_gets_the_rate_it_asked_for(legacy):
+def test_the_bridge_gets_the_rate_it_asked_for_in_real_time():
     with BeaconBridge(BridgeConfig("udpin:127.0.0.1:0", KEY, stream_hz=20.0)) as bridge:
-        ap = SimAutopilot(AutopilotConfig(legacy=legacy), _drive, KEY)
-        th = _serve(ap, bridge, 7.0)
-        time.sleep(6.5)              # asked within a second, then a full 3 s rate window
+        ap = SimAutopilot(AutopilotConfig(), _drive, KEY)
+        th = _serve(ap, bridge, 5.5)
+        time.sleep(5.0)              # asked within a second, then a full 3 s rate window
         streams = bridge.stats()["streams"]
         th.join()
     assert ap.rates["GLOBAL_POSITION_INT"] == 20.0 and ap.commands
     assert streams["GLOBAL_POSITION_INT"]["rate_hz"] == pytest.approx(20.0, rel=0.05)
     assert streams["GPS_RAW_INT"]["rate_hz"] >= 0.95 * 5.0
-    assert {s["state"] for s in streams.values()} == {"legacy" if legacy else "accepted"}
+    assert {s["state"] for s in streams.values()} == {"accepted"}
+
+
+def test_an_autopilot_that_refuses_the_command_is_asked_by_data_stream():
+    ap = SimAutopilot(AutopilotConfig(legacy=True), _drive, KEY)
+    st, _ = _on_virtual_time(ap, BridgeConfig("udpin:127.0.0.1:0", KEY, stream_hz=20.0), 5.0)
+    streams = st["streams"]
+    assert ap.rates["GLOBAL_POSITION_INT"] == 20.0
+    assert [c[0] for c in ap.commands].count("stream") >= 1
+    assert streams["GLOBAL_POSITION_INT"]["rate_hz"] == pytest.approx(20.0, rel=0.05)
+    assert {s["state"] for s in streams.values()} == {"legacy"}
 
 
 def test_a_rebooted_autopilot_is_asked_again_and_its_fixes_carry_on():
-    with BeaconBridge(BridgeConfig("udpin:127.0.0.1:0", KEY, stream_hz=20.0)) as bridge:
-        ap = SimAutopilot(AutopilotConfig(reboot_at_s=3.0), _drive, KEY)
-        th = _serve(ap, bridge, 12.0)
-        time.sleep(2.8)
-        before = _rate(bridge, "GLOBAL_POSITION_INT")
-        th.join()
-        after = _rate(bridge, "GLOBAL_POSITION_INT")
-        st = bridge.stats()
-        fixes = []
-        while not bridge.fixes.empty():
-            fixes.append(bridge.fixes.get_nowait())
-    assert before > 10 and after == pytest.approx(20.0, rel=0.05)   # the default: 3 Hz
+    ap = SimAutopilot(AutopilotConfig(reboot_at_s=3.0), _drive, KEY)
+    st, fixes = _on_virtual_time(ap, BridgeConfig("udpin:127.0.0.1:0", KEY, stream_hz=20.0),
+                                 11.0)
     assert st["reboots"] == 1
+    assert st["streams"]["GLOBAL_POSITION_INT"]["rate_hz"] == pytest.approx(20.0, rel=0.05)
     assert len([c for c in ap.commands if c[1] == 33]) >= 2   # asked again after it
     t = [f.t_s for f in fixes]
     assert all(b > a for a, b in itertools.pairwise(t))
     assert max(f.time_boot_ms for f in fixes[-5:]) < 10_000        # the new clock is used
+    after = [f for f in fixes if f.time_boot_ms < 10_000]
+    assert len(after) >= 0.9 * 20 * (11.0 - 3.0 - 3.0 - 1.0)      # 20 Hz again within 1 s
 
 
 def _signed_traffic(n: int) -> list[bytes]:

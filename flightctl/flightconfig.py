@@ -104,6 +104,9 @@ class FlightConfig:
     estimate_thrust_scale: bool = True
     """Learn the thrust scale in flight and send T / s: offset-free height with a wrong mass or
     thrust map (flightctl.estimation.thrust_scale). Attitude actuation only."""
+    motor_latency_compensation: bool = True
+    """Motor actuation: predict the estimate through the motor commands in flight and their
+    torques (flightctl.estimation.motor_pipeline), not with the sampled rates held."""
     max_duration_s: float = 40.0
     """A flight longer than this lands in place (and ends 15 s later if it has not landed)."""
     max_target_acc_mps2: float = 6.0

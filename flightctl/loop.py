@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from flightctl.estimation.motor_pipeline import MotorPipeline
 from flightctl.estimation.pipeline import SetpointPipeline
 from flightctl.estimation.thrust_scale import ThrustScaleEstimator
 from flightctl.flightconfig import Actuation, ControlModel, FlightConfig
@@ -103,11 +104,14 @@ class FlightLoop:
         def emit(t: float, kind: str, data: dict[str, Any]) -> None:
             self.event(t, kind, data)   # through the attribute: a fault harness replaces it
         self.stats = LoopStats()
-        self.vehicle_stage = VehicleStage(vehicle, cfg, self.ts, pipeline, self.thrust_scale)
+        motor_pipeline = MotorPipeline(vehicle) if not attitude \
+            and cfg.motor_latency_compensation else None
+        self.vehicle_stage = VehicleStage(vehicle, cfg, self.ts, pipeline, self.thrust_scale,
+                                          motor_pipeline)
         self.deck = DeckStage(feed, cfg, self.N, self.ts, self.stats, emit)
         self.safety = SafetyStage(cfg.safety, params_verified, emit)
         self.command = CommandStage(vehicle, cfg, self.planner, self.model.trim_u, pipeline,
-                                    self.thrust_scale, self.ts)
+                                    self.thrust_scale, self.ts, motor_pipeline)
         self.platform = self.deck.predictor
         self.fuse_after_tick = self.deck.fuse_after_tick
         self.mission: MissionState = initial_state(0.0)

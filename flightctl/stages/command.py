@@ -21,6 +21,7 @@ import numpy as np
 from flightctl.control.attitude_mpc import AttitudeMpc
 from flightctl.control.mpc import Applied, MpcController, MpcResult
 from flightctl.control.reference import TargetPreview
+from flightctl.estimation.motor_pipeline import MotorPipeline
 from flightctl.estimation.pipeline import SetpointPipeline
 from flightctl.estimation.thrust_scale import ThrustScaleEstimator
 from flightctl.flightconfig import Actuation, FlightConfig
@@ -177,9 +178,11 @@ class CommandStage:
 
     def __init__(self, vehicle: Vehicle, cfg: FlightConfig, planner: Planner,
                  trim_u: np.ndarray, pipeline: SetpointPipeline | None,
-                 thrust_scale: ThrustScaleEstimator | None, ts: float) -> None:
+                 thrust_scale: ThrustScaleEstimator | None, ts: float,
+                 motor_pipeline: MotorPipeline | None = None) -> None:
         self.vehicle, self.cfg, self.planner = vehicle, cfg, planner
         self.pipeline, self.thrust_scale = pipeline, thrust_scale
+        self.motor_pipeline = motor_pipeline
         self.hover_n = vehicle.mass_kg * vehicle.gravity_mps2
         self.u_applied = trim_u.copy()
         self.last = STOP_COMMAND
@@ -292,6 +295,10 @@ class CommandStage:
                 self.pipeline.record(sent_s, cmd.roll_rad, cmd.pitch_rad, cmd.thrust_n)
             else:
                 self.pipeline.record(sent_s, None, None, 0.0)
+        if self.motor_pipeline is not None:
+            self.motor_pipeline.record(sent_s, np.asarray(cmd.motors, float)
+                                       if cmd.kind == CommandKind.MOTORS and cmd.motors
+                                       is not None else np.zeros(4))
         wire = cmd
         if self.thrust_scale is not None and cmd.kind == CommandKind.ATTITUDE:
             wire = replace(cmd, thrust_n=self.thrust_scale.correct(cmd.thrust_n))

@@ -4,7 +4,9 @@ Telemetry describes the vehicle ``age`` ago and the setpoint computed now acts
 ``ahead = uplink delay + command delay + compute lead (+ the attitude loop's dead time)`` from
 now. A new sample is filtered (the vehicle Kalman filter, when configured) and predicted to
 ``now + ahead``: through the setpoints in flight (:mod:`flightctl.estimation.pipeline`) under
-attitude actuation, else with the last motor command's thrust,
+attitude actuation, through the motor commands in flight and their torques
+(:mod:`flightctl.estimation.motor_pipeline`) under motor actuation when
+``motor_latency_compensation`` is on, else with the last motor command's thrust,
 
     p += v dt + a dt^2 / 2,   v += a dt,   a = R e3 T / m - g e3,   angles += rates dt.
 
@@ -19,6 +21,7 @@ import math
 
 import numpy as np
 
+from flightctl.estimation.motor_pipeline import MotorPipeline
 from flightctl.estimation.pipeline import SetpointPipeline
 from flightctl.estimation.thrust_scale import ThrustScaleEstimator
 from flightctl.estimation.vehicle_kf import VehicleKalmanFilter
@@ -40,10 +43,11 @@ class VehicleStage:
     """The estimate of the module docstring; ``ahead`` and ``uplink_s`` are the last sample's."""
 
     def __init__(self, vehicle: Vehicle, cfg: FlightConfig, ts: float,
-                 pipeline: SetpointPipeline | None, thrust_scale: ThrustScaleEstimator | None
-                 ) -> None:
+                 pipeline: SetpointPipeline | None, thrust_scale: ThrustScaleEstimator | None,
+                 motor_pipeline: MotorPipeline | None = None) -> None:
         self.vehicle, self.cfg, self.ts = vehicle, cfg, ts
         self.pipeline, self.thrust_scale = pipeline, thrust_scale
+        self.motor_pipeline = motor_pipeline
         self.kf = (VehicleKalmanFilter(vehicle, ts, cfg.telemetry_sigma_m,
                                        cfg.telemetry_sigma_mps)
                    if cfg.telemetry_sigma_m > 0 else None)
@@ -70,6 +74,11 @@ class VehicleStage:
             if self.pipeline is not None:
                 self.x_est = self.pipeline.predict(self.x_est, self.x_est_t, now + self.ahead,
                                                    self.uplink_s, self.cfg.floor_z_m)
+                self.x_est_t = max(self.x_est_t, now + self.ahead)
+            elif self.motor_pipeline is not None:
+                self.x_est = self.motor_pipeline.predict(
+                    self.x_est, self.x_est_t, now + self.ahead, self.uplink_s, u_applied,
+                    self.cfg.floor_z_m)
                 self.x_est_t = max(self.x_est_t, now + self.ahead)
             else:
                 self.x_est = self._propagate(self.x_est, self.ts, u_applied)
@@ -107,6 +116,10 @@ class VehicleStage:
         if self.pipeline is not None:
             self.x_est = self.pipeline.predict(x, obs.sample_t_s, now + ahead,
                                                obs.uplink_delay_s, self.cfg.floor_z_m)
+        elif self.motor_pipeline is not None:
+            self.x_est = self.motor_pipeline.predict(x, obs.sample_t_s, now + ahead,
+                                                     obs.uplink_delay_s, u_applied,
+                                                     self.cfg.floor_z_m)
         else:
             self.x_est = self._propagate(x, max(0.0, now - obs.sample_t_s) + ahead, u_applied)
         self.x_est_t = now + ahead

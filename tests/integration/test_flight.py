@@ -6,6 +6,7 @@ from __future__ import annotations
 import subprocess
 import sys
 import time
+from dataclasses import replace
 
 import pytest
 
@@ -354,3 +355,17 @@ def test_a_rover_autopilot_is_asked_for_its_streams_and_the_landing_waits_for_rt
     descend = [e["t"] for e in events if e["kind"] == "phase" and e["to"] == "DESCEND"]
     approach = [e["t"] for e in events if e["kind"] == "phase" and e["to"] == "APPROACH"]
     assert rtk and descend and descend[0] >= rtk[0] > approach[0]
+
+
+@pytest.mark.parametrize("scenario", ["line", "ellipse"])
+def test_motor_commands_over_a_10_ms_link_land_through_the_commands_in_flight(scenario):
+    # The paper's motor-level path with 10 ms each way: predicted through the commands in
+    # flight and their torques it lands; holding the sampled rates instead, it tumbles.
+    run = LandingRunConfig(noise="seed", latency_s=0.010)
+    for seed in range(3):
+        s = run_landing(VEHICLE, make_path(scenario, speed_mps=1.0), FlightConfig(),
+                        replace(run, seed=seed))
+        assert s["landed"] and _deck_inside(s["touchdown_offset_m"]), (seed, s["phases"])
+    held = run_landing(VEHICLE, make_path(scenario, speed_mps=1.0),
+                       FlightConfig().with_(motor_latency_compensation=False), run)
+    assert not held["landed"]

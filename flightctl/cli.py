@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -87,6 +88,18 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--height", type=number(0.0, 10.0), default=0.0,
                    help="tracking height above deck [m]")
     p.add_argument("--vehicle", help="vehicle TOML file (default: the shipped Crazyflie 2.0)")
+    _add_qp_solver(p)
+
+
+def _add_qp_solver(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--qp-solver", choices=("osqp", "daqp"),
+                   help="the MPC's QP solver: OSQP (ADMM; the default) or DAQP (dual active "
+                        "set, exact); overrides the flight config's")
+
+
+def _with_qp_solver(cfg: Any, args: argparse.Namespace) -> Any:
+    """``cfg`` (a FlightConfig) on --qp-solver when given."""
+    return cfg.with_qp_solver(args.qp_solver) if args.qp_solver else cfg
 
 
 def _build_run(args: argparse.Namespace) -> Any:
@@ -106,6 +119,8 @@ def _build_run(args: argparse.Namespace) -> Any:
     if args.horizon:
         overrides["horizon"] = args.horizon
     cfg = preset(args.preset, **overrides)
+    if args.qp_solver:
+        cfg = replace(cfg, solver=replace(cfg.solver, backend=args.qp_solver))
     beacon = None
     if args.beacon_rate is not None:
         from sim.beacon import BeaconConfig
@@ -217,6 +232,7 @@ def cmd_sim_land(args: argparse.Namespace) -> int:
     from sim.paths import make_path
 
     vehicle = load_vehicle(args.vehicle)
+    flight = _with_qp_solver(FlightConfig(), args)
     run_cfg = LandingRunConfig(noise=args.noise, seed=args.seed, start_xy_m=args.start[:2],
                                duration_s=max(args.duration, 30.0),
                                fix_hz=args.beacon_rate or 100.0,
@@ -244,15 +260,15 @@ def cmd_sim_land(args: argparse.Namespace) -> int:
             "mode": "lockstep", "scenario": args.path or args.scenario, "speed_mps": args.speed,
             "seed": args.seed, "noise": args.noise, "vehicle": vehicle.source,
             "actuation": "attitude (simulated firmware)" if args.through_firmware
-            else "motors", "run": run_cfg, "config": FlightConfig()},
-            flight_attachments(vehicle, FlightConfig()))
+            else "motors", "run": run_cfg, "config": flight},
+            flight_attachments(vehicle, flight))
     summary: dict[str, Any] = {}
     try:
         if path is None:
-            summary = run_landing_firmware(vehicle, args.scenario, FlightConfig(), run_cfg,
+            summary = run_landing_firmware(vehicle, args.scenario, flight, run_cfg,
                                            args.speed, args.path, recorder=recorder)
         else:
-            summary = run_landing(vehicle, path, FlightConfig(), run_cfg, recorder=recorder)
+            summary = run_landing(vehicle, path, flight, run_cfg, recorder=recorder)
     finally:
         if recorder is not None:
             recorder.close(summary or None)
@@ -336,7 +352,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     from flightctl.fly import demo
 
-    cfg = _flight_config(args.config)
+    cfg = _with_qp_solver(_flight_config(args.config), args)
     print(f"flightctl demo: SITL dry run, {args.scenario} at {args.speed} m/s, through cflib "
           "over udp://127.0.0.1", file=sys.stderr)
     rover = args.platform_source == "autopilot"
@@ -368,7 +384,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
     from flightctl.loop import WallClock
     from flightctl.vehicle import load_vehicle
 
-    cfg = _flight_config(args.config)
+    cfg = _with_qp_solver(_flight_config(args.config), args)
     _check_log_path(args.log)
     if args.attitude_loop:
         from flightctl.identify_link import attitude_loop_from_file
@@ -717,6 +733,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--beacon-message", choices=POSITION_MESSAGES, default="global_position_int",
                    help="the platform's position message: GPS, or a rover autopilot's local "
                         "NED one (read with --platform-frame local)")
+    _add_qp_solver(p)
     p.add_argument("--platform-source", choices=("beacon", "autopilot"), default="beacon",
                    help="the deck's position from the GPS beacon (100 Hz), or from a "
                         "simulated ArduPilot rover asked for 10 Hz (2 cm RTK)")
@@ -745,6 +762,7 @@ def build_parser() -> argparse.ArgumentParser:
                               "frame (warns; the default on udp://, the SITL's frames are one)")
     p.add_argument("--no-params-check", action="store_true",
                    help="skip the firmware params preflight (warns)")
+    _add_qp_solver(p)
     p.add_argument("--vehicle", help="vehicle TOML file")
     p.add_argument("--config", help="flight config TOML: overrides of the defaults "
                    "(flightctl/flightconfig_file.py)")

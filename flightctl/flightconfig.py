@@ -128,6 +128,13 @@ class FlightConfig:
     def with_(self, **changes: object) -> FlightConfig:
         return replace(self, **changes)  # type: ignore[arg-type]
 
+    def with_qp_solver(self, backend: str) -> FlightConfig:
+        """Both MPCs (motor-level and attitude) on the QP solver ``backend``."""
+        return replace(
+            self, mpc=replace(self.mpc, solver=replace(self.mpc.solver, backend=backend)),
+            attitude_mpc=replace(self.attitude_mpc, solver=replace(
+                self.attitude_mpc.solver, backend=backend)))
+
 
 _RANGES = (("max_duration_s", 0.0, 3600.0), ("touchdown_window_s", 0.0, 5.0),
            ("telemetry_sigma_m", 0.0, 1.0), ("telemetry_sigma_mps", 0.0, 10.0),

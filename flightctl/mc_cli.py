@@ -80,6 +80,8 @@ def register(sub: Any) -> None:
     p.add_argument("--platform-model", choices=("route", "imm", "turn", "jerk"),
                    help="the platform estimator (default: the flight config's; the jerk "
                         "filter at a fix every tick)")
+    p.add_argument("--qp-solver", choices=("osqp", "daqp"), default="osqp",
+                   help="both MPCs' QP solver: OSQP (ADMM) or DAQP (dual active set, exact)")
     p.add_argument("--duration", type=number(0.0, 3600.0, lo_open=True), default=30.0,
                    help="max seconds per run")
     p.add_argument("--workers", type=integer(1, 256), default=2)
@@ -144,7 +146,7 @@ def cmd_mc(args: argparse.Namespace) -> int:
                   thrust_scale=args.thrust_scale,
                   actuation_delay_s=args.actuation_delay_ms / 1e3, plant=args.plant,
                   attitude_loop=_attitude_loop(args.attitude_loop),
-                  **_beacon(args))
+                  qp_solver=args.qp_solver, **_beacon(args))
     if args.path:   # a bad path file fails here, in one line, not in every worker
         from sim.paths import make_path
 
@@ -213,6 +215,10 @@ def _print_mc(r: dict[str, Any]) -> None:
               f"{100 * off['dy']['std']:.1f} cm; radial p95 "
               f"{100 * (off['radial']['p95'] or 0):.1f} cm")
     print(f"  failures: {r['failures'] or 'none'}")
+    tick = r.get("tick_cpu_ms") or {}
+    if tick.get("p50") is not None:
+        print(f"  QP {s.get('qp_solver', 'osqp')}: failed solves {r.get('failed_solves', 0)}; "
+              f"tick CPU p50 {tick['p50']:.3f} ms, p99 {tick['p99']:.3f} ms (median over runs)")
     print(f"  {r['computed']} runs computed, {r['resumed']} resumed, {r['wall_s']:.1f} s on "
           f"{r['backend']} x {r['workers']}; results {r['results']}")
     if r.get("plots"):

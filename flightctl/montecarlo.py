@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from flightctl.control.condensed import QP_BACKENDS
 from flightctl.errors import ConfigError
 
 BACKENDS = ("local", "dask")
@@ -45,7 +46,7 @@ PLANTS = ("sitl", "crazyflow:so_rpy", "crazyflow:so_rpy_rotor")
 RESULTS_FILE = "results.jsonl"
 SCHEMA = 2          # bump when a run's result for the same spec would change meaning
 SUCCESS_GOAL = 0.9  # the sweep reports the highest speed at or above this success rate
-VOLATILE_KEYS = ("wall_s", "cpu_s")  # per-run fields that are measurements, not results
+VOLATILE_KEYS = ("wall_s", "cpu_s", "tick_cpu_ms")  # measurements, not results
 
 
 @dataclass(frozen=True)
@@ -78,6 +79,7 @@ class MCSpec:
     beacon_vel_noise_mps: float = 0.02
     beacon_latency_s: float = 0.0
     platform_model: str | None = None   # None: the flight config's (turn below 100 Hz)
+    qp_solver: str = "osqp"              # both MPCs' QP solver: osqp or daqp
     _path_digest: str = field(default="", repr=False)
 
     def __post_init__(self) -> None:
@@ -111,6 +113,9 @@ class MCSpec:
         if self.platform_model not in (None, "route", "imm", "turn", "jerk"):
             raise ConfigError(f"platform model must be route, imm, turn or jerk, got "
                               f"{self.platform_model!r}")
+        if self.qp_solver not in QP_BACKENDS:
+            raise ConfigError(f"QP solver must be one of {', '.join(QP_BACKENDS)}, got "
+                              f"{self.qp_solver!r}")
         if self.noise not in ("none", "seed"):
             raise ConfigError(f"noise must be none or seed, got {self.noise!r}")
         if not self.speed_mps >= 0:
@@ -184,7 +189,7 @@ def run_one(job: tuple[MCSpec, int]) -> dict[str, Any]:
                            mass_scale=spec.mass_scale, thrust_scale=spec.thrust_scale,
                            actuation_delay_s=spec.actuation_delay_s, plant=spec.plant,
                            **beacon_fields(spec))
-    flight = FlightConfig()
+    flight = FlightConfig().with_qp_solver(spec.qp_solver)
     if spec.platform_model is not None:
         flight = flight.with_(platform_model=PlatformModel(spec.platform_model))
     if spec.attitude_loop is not None:
@@ -227,6 +232,8 @@ def row_from_summary(spec: MCSpec, index: int, s: dict[str, Any],
         "aborts": s["aborts"], "ticks": s["ticks"],
         "telemetry_lost": imp.get("telemetry_lost", 0),
         "setpoints_lost": imp.get("setpoints_lost", 0),
+        "failed_solves": int(s.get("mpc_failed_solves", 0)),
+        "tick_cpu_ms": {k: round(float(v), 4) for k, v in (s.get("tick_cpu_ms") or {}).items()},
         "wall_s": round(wall_s, 4), "cpu_s": round(cpu_s, 4),
     }
 
@@ -297,6 +304,9 @@ def aggregate(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
         "wall_s_per_run": _pcts([r.get("wall_s") for r in rows]),
         "cpu_s_per_run": _pcts([r.get("cpu_s") for r in rows]),
         "cpu_s_total": round(float(sum(r.get("cpu_s") or 0.0 for r in rows)), 2),
+        "failed_solves": int(sum(r.get("failed_solves", 0) for r in rows)),
+        "tick_cpu_ms": {q: _pcts([(r.get("tick_cpu_ms") or {}).get(q) for r in rows])["p50"]
+                        for q in ("p50", "p99")},
     }
 
 

@@ -39,7 +39,8 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from flightctl.errors import SolverError
+from flightctl.control.daqp_qp import DaqpQP
+from flightctl.errors import ConfigError, SolverError
 
 
 def stacked_prediction(Aa: np.ndarray, Ba: np.ndarray, N: int
@@ -100,7 +101,17 @@ class SolverSettings:
     """OSQP updates rho when its estimate differs from the current rho by this factor."""
     check_termination: int = 5
     """Iterations between OSQP's convergence checks."""
+    backend: str = "osqp"
+    """The QP solver: osqp (ADMM, eps above) or daqp (dual active set, exact to 1e-6;
+    flightctl.control.daqp_qp). Either way a failed solve is never applied."""
 
+    def __post_init__(self) -> None:
+        if self.backend not in QP_BACKENDS:
+            raise ConfigError(f"QP solver must be one of {', '.join(QP_BACKENDS)}, got "
+                              f"{self.backend!r}")
+
+
+QP_BACKENDS = ("osqp", "daqp")
 
 LIFTED_TIME_LIMIT_S = 1e10
 """The wall-clock limit of a solver in a lock-step run: none in practice. A lock-step result
@@ -228,6 +239,10 @@ class CondensedQP:
         if self.has_slack:
             self._l[-self.n_slack:] = 0.0
         self._setup_args = (P, A, settings)
+        self._daqp: DaqpQP | None = None
+        if settings.backend == "daqp":
+            simple = np.r_[np.arange(nU), np.arange(self._n_rows - self.n_slack, self._n_rows)]
+            self._daqp = DaqpQP(P, A, simple, settings.time_limit_s, settings.max_iter)
         self._solver = self._new_solver()
         self._infty = float(self._solver.constant("OSQP_INFTY"))
         self._lo_c, self._hi_c = np.empty(self._n_rows), np.empty(self._n_rows)
@@ -269,7 +284,10 @@ class CondensedQP:
         one's iterates, the next tick's warm start, are not touched): OSQP's code paths run
         just before a real-time tick (see :meth:`flightctl.loop.FlightLoop.warm_up`)."""
         if self._scratch is not None and self._last_vectors is not None:
-            self._scratch._solve_osqp(*self._last_vectors)
+            if self._daqp is not None:
+                self._daqp.solve(*self._last_vectors)   # the next tick starts from here too
+            else:
+                self._scratch._solve_osqp(*self._last_vectors)
 
     def _prime(self) -> None:
         """One solve at setup, of the zero-cost problem with every row bounded (x = 0, the
@@ -341,9 +359,13 @@ class CondensedQP:
         if self._scratch is not None:
             self._last_vectors = (q, lo.copy(), hi.copy())
         t0 = time.perf_counter()
-        status_val, status, iterations, x = self._solve_osqp(q, lo, hi)
+        if self._daqp is not None:
+            solved, status, iterations, x = self._daqp.solve(q, lo, hi)
+        else:
+            status_val, status, iterations, x = self._solve_osqp(q, lo, hi)
+            solved = status_val == _SOLVED
         elapsed = time.perf_counter() - t0
-        if x is None or status_val != _SOLVED or not np.isfinite(x).all():
+        if x is None or not solved or not np.isfinite(x).all():
             sol = QpSolution(ok=False, status=status, U=np.zeros(self.N * nu), slack=0.0,
                              iterations=iterations, solve_time_s=elapsed,
                              slacks=np.zeros(self.n_slack))

@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import contextlib
+import os
 import signal
 from collections.abc import Iterator
 
 from hypothesis import HealthCheck, settings
 
-EXAMPLES = 1000
+EXAMPLES = int(os.environ.get("FLIGHTCTL_FUZZ_EXAMPLES", "500"))
+"""Cases per file, frame and datagram fuzz target (the CLI fuzzer runs its own 2000):
+FLIGHTCTL_FUZZ_EXAMPLES=5000 make test searches deeper than the suite's time budget allows."""
 # derandomized and without a database: every CI run tries the same cases
 FUZZ = settings(max_examples=EXAMPLES, deadline=None, derandomize=True, database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])

@@ -181,3 +181,21 @@ def test_ellipse_through_a_10hz_beacon_with_the_turn_model_alone_stays_up():
     tilt = np.degrees(np.arccos(np.cos(a["euler"][:, 0]) * np.cos(a["euler"][:, 1])))
     assert not m["diverged"] and tilt.max() < 70.0
     assert m["rms_error_m"] <= 0.25
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_random_platform_motions_are_tracked_without_divergence(seed):
+    # Turns either way, stops, reversals, speed changes (sim/path_family.py); the platform
+    # is seen only through its noisy fixes. tools/path_family.py runs 200 of them.
+    from sim.path_family import family_path
+
+    path = family_path(seed, 12.0)
+    metrics, trace = LockstepRun(load_vehicle(), path, preset("default"),
+                                 LockstepConfig(duration_s=12.0, noise="seed",
+                                                seed=seed)).run()
+    a = trace.arrays()
+    err = np.linalg.norm(a["pos"] - a["target_pos"], axis=1)
+    horiz = np.linalg.norm((a["pos"] - a["target_pos"])[:, :2], axis=1)
+    entry = int(np.flatnonzero(horiz < 0.05)[0])
+    assert not metrics["diverged"] and a["t"][entry] < 3.0
+    assert float(np.sqrt(np.mean(err[entry:] ** 2))) <= 0.03

@@ -307,7 +307,6 @@ class _RtkFloatUntil:
         self.feed, self.until_s = feed, until_s
 
     def latest(self):
-        from dataclasses import replace
 
         fix = self.feed.latest()
         return None if fix is None else replace(fix, landing_ok=fix.t_s >= self.until_s)

@@ -51,25 +51,31 @@ def track(job: tuple[int, float]) -> dict[str, Any]:
 
 
 def land(job: tuple[int, float, float, float]) -> dict[str, Any]:
-    """A landing on path ``seed`` through the simulated firmware (attitude setpoints)."""
+    """A landing on path ``seed`` through the simulated firmware (attitude setpoints). The
+    deck is already under way: the path starts 2-12 s into its motion (seeded), and it moves
+    from the first tick, so the drone arrives in the middle of a manoeuvre, not on the first
+    straight."""
     from flightctl.flightconfig import FlightConfig
     from flightctl.vehicle import load_vehicle
     from sim.lockstep_landing import LandingRunConfig, run_landing_firmware
     from sim.path_family import family_path
 
     seed, duration, latency_s, loss = job
-    path = family_path(seed, duration)
+    offset = float(np.random.default_rng(seed + 10_000).uniform(2.0, 12.0))
+    path = family_path(seed, duration + offset)
     with tempfile.TemporaryDirectory() as tmp:
         csv = Path(tmp) / "path.csv"
         t = np.arange(0.0, duration, 0.01)
-        rows = [path.sample(float(x)).pos for x in t]
+        rows = [path.sample(float(x) + offset).pos for x in t]
         csv.write_text("t,x,y\n" + "".join(f"{x:.2f},{p[0]:.6f},{p[1]:.6f}\n"
                                            for x, p in zip(t, rows, strict=True)))
         s = run_landing_firmware(load_vehicle(), "file", FlightConfig(),
                                  LandingRunConfig(noise="seed", seed=seed, latency_s=latency_s,
-                                                  loss=loss, duration_s=duration),
+                                                  loss=loss, duration_s=duration,
+                                                  platform_start_s=0.0),
                                  1.0, str(csv))
-    return {"seed": seed, "peak_acc_mps2": round(path.peak_acc_mps2, 3),
+    return {"seed": seed, "offset_s": round(offset, 2),
+            "peak_acc_mps2": round(path.peak_acc_mps2, 3),
             "landed": bool(s["landed"]), "final_phase": s["final_phase"],
             "time_to_land_s": s["time_to_land_s"], "aborts": s["aborts"]}
 

@@ -20,7 +20,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.interpolate import PchipInterpolator
 
 from flightctl.errors import ConfigError
 
@@ -128,6 +127,10 @@ class SampledPath(PlatformPath):
 
     def __init__(self, name: str, t: np.ndarray, xyz: np.ndarray, time_scale: float = 1.0
                  ) -> None:
+        # Imported here: scipy.interpolate costs 0.8 s to import, and a SITL world that flies
+        # a named scenario (every test's) never needs it.
+        from scipy.interpolate import PchipInterpolator
+
         self.name = name
         t = (t - t[0]) * time_scale
         self.t_end = float(t[-1])

@@ -11,6 +11,10 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 AXES = ("x", "y", "z")
+MOTOR_INPUTS = "motors"
+ATTITUDE_INPUTS = "attitude"
+"""What a run's u holds: motor commands m1..m4 (normalised 0..1; the motor-level MPC), or the
+attitude model's input w = [roll_c, pitch_c (rad), a_z (m/s^2)] (u4 unused)."""
 
 
 def _save(fig: plt.Figure, out: Path, name: str) -> Path:
@@ -22,8 +26,9 @@ def _save(fig: plt.Figure, out: Path, name: str) -> Path:
 
 
 def tracking_figures(a: dict[str, np.ndarray], out_dir: str | Path, title: str,
-                     ts_s: float = 0.01) -> list[Path]:
-    """Path, u and du, position error, velocity error and compute time per tick."""
+                     ts_s: float = 0.01, inputs: str = MOTOR_INPUTS) -> list[Path]:
+    """Path, u and du (``inputs``: what u holds, :data:`ATTITUDE_INPUTS`), position error,
+    velocity error and compute time per tick."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t = a["t"]
@@ -32,27 +37,22 @@ def tracking_figures(a: dict[str, np.ndarray], out_dir: str | Path, title: str,
     fig, ax = plt.subplots(figsize=(6, 5))
     ax.plot(a["target_pos"][:, 0], a["target_pos"][:, 1], "k--", lw=1.2, label="platform")
     ax.plot(a["pos"][:, 0], a["pos"][:, 1], "C0", lw=1.5, label="quadrotor")
-    if "meas_pos" in a and not np.allclose(a["meas_pos"], a["pos"]):
+    if "meas_pos" in a and not np.allclose(a["meas_pos"], a["pos"], equal_nan=True):
         ax.plot(a["meas_pos"][:, 0], a["meas_pos"][:, 1], ".", color="goldenrod", ms=1.5,
-                alpha=0.4, label="measured")
-    ax.plot(*a["pos"][0, :2], "o", color="C0")
+                alpha=0.4, label="measured (telemetry)")
+    ax.plot(*a["pos"][0, :2], "o", color="C0", label="quadrotor start")
     ax.set_xlabel("x [m] (east)")
     ax.set_ylabel("y [m] (north)")
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_title(f"Path: {title}")
-    ax.legend()
+    legend = ax.legend()
+    for handle in legend.legend_handles:   # the faint 1.5 pt dots, legible in the legend
+        if handle is not None:
+            handle.set_alpha(1.0)
+            if hasattr(handle, "set_markersize"):
+                handle.set_markersize(6)
     files.append(_save(fig, out, "path.png"))
-
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
-    for i in range(4):
-        a1.plot(t, a["u"][:, i], lw=1, label=f"m{i + 1}")
-        a2.plot(t, a["du"][:, i], lw=1, label=f"m{i + 1}")
-    a1.set_ylabel("u (motor command)")
-    a2.set_ylabel("du per tick")
-    a2.set_xlabel("t [s]")
-    a1.legend(ncol=4, fontsize=8)
-    a1.set_title(f"Control action: {title}")
-    files.append(_save(fig, out, "control.png"))
+    files.append(_control_figure(a, out, title, inputs))
 
     for key, name, unit, fname in (("pos", "Position error", "m", "position_error.png"),
                                    ("vel", "Velocity error", "m/s", "velocity_error.png")):
@@ -64,7 +64,7 @@ def tracking_figures(a: dict[str, np.ndarray], out_dir: str | Path, title: str,
         ax.plot(t, np.linalg.norm(err, axis=1), "k", lw=1.2, label="|e|")
         ax.axhline(0.0, color="0.6", lw=0.6)
         ax.set_xlabel("t [s]")
-        ax.set_ylabel(f"error [{unit}]")
+        ax.set_ylabel(f"quadrotor - target [{unit}], world ENU")
         ax.set_title(f"{name}: {title}")
         ax.legend(ncol=4)
         files.append(_save(fig, out, fname))
@@ -80,6 +80,40 @@ def tracking_figures(a: dict[str, np.ndarray], out_dir: str | Path, title: str,
     ax.legend()
     files.append(_save(fig, out, "compute_time.png"))
     return files
+
+
+def _control_figure(a: dict[str, np.ndarray], out: Path, title: str, inputs: str) -> Path:
+    """u and du per tick with the names and units of what u holds."""
+    t = a["t"]
+    if inputs == ATTITUDE_INPUTS:
+        fig, (a1, a2, a3) = plt.subplots(3, 1, figsize=(7, 6.5), sharex=True)
+        for i, (name, sign) in enumerate((("roll_c", "+ right side down"),
+                                          ("pitch_c", "+ nose down"))):
+            a1.plot(t, np.degrees(a["u"][:, i]), lw=1, label=f"{name} ({sign})")
+            a3.plot(t, np.degrees(a["du"][:, i]), lw=1, label=f"d{name} [deg]")
+        a1.set_ylabel("attitude\ncommand [deg]")
+        a1.legend(ncol=2, fontsize=8)
+        a2.plot(t, a["u"][:, 2], "C2", lw=1, label="a_z")
+        a2.set_ylabel("vertical acc. command\n[m/s^2], up +")
+        twin = a3.twinx()
+        twin.plot(t, a["du"][:, 2], "C2", lw=1, label="da_z [m/s^2]")
+        twin.set_ylabel("da_z per tick [m/s^2]")
+        a3.set_ylabel("d(roll, pitch) per tick [deg]")
+        a3.set_xlabel("t [s]")
+        a3.legend(fontsize=8, loc="upper left")
+        twin.legend(fontsize=8, loc="upper right")
+        a1.set_title(f"Attitude-model input w = [roll_c, pitch_c, a_z]: {title}")
+    else:
+        fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
+        for i in range(4):
+            a1.plot(t, a["u"][:, i], lw=1, label=f"m{i + 1}")
+            a2.plot(t, a["du"][:, i], lw=1, label=f"m{i + 1}")
+        a1.set_ylabel("motor command\n(normalised, 0..1)")
+        a2.set_ylabel("du per tick")
+        a2.set_xlabel("t [s]")
+        a1.legend(ncol=4, fontsize=8)
+        a1.set_title(f"Control action (motor commands): {title}")
+    return _save(fig, out, "control.png")
 
 
 def heatmap(values: np.ndarray, xs: np.ndarray, ys: np.ndarray, xlabel: str, ylabel: str,

@@ -13,7 +13,7 @@ import numpy as np
 from matplotlib.patches import Rectangle
 
 from flightctl.flightlog.recorder import FlightLog, plot_arrays
-from flightctl.plots import tracking_figures
+from flightctl.plots import ATTITUDE_INPUTS, MOTOR_INPUTS, tracking_figures
 
 LANDING_PHASES = ("DESCEND", "TOUCHDOWN", "LANDED")
 LEAD_IN_S = 2.0   # the close-up starts this long before DESCEND
@@ -92,14 +92,27 @@ def landing_closeup(log: FlightLog, out: Path) -> Path | None:
                       transform=side.get_xaxis_transform())
     side.axhline(0, color="0.5", lw=0.6)
     side.set_xlabel("t [s]")
-    side.set_ylabel("[cm]")
-    side.set_title("Descent: height and offset to the deck centre")
+    side.set_ylabel("height / offset to the deck centre [cm]")
+    side.set_title(f"From {LEAD_IN_S:g} s before DESCEND: height and offset, deck frame")
     side.legend(fontsize=8)
     path = out / "landing_closeup.png"
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def log_inputs(header: dict[str, object]) -> str:
+    """What the log's u columns hold: the attitude model's input when the flight planned on
+    it (attitude actuation with the attitude control model), else motor commands."""
+    flown = header.get("actuation")   # a lock-step log says what it flew
+    if isinstance(flown, str):
+        return ATTITUDE_INPUTS if flown.startswith("attitude") else MOTOR_INPUTS
+    cfg = header.get("config") or {}
+    assert isinstance(cfg, dict)
+    attitude = cfg.get("actuation") == "attitude" and cfg.get("control_model", "attitude") \
+        == "attitude"
+    return ATTITUDE_INPUTS if attitude else MOTOR_INPUTS
 
 
 def plot_log(log: FlightLog, out_dir: str | Path) -> list[Path]:
@@ -111,7 +124,8 @@ def plot_log(log: FlightLog, out_dir: str | Path) -> list[Path]:
         raise ValueError(f"{log.path}: no ticks to plot")
     h = log.header
     title = " ".join(str(x) for x in (h.get("mode", ""), h.get("scenario") or "") if x)
-    files = tracking_figures(plot_arrays(log.columns()), out, title or log.path.stem)
+    files = tracking_figures(plot_arrays(log.columns()), out, title or log.path.stem,
+                             inputs=log_inputs(h))
     closeup = landing_closeup(log, out)
     if closeup is not None:
         files.append(closeup)

@@ -41,6 +41,9 @@ def add_record_command(logs: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=float, metavar="S",
                    help="seconds to record (default: until Ctrl-C)")
     p.add_argument("--out", required=True, metavar="FILE", help="output CSV file")
+    p.add_argument("--meta", choices=("beside", "inline"), default="beside",
+                   help="the metadata and the final report: FILE.meta.json beside the CSV (a "
+                        "plain CSV for PlotJuggler and pandas; default), or '#' lines in it")
     p.add_argument("--no-progress", action="store_true", help="no progress display")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     add_connection_options(p)
@@ -68,7 +71,8 @@ def run_record(args: argparse.Namespace) -> int:
     cache = cache_dir(args)
     try:
         report = record(args.uri, args.vars, args.hz, args.duration, args.out,
-                        progress=not args.no_progress, cache_dir=cache, timeout_s=args.timeout)
+                        progress=not args.no_progress, cache_dir=cache, timeout_s=args.timeout,
+                        meta_inline=args.meta == "inline")
     except LogPlanError as exc:
         print(f"flightctl: error: {exc}", file=sys.stderr)
         return EXIT_USAGE

@@ -289,7 +289,7 @@ def check_output_path(out: str | Path) -> Path:
 
 def meta_header(uri: str, plan: Sequence[BlockPlan], names: Sequence[str],
                 start_utc: datetime) -> dict[str, Any]:
-    """The ``# {json}`` first line of the CSV."""
+    """The recording's metadata (the ``.meta.json`` beside the CSV, or its ``#`` line)."""
     from flightctl import __version__
 
     types = {v.name: v.ctype for b in plan for v in b.variables}
@@ -301,15 +301,28 @@ def meta_header(uri: str, plan: Sequence[BlockPlan], names: Sequence[str],
             "start_utc": start_utc.isoformat(), "units": UNITS_NOTE}
 
 
-class CsvSink:
-    """Writes the meta line, the header and one row per packet; flushes on a clock."""
+def meta_path_for(csv_path: str | Path) -> Path:
+    """Where a recording's metadata goes: ``FILE.csv.meta.json`` beside the CSV."""
+    p = Path(csv_path)
+    return p.with_name(p.name + ".meta.json")
 
-    def __init__(self, stream: IO[str], names: Sequence[str], meta: dict[str, Any]) -> None:
-        self.stream = stream
+
+class CsvSink:
+    """Writes the header and one row per packet; flushes on a clock. The metadata (and, at the
+    end, the report) go to ``meta_path`` as JSON, so the CSV is plain: its first line is the
+    header PlotJuggler and pandas read. Without ``meta_path`` they are ``# {json}`` lines in
+    the CSV itself, first and last (``--meta inline``; pandas: ``comment="#"``)."""
+
+    def __init__(self, stream: IO[str], names: Sequence[str], meta: dict[str, Any],
+                 meta_path: Path | None = None) -> None:
+        self.stream, self.meta, self.meta_path = stream, dict(meta), meta_path
         self.columns = ["t_fw_s", "t_host_s", "block", *names]
         self._col = {n: i for i, n in enumerate(self.columns)}
         self._writer = csv.writer(stream, lineterminator="\n")
-        stream.write("# " + json.dumps(meta, separators=(",", ":")) + "\n")
+        if meta_path is None:
+            stream.write("# " + json.dumps(meta, separators=(",", ":")) + "\n")
+        else:
+            self._write_meta()
         self._writer.writerow(self.columns)
         self.rows = 0
         self._last_flush = time.monotonic()
@@ -330,10 +343,20 @@ class CsvSink:
             self.stream.flush()
             self._last_flush = now
 
+    def _write_meta(self) -> None:
+        assert self.meta_path is not None
+        tmp = self.meta_path.with_name(self.meta_path.name + ".tmp")
+        tmp.write_text(json.dumps(self.meta, indent=1) + "\n", encoding="utf-8")
+        tmp.replace(self.meta_path)
+
     def trailer(self, report: RecordReport) -> None:
-        """A final ``# {json}`` report line (pandas skips it with ``comment="#"``)."""
-        self.stream.write("# " + json.dumps({"report": report.to_dict()},
-                                            separators=(",", ":")) + "\n")
+        """The report: into the metadata file, or a final ``# {json}`` line."""
+        if self.meta_path is None:
+            self.stream.write("# " + json.dumps({"report": report.to_dict()},
+                                                separators=(",", ":")) + "\n")
+        else:
+            self.meta["report"] = report.to_dict()
+            self._write_meta()
         self.flush()
 
 
@@ -546,8 +569,10 @@ def _report(uri: str, out: Path, plan: Sequence[BlockPlan], session: _Session, w
 
 def record(uri: str, names: Sequence[str], hz: float, duration_s: float | None,
            out: str | Path, progress: bool = True, cache_dir: str | Path | None = None,
-           timeout_s: float = 15.0, retries: int = 1) -> RecordReport:
-    """Record ``names`` at ``hz`` for ``duration_s`` (None: until Ctrl-C) to the CSV ``out``.
+           timeout_s: float = 15.0, retries: int = 1, meta_inline: bool = False
+           ) -> RecordReport:
+    """Record ``names`` at ``hz`` for ``duration_s`` (None: until Ctrl-C) to the CSV ``out``,
+    its metadata beside it (:func:`meta_path_for`) or, ``meta_inline``, in ``#`` lines.
 
     Raises ``LogPlanError`` (before anything is written) for bad variables, rate or output
     path, and ``LinkError`` when the Crazyflie cannot be reached or refuses the blocks. A link
@@ -561,7 +586,8 @@ def record(uri: str, names: Sequence[str], hz: float, duration_s: float | None,
         start_utc = datetime.now(UTC)
         t0 = time.monotonic()
         with path.open("w", encoding="utf-8", newline="") as stream:
-            sink = CsvSink(stream, names, meta_header(uri, plan, names, start_utc))
+            sink = CsvSink(stream, names, meta_header(uri, plan, names, start_utc),
+                           None if meta_inline else meta_path_for(path))
             writer = _Writer(sink, plan, t0)
             session = _Session(cf, plan)
             try:

@@ -15,7 +15,7 @@ import pandas as pd
 import pytest
 
 from flightctl.cli import main
-from flightctl.link.logrecord import LOG_MAX_LEN, record
+from flightctl.link.logrecord import LOG_MAX_LEN, meta_path_for, record
 from flightctl.sitl import Sitl
 
 REPO = Path(__file__).resolve().parents[2]
@@ -26,15 +26,12 @@ HZ, DURATION_S = 100, 2.0
 
 
 def read_meta(path: Path) -> dict:
-    first = path.read_text().splitlines()[0]
-    assert first.startswith("# ")
-    return json.loads(first[2:])
+    assert path.read_text().splitlines()[0].startswith("t_fw_s,t_host_s,block,")  # plain CSV
+    return json.loads(meta_path_for(path).read_text())
 
 
 def read_trailer(path: Path) -> dict:
-    last = path.read_text().splitlines()[-1]
-    assert last.startswith("# ")
-    return json.loads(last[2:])["report"]
+    return read_meta(path)["report"]
 
 
 def test_record_100hz_2s_clean_link(tmp_path):
@@ -50,7 +47,7 @@ def test_record_100hz_2s_clean_link(tmp_path):
     assert sorted(v for b in meta["blocks"] for v in b["vars"]) == sorted(VARS)
     assert {v["name"]: v["type"] for v in meta["vars"]}["motor.m1"] == "uint16_t"
     assert meta["hz"] == 100.0 and meta["start_utc"].endswith("+00:00")
-    df = pd.read_csv(out, comment="#")
+    df = pd.read_csv(out)
     assert list(df.columns) == ["t_fw_s", "t_host_s", "block", *VARS]
     expected_rows = HZ * DURATION_S
     for b in report.blocks:
@@ -76,7 +73,7 @@ def test_record_with_20_percent_loss_reports_dropped_samples(tmp_path, capsys):
                      "--cache", str(tmp_path / "toc")])
     assert code == 0
     report = json.loads(capsys.readouterr().out)
-    df = pd.read_csv(out, comment="#")
+    df = pd.read_csv(out)
     assert report["dropped"] > 0
     for b in report["blocks"]:
         assert b["dropped"] > 0.1 * b["expected"]          # ~20 % lost
@@ -138,12 +135,12 @@ def test_ctrl_c_stops_cleanly_and_keeps_a_readable_file(tmp_path):
         while time.monotonic() < deadline and (not out.exists() or out.stat().st_size < 2000):
             time.sleep(0.05)
         # rows already on disk while it records: flushed at least every 0.1 s
-        assert len(pd.read_csv(out, comment="#")) > 10
+        assert len(pd.read_csv(out)) > 10
         proc.send_signal(signal.SIGINT)
         stdout, stderr = proc.communicate(timeout=15)
         time.sleep(1.3)
     assert proc.returncode == 0, stderr
     report = json.loads(stdout)
     assert report["interrupted"] and report["blocks"][0]["received"] > 10
-    assert len(pd.read_csv(out, comment="#")) == report["rows"]
+    assert len(pd.read_csv(out)) == report["rows"]
     assert s.report is not None and s.report["log_resets_by_silence"] == 0

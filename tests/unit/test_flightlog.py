@@ -216,3 +216,18 @@ def test_writer_rejects_nothing_it_cannot_encode(tmp_path):
         w.write_row({"t": 0.0, "phase": "TRACK", "est_x": np.float32(1.5)})
     h, cols = read_log(tmp_path / "w.mcap")
     assert h["arr"] == [1.0, None] and cols["est_x"][0] == 1.5 and math.isnan(cols["est_y"][0])
+
+
+def test_the_control_plot_names_what_u_holds():
+    # A flight planned on the attitude model logs w = [roll_c, pitch_c, a_z] in u1..u3, a
+    # motor-level one motor commands: the plot must say which (names and units).
+    from flightctl.flightlog.plots import log_inputs
+    from flightctl.plots import ATTITUDE_INPUTS, MOTOR_INPUTS
+
+    flown = {"config": {"actuation": "attitude", "control_model": "attitude"}}
+    assert log_inputs(flown) == ATTITUDE_INPUTS
+    assert log_inputs({"config": {"actuation": "attitude", "control_model": "motors"}}) \
+        == MOTOR_INPUTS
+    assert log_inputs({"actuation": "motors", **flown}) == MOTOR_INPUTS     # lock-step log
+    assert log_inputs({"actuation": "attitude (simulated firmware)"}) == ATTITUDE_INPUTS
+    assert log_inputs({}) == MOTOR_INPUTS

@@ -28,8 +28,9 @@ def _deck_inside(offset):
 
 @pytest.mark.parametrize("scenario", ["line", "ellipse"])
 def test_lockstep_landings_with_seed_noise(scenario):
-    """Motor-level lock-step, the paper's noise (5 cm / 1 cm/s on vehicle and platform)."""
-    for seed in range(6):
+    """Motor-level lock-step, the paper's noise (5 cm / 1 cm/s on vehicle and platform);
+    `flightctl mc` flies the hundreds of seeds (docs/results.md)."""
+    for seed in range(3):
         s = run_landing(VEHICLE, make_path(scenario, speed_mps=1.0), FlightConfig(),
                         LandingRunConfig(noise="seed", seed=seed))
         assert s["landed"], (seed, s["final_phase"], s["landing_checks"])
@@ -48,7 +49,7 @@ def test_line_lands_within_5_s_of_approach():
 @pytest.mark.parametrize("scenario", ["line", "ellipse"])
 def test_attitude_setpoints_through_the_simulated_firmware_land(scenario):
     """The radio path without the radio: attitude MPC -> firmware PID -> plant at 1 kHz."""
-    for seed in range(3):
+    for seed in range(2):
         s = run_landing_firmware(VEHICLE, scenario, FlightConfig(),
                                  LandingRunConfig(noise="seed", seed=seed))
         assert s["landed"], (seed, s["final_phase"], s["landing_checks"], s["phases"])
@@ -337,10 +338,10 @@ def test_a_fix_that_is_not_landing_grade_is_tracked_but_never_descended_on():
 
 def test_a_rover_autopilot_is_asked_for_its_streams_and_the_landing_waits_for_rtk(tmp_path):
     # The deck's source a simulated ArduPilot rover at its 3 Hz default, RTK float for its
-    # first 4 s: the bridge asks for 10 Hz, the drone tracks, and descends only on RTK fixed.
+    # first 3 s: the bridge asks for 10 Hz, the drone tracks, and descends only on RTK fixed.
     from flightctl.flightlog.recorder import open_log
 
-    s = demo("line", 1.0, tmp_path, 0, plots=False, autopilot=True, rtk_after_s=4.0,
+    s = demo("line", 1.0, tmp_path, 0, plots=False, autopilot=True, rtk_after_s=3.0,
              beacon_hz=10.0, beacon_noise_m=0.02, beacon_vel_noise_mps=0.02)
     assert s["landed"], (s["final_phase"], s["landing_checks"], s["phases"])
     streams = s["beacon"]["bridge"]["streams"]

@@ -10,7 +10,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from flightctl.beacon import POSITION_MESSAGES
+from flightctl.beacon import DEFAULT_LISTEN_PORT, POSITION_MESSAGES
 from flightctl.cli_types import (
     OneLineParser,
     finite_vector,
@@ -745,7 +745,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("fly", help="fly a Crazyflie (radio://) or the SITL (udp://)")
     p.add_argument("--uri", required=True, type=uri,
                    help="radio://0/80/2M/E7E7E7E7E7 or udp://HOST:PORT")
-    p.add_argument("--beacon", default="udpin:0.0.0.0:14560",
+    p.add_argument("--beacon", default=f"udpin:0.0.0.0:{DEFAULT_LISTEN_PORT}",
                    help="platform beacon link: udpin:HOST:PORT or serial:DEVICE[:BAUD]")
     _add_beacon_options(p)
     p.add_argument("--log", default="out/fly/flight.mcap", help="flight log (MCAP)")
@@ -772,7 +772,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("align", help="measure the platform source's frame against the drone's "
                                      "(the drone resting on the deck while it is driven)")
     p.add_argument("--uri", required=True, type=uri, help="radio://... or udp://HOST:PORT")
-    p.add_argument("--beacon", default="udpin:0.0.0.0:14560",
+    p.add_argument("--beacon", default=f"udpin:0.0.0.0:{DEFAULT_LISTEN_PORT}",
                    help="platform beacon link: udpin:HOST:PORT or serial:DEVICE[:BAUD]")
     _add_beacon_options(p)
     p.add_argument("--duration", type=number(1.0, 600.0), default=10.0,

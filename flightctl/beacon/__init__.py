@@ -8,3 +8,7 @@ local ENU frame; ``bridge`` reads the link and turns accepted fixes into ``Platf
 
 POSITION_MESSAGES = ("global_position_int", "local_position_ned", "odometry", "att_pos_mocap")
 """The platform positions a beacon can send: GPS, or a rover autopilot's local NED frame."""
+
+DEFAULT_LISTEN_PORT = 14560
+"""Where fly and align listen: not 14550, the port every ground station listens on; give the
+rover a telemetry output of its own to this port (docs/hardware.md)."""

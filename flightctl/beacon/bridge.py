@@ -86,9 +86,6 @@ LOCAL_MESSAGES = frozenset({"LOCAL_POSITION_NED", "ODOMETRY", "ATT_POS_MOCAP"})
 ALARM_INTERVAL_S = 1.0
 MAX_DATAGRAM = 2048
 DEFAULT_OWN_SYSID = 245
-DEFAULT_LISTEN_PORT = 14560
-"""Not 14550, the port every ground station listens on: give the rover a telemetry output of
-its own to this port (module docstring of the bridge, docs/hardware.md)."""
 BAUD_RATES = {9600: termios.B9600, 19200: termios.B19200, 38400: termios.B38400,
               57600: termios.B57600, 115200: termios.B115200, 230400: termios.B230400,
               460800: termios.B460800, 921600: termios.B921600}
@@ -536,11 +533,6 @@ class BeaconBridge:
                     "landing_ok": None if self._landing is None else self._landing[0],
                     "fix_quality": None if self._landing is None else self._landing[1]}
 
-    def position_rate_hz(self) -> float:
-        """The measured rate of the source's position messages [Hz]."""
-        now = self.clock()
-        return max((self.streams.rate_hz(k, now) for k in (*GLOBAL_MESSAGES, *LOCAL_MESSAGES)
-                    if k != "FOLLOW_TARGET"), default=0.0)
 
 
 def rotate_by_quaternion(q: tuple[float, ...], v: tuple[float, ...]

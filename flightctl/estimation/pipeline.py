@@ -39,6 +39,11 @@ from flightctl.model.dynamics import thrust_axis
 STEP_S = 0.005
 HISTORY_S = 1.0
 """Setpoints older than this (beyond any delay the loop compensates) are forgotten."""
+MAX_SPAN_S = 0.25
+"""A longer prediction (telemetry that stale) covers its last MAX_SPAN_S only: a second of
+setpoints costs four times as much (0.57 against 0.15 ms here, several ms on a loaded
+machine), in the very ticks that already run late, for an estimate the safety rules distrust
+anyway (they hold from 100 ms of silence)."""
 
 
 class SetpointPipeline:
@@ -75,7 +80,9 @@ class SetpointPipeline:
     def predict(self, x: np.ndarray, t_from_s: float, t_to_s: float,
                 uplink_s: float, floor_z_m: float = -math.inf) -> np.ndarray:
         """The 12-state ``x`` (at ``t_from_s``) predicted to ``t_to_s`` [s, loop clock],
-        held up by the floor at ``floor_z_m`` (world ENU z) from below."""
+        held up by the floor at ``floor_z_m`` (world ENU z) from below; at most the last
+        MAX_SPAN_S of the interval."""
+        t_from_s = max(t_from_s, t_to_s - MAX_SPAN_S)
         if t_to_s <= t_from_s:
             return x
         delay = uplink_s + self.dead_time_s

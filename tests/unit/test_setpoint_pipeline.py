@@ -93,3 +93,16 @@ def test_the_floor_holds_a_resting_drone_up_under_stop_setpoints():
     pipe.record(0.0, 0.0, 0.0, 1.5 * MASS * G)
     lift = pipe.predict(resting, 0.0, 0.1, 0.0, floor_z_m=0.0)
     assert lift[5] > 0.0 and lift[2] > resting[2]
+
+
+def test_a_stale_sample_is_predicted_over_the_last_quarter_second_only():
+    from flightctl.estimation.pipeline import MAX_SPAN_S
+
+    p = SetpointPipeline(0.135, 0.012, 0.028, 9.81)
+    for k in range(100):
+        p.record(k * 0.01, 0.0, 0.0, 0.028 * 9.81)
+    x = np.zeros(12)
+    x[2], x[3] = 1.0, 1.0                              # 1 m/s east, hovering thrust
+    out = p.predict(x, 0.0, 1.0, 0.01)                 # a sample 1 s old
+    assert out[0] == pytest.approx(MAX_SPAN_S * 1.0, abs=1e-6)
+    assert out[2] == pytest.approx(1.0, abs=1e-6)

@@ -24,18 +24,11 @@ from flightctl.errors import ConfigError
 from flightctl.estimation.turn import TurnFilterConfig, TurnPredictor
 from sim.beacon import BeaconConfig, SimBeacon
 from sim.paths import make_path
+from tests.integration.waiting import wait_for
 
 KEY = bytes(range(32))
 OTHER_KEY = bytes(range(1, 33))
 ORIGIN_LAT, ORIGIN_LON = 45.2745, 13.7213
-
-
-def wait_for(pred: Callable[[], bool], timeout: float = 3.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not pred():
-        if time.monotonic() > deadline:
-            raise AssertionError("timed out waiting for the bridge")
-        time.sleep(0.005)
 
 
 @pytest.fixture

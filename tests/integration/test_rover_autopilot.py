@@ -12,7 +12,6 @@ import os
 import socket
 import threading
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +21,7 @@ from flightctl.beacon.bridge import BeaconBridge, BridgeConfig
 from flightctl.beacon.mavlink import EKF_POS_HORIZ_ABS, Encoder
 from flightctl.beacon.signing import state_path_for
 from sim.autopilot import ROVER_LOG, AutopilotConfig, SimAutopilot, record_tlog, rover_drive
+from tests.integration.waiting import wait_for
 
 KEY = bytes(range(32))
 TLOG = Path(__file__).resolve().parents[1] / "data" / "rover-sitl.tlog"
@@ -33,14 +33,6 @@ class _VirtualClock:
 
     def __call__(self) -> float:
         return self.t
-
-
-def wait_for(pred: Callable[[], bool], timeout: float = 3.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not pred():
-        if time.monotonic() > deadline:
-            raise AssertionError("timed out waiting for the bridge")
-        time.sleep(0.0002)
 
 
 def tlog_frames(path: Path) -> list[tuple[float, bytes]]:

@@ -13,8 +13,10 @@ from flightctl.cli_types import OneLineParser, number
 from flightctl.errors import ConfigError
 from flightctl.realtime import other_cpus
 from sim.beacon import add_beacon_arguments, autopilot_config, beacon_config, hostport
+from sim.crazyflie.firmware import POSITIONING
 from sim.crazyflie.real_firmware import FirmwareBindingsMissingError
 from sim.impair import Impairments
+from sim.mocap import MocapConfig
 from sim.path_options import SPEED_HELP, platform_speed
 from sim.paths import SCENARIOS
 from sim.platform import DeckGeometry
@@ -128,11 +130,35 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the vehicle: this project's plant under the imitation's controller, or "
                         "crazyflow's system-identified Crazyflie driven by the firmware's "
                         "setpoint (needs `make crazyflow` or FLIGHTCTL_CRAZYFLOW_PYTHON)")
+    p.add_argument("--positioning", choices=POSITIONING, default="deck",
+                   help="where the Crazyflie's onboard position comes from: a positioning deck "
+                        "(Lighthouse, Loco), or none: only the external positions a ground "
+                        "station sends (from --mocap)")
+    p.add_argument("--mocap", type=int, metavar="BASE_PORT",
+                   help="run the room's motion capture: a Qualisys (QTM RT protocol) server "
+                        "on HOST, tracking bodies 'cf' (the drone) and 'deck'; it listens on "
+                        "BASE_PORT + 1 as QTM does (0: any free port)")
+    p.add_argument("--mocap-rate", type=number(1.0, 1000.0), default=100.0,
+                   help="mocap frame rate [Hz]")
+    p.add_argument("--mocap-noise-mm", type=number(0.0, 100.0), default=0.5,
+                   help="mocap position noise sigma per axis [mm]")
+    p.add_argument("--mocap-latency-ms", type=number(0.0, 1000.0), default=5.0,
+                   help="mocap processing and network delay [ms]")
     p.add_argument("--realtime", type=int, default=0, metavar="PRIO",
                    help="SCHED_FIFO priority 1-99 for the world (needs root or CAP_SYS_NICE)")
     p.add_argument("--avoid-cpu", type=int, metavar="CPU",
                    help="keep the world off this CPU (the flight loop's, with its one_cpu)")
     return p
+
+
+def _mocap(args: argparse.Namespace) -> MocapConfig | None:
+    if args.mocap is None:
+        return None
+    if not (0 <= args.mocap <= 65533):
+        raise ConfigError(f"--mocap: the base port must be within [0, 65533], got {args.mocap}")
+    return MocapConfig(host=args.host, base_port=args.mocap, rate_hz=args.mocap_rate,
+                       noise_m=args.mocap_noise_mm / 1e3, latency_s=args.mocap_latency_ms / 1e3,
+                       seed=args.seed + 5)
 
 
 def _avoid_cpu(cpu: int) -> str:
@@ -167,7 +193,8 @@ def main(argv: list[str] | None = None) -> int:
             beacon_key=_beacon_key(args), vehicle_file=args.vehicle,
             beacon_autopilot=autopilot_config(args, "beacon-", args.seed + 4),
             faults=tuple(args.fault), fault_control=args.fault_control,
-            firmware=args.firmware, thrust_model=args.thrust_model, plant=args.plant)
+            firmware=args.firmware, thrust_model=args.thrust_model, plant=args.plant,
+            positioning=args.positioning, mocap=_mocap(args))
         world = World(cfg)
         port = world.bind()
     except (ConfigError, ValueError, OSError, FirmwareBindingsMissingError) as exc:
@@ -184,6 +211,9 @@ def main(argv: list[str] | None = None) -> int:
                   file=sys.stderr)
     if args.avoid_cpu is not None:
         world.scheduling += _avoid_cpu(args.avoid_cpu)
+    if world.mocap is not None:
+        print(f"mocap ready on {world.mocap.server.uri} (bodies cf, deck; "
+              f"{world.mocap.server.cfg.rate_hz:g} Hz)", flush=True)
     print(f"SITL ready on udp://{cfg.host}:{port}", flush=True)
     report = world.run()
     summary = {k: report[k] for k in ("sim_time_s", "lateness_ms", "cpu_percent", "malformed",

@@ -34,11 +34,13 @@ from sim.crazyflie.firmware import Sensors, SimulatedCrazyflie
 from sim.crazyflie.thrust import ThrustModel
 from sim.impair import ImpairedDirection, Impairments, is_streaming
 from sim.independent.crazyflow_plant import CrazyflowPlant, model_of
+from sim.mocap import MocapConfig
 from sim.paramfile import read_stored_params
 from sim.paths import make_path
 from sim.plant import QuadrotorPlant
 from sim.platform import DeckGeometry, MovingPlatform
 from sim.touchdown import TouchdownTracker
+from sim.world_mocap import WorldMocap
 
 DT_S = 0.001
 PARENT_CHECK_S = 0.5   # how often the world looks for its parent (WorldConfig.parent_pid)
@@ -50,7 +52,7 @@ TRUTH_COLUMNS = ("t", "x", "y", "z", "vx", "vy", "vz", "qw", "qx", "qy", "qz", "
 
 FAULT_KINDS = ("outage", "loss", "latency", "link_error", "telemetry_nan", "telemetry_inf",
                "telemetry_frozen", "battery_sag", "tumble", "crash", "beacon_outage",
-               "beacon_glitch", "beacon_rogue")
+               "beacon_glitch", "beacon_rogue", "mocap_outage")
 """Injectable faults (``--fault KIND:AT:DURATION[:VALUE]`` or a JSON datagram to
 ``--fault-control``, applied on arrival):
 
@@ -70,7 +72,9 @@ FAULT_KINDS = ("outage", "loss", "latency", "link_error", "telemetry_nan", "tele
 - ``beacon_outage``: the platform beacon sends nothing for DURATION;
 - ``beacon_glitch``: the next fix is displaced VALUE m east;
 - ``beacon_rogue``: a hostile stream (mode VALUE, :data:`sim.beacon.ROGUE_MODES`) beside the
-  genuine one for DURATION.
+  genuine one for DURATION;
+- ``mocap_outage``: the motion-capture server (``--mocap``) sends no frames for DURATION (its
+  PC or network stalled).
 """
 
 
@@ -168,6 +172,10 @@ class WorldConfig:
     # "crazyflow:so_rpy" / "crazyflow:so_rpy_rotor": crazyflow's identified Crazyflie, driven
     # by the firmware's setpoint (sim.independent.crazyflow_plant).
     plant: str = "sitl"
+    # "deck": a positioning deck (Lighthouse, Loco) gives the onboard position; "none": only
+    # the external positions the ground station sends (from ``mocap``).
+    positioning: str = "deck"
+    mocap: MocapConfig | None = None                 # the room's QTM server, if any
 
 
 @dataclass
@@ -217,7 +225,8 @@ class World:
         self.fw = SimulatedCrazyflie(np.random.default_rng(cfg.seed + 1), cfg.state_noise_m,
                                      cfg.state_noise_mps, cfg.battery_soc, hover,
                                      cfg.battery_capacity_mah, ThrustModel(cfg.thrust_model),
-                                     cfg.firmware, cfg.sensor_noise, cfg.thrust_scale)
+                                     cfg.firmware, cfg.sensor_noise, cfg.thrust_scale,
+                                     cfg.positioning)
         if cfg.params_file:
             for name, value in read_stored_params(cfg.params_file).items():
                 if name not in self.fw.params.by_name:
@@ -247,6 +256,13 @@ class World:
         elif cfg.beacon_target:
             self.beacon = SimBeacon(cfg.beacon, self._source_motion, cfg.beacon_target,
                                     cfg.beacon_key)
+        self.mocap: WorldMocap | None = None
+        if cfg.mocap is not None:
+            self.mocap = WorldMocap(
+                cfg.mocap, lambda: (self.plant.state.pos.copy(), self.plant.state.quat.copy()),
+                lambda: WorldMocap.deck_pose(self.deck_pose.pos, self.deck_pose.heading_rad))
+            mocap = self.mocap
+            self.fw.on_extpos = lambda pos, now_ms: mocap.on_extpos(pos, now_ms * DT_S)
         self._init_faults()
 
     # ---- fault injection ---------------------------------------------------------------
@@ -322,6 +338,8 @@ class World:
             self.beacon.outages.append((now, dur))
         elif k == "beacon_glitch" and self.beacon is not None:
             self.beacon.glitch_now(now, float(fault.value))
+        elif k == "mocap_outage" and self.mocap is not None:
+            self.mocap.server.outages.append((now, dur))
         elif k == "beacon_rogue" and self.beacon is not None:
             self.rogues.append(RogueBeacon(str(fault.value), self.beacon, self.platform.motion,
                                            self.cfg.beacon_key, now, end))
@@ -517,6 +535,8 @@ class World:
                 for rogue in self.rogues:
                     beacon_wake = min(beacon_wake, rogue.service(now, beacon_sock))
             wake = k * DT_S if beacon_sock is None else min(k * DT_S, beacon_wake)
+            if self.mocap is not None:
+                wake = min(wake, self.mocap.server.service(now))
             if self._sock_reopen_s is not None:
                 wake = min(wake, self._sock_reopen_s)
             if inbound:
@@ -525,7 +545,8 @@ class World:
                 wake = min(wake, outbound[0][0])
             timeout = wake - (time.perf_counter() - epoch)
             if timeout > 0:
-                listened = (sock, ctrl, beacon_sock if self.autopilot is not None else None)
+                listened = (sock, ctrl, beacon_sock if self.autopilot is not None else None,
+                            *(self.mocap.server.sockets() if self.mocap is not None else ()))
                 waiting = [x for x in listened if x is not None and x.fileno() >= 0]
                 with contextlib.suppress(InterruptedError):
                     select.select(waiting, [], [], timeout)
@@ -538,6 +559,8 @@ class World:
             beacon_sock.close()
         if ctrl is not None:
             ctrl.close()
+        if self.mocap is not None:
+            self.mocap.server.close()
         sock.close()
         report = self.report()
         self._write_outputs(report)
@@ -620,6 +643,10 @@ class World:
             "rogue_beacons": [r.stats() for r in self.rogues],
             "supervisor_history": self.supervisor_history,
             "last_setpoint_s": fw.setpoint_ms * DT_S if fw.setpoint_ms is not None else None,
+            "positioning": {"source": self.cfg.positioning,
+                            "extpos_received": fw.extpos_received,
+                            "extpos_fused": fw.extpos.updates},
+            "mocap": self.mocap.report() if self.mocap is not None else None,
         }
 
     def _write_outputs(self, report: dict[str, Any]) -> None:

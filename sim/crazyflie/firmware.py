@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import struct
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -28,6 +29,7 @@ from sim.crazyflie.commander import (
 )
 from sim.crazyflie.controller import ControlOutput, PidController, cap_motors, legacy_mixer
 from sim.crazyflie.crtp import MalformedPacketError, Port, encode, parse
+from sim.crazyflie.extpos import ExternalPositionEstimator
 from sim.crazyflie.fwtypes import NULL_SETPOINT, fw_state, level_out, to_firmware
 from sim.crazyflie.imu import Imu
 from sim.crazyflie.logsvc import LogService
@@ -53,6 +55,11 @@ propellers' vibration adds to it in flight)."""
 ACC_NOISE_G = 0.02
 ATTITUDE_NOISE_DEG = 0.1
 """Gauss-Markov noise of the Kalman attitude estimate."""
+POSITIONING = ("deck", "none")
+"""Where the onboard position comes from: "deck", a positioning deck (Lighthouse, Loco:
+truth plus ``state_noise``); "none", no deck: only the external positions the ground station
+sends (motion capture), fused by :class:`sim.crazyflie.extpos.ExternalPositionEstimator`."""
+EXT_POSE = 8
 
 
 def _wrap_pi(a: float) -> float:
@@ -107,8 +114,16 @@ class SimulatedCrazyflie:
                  hover_thrust_n: float = 0.275, battery_capacity_mah: float = 250.0,
                  thrust_model: ThrustModel = ThrustModel.COMPENSATED,
                  controller: str = "imitation", sensor_noise: bool = True,
-                 rotor_scale: float = 1.0) -> None:
+                 rotor_scale: float = 1.0, positioning: str = "deck") -> None:
+        if positioning not in POSITIONING:
+            raise ValueError(f"positioning must be one of {', '.join(POSITIONING)}, got "
+                             f"{positioning!r}")
         self.rng = rng
+        self.positioning = positioning
+        self.extpos = ExternalPositionEstimator()
+        self.extpos_received = 0
+        self.on_extpos: Callable[[tuple[float, float, float], int], None] | None = None
+        """Called with each external position received (the world times the mocap loop)."""
         self.noise_m, self.noise_mps = state_noise_m, state_noise_mps
         self.params = ParamService(default_params())
         self._param_version = self.params.version
@@ -175,6 +190,9 @@ class SimulatedCrazyflie:
         if self.params.version != self._param_version:
             self._param_version = self.params.version
             self.controller.reload()
+            if self.params.value("kalman.resetEstimation"):
+                self.extpos.reset()
+                self.params.by_name["kalman.resetEstimation"].value = 0.0
             if self.params.value("stabilizer.stop"):
                 self.emergency_stop("stabilizer.stop")
         self.counters.handled[Port(pkt.port).name.lower()] += 1
@@ -208,12 +226,41 @@ class SimulatedCrazyflie:
         if port == Port.SUPERVISOR:
             return self._supervisor(ch, data, now_ms)
         if port == Port.LOCALIZATION:
-            if ch == 1 and data[:1] == b"\x03":
+            if ch == 0:
+                self._external_position(struct.unpack("<fff", data), now_ms)
+            elif ch == 1 and data[:1] == bytes([EXT_POSE]):
+                x, y, z, *quat = struct.unpack("<7f", data[1:])
+                if not all(math.isfinite(q) for q in quat):
+                    raise ValueError("external pose with a non-finite quaternion")
+                self._external_position((x, y, z), now_ms)
+            elif ch == 1 and data[:1] == b"\x03":
                 self.emergency_stop("legacy e-stop")
             elif ch == 1 and data[:1] == b"\x04":
                 self.estop_watchdog_until = now_ms + ESTOP_WATCHDOG_MS
             return []
         raise ValueError(f"port {port} is not simulated")
+
+    def _external_position(self, pos: tuple[float, float, float], now_ms: int) -> None:
+        """An external position (crtp_localization_service.c), fused with stdDev
+        ``locSrv.extPosStdDev``. With a positioning deck the deck's estimate stands (the
+        SITL does not blend the two)."""
+        self.extpos_received += 1
+        if self.on_extpos is not None:
+            self.on_extpos(pos, now_ms)
+        if self.positioning == "none":
+            self.extpos.update(pos, self.params.value("locSrv.extPosStdDev"), now_ms)
+
+    def position_variance(self, axis: int) -> float:
+        """``kalman.varX/Y/Z`` [m^2]."""
+        if self.positioning == "none":
+            return self.extpos.p_pp[axis]
+        return self.noise_m ** 2 + 1e-6
+
+    def velocity_variance(self, axis: int) -> float:
+        """``kalman.varPX/PY/PZ`` [m^2/s^2]."""
+        if self.positioning == "none":
+            return self.extpos.p_vv[axis]
+        return self.noise_mps ** 2 + 1e-6
 
     def _platform(self, ch: int, data: bytes) -> list[tuple[int, bytes]]:
         cmd = data[0]
@@ -371,11 +418,21 @@ class SimulatedCrazyflie:
             n_v = (a * n_v[0] + kv * w[3], a * n_v[1] + kv * w[4], a * n_v[2] + kv * w[5])
             n_a = (a * n_a[0] + ka * w[6], a * n_a[1] + ka * w[7], a * n_a[2] + ka * w[8])
             self._noise_p, self._noise_v, self._noise_a = n_p, n_v, n_a
-        px, py, pz = s.pos.tolist()
-        vx, vy, vz = s.vel.tolist()
         e = self.est
-        e.pos = (px + n_p[0], py + n_p[1], pz + n_p[2])
-        e.vel = (vx + n_v[0], vy + n_v[1], vz + n_v[2])
+        if self.positioning == "none":
+            if self.now_ms % 10 == 0:
+                ax, ay, az = s.acc_world.tolist()
+                sigma = ACC_NOISE_G * G if self.attitude_noise_deg > 0 else 0.0
+                wx, wy, wz = self.rng.standard_normal(3).tolist() if sigma else (0.0, 0.0, 0.0)
+                self.extpos.predict((ax + sigma * wx, ay + sigma * wy, az + sigma * wz))
+            f = self.extpos
+            e.pos = (f.pos[0], f.pos[1], f.pos[2])
+            e.vel = (f.vel[0], f.vel[1], f.vel[2])
+        else:
+            px, py, pz = s.pos.tolist()
+            vx, vy, vz = s.vel.tolist()
+            e.pos = (px + n_p[0], py + n_p[1], pz + n_p[2])
+            e.vel = (vx + n_v[0], vy + n_v[1], vz + n_v[2])
         r, p, y = quat_to_euler_zyx(s.quat)
         e.euler = (r + n_a[0], p + n_a[1], _wrap_pi(y + n_a[2]))
         e.quat_wxyz = euler_zyx_to_quat(*e.euler)
@@ -433,10 +490,10 @@ class SimulatedCrazyflie:
         add("pm", "state", "i8", lambda: int(e.battery.state))
         add("pm", "batteryLevel", "u8", lambda: e.battery.level_percent)
         add("supervisor", "info", "u16", lambda: e.info_bits)
-        for name, sigma in (("varX", "m"), ("varY", "m"), ("varZ", "m"), ("varPX", "v"),
-                            ("varPY", "v"), ("varPZ", "v")):
-            add("kalman", name, "float",
-                lambda s=sigma: (e.noise_m if s == "m" else e.noise_mps) ** 2 + 1e-6)
+        for i, axis in enumerate("XYZ"):
+            add("kalman", f"var{axis}", "float", lambda i=i: e.position_variance(i))
+        for i, axis in enumerate("XYZ"):
+            add("kalman", f"varP{axis}", "float", lambda i=i: e.velocity_variance(i))
         for i in range(3):
             add("kalman", f"varD{i}", "float", lambda: 1e-6)
         for i, axis in enumerate("xyz"):

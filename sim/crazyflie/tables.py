@@ -3,6 +3,7 @@ and the real firmware's types and persistence flags (PARAM_PERSISTENT)."""
 
 from __future__ import annotations
 
+from sim.crazyflie.extpos import EXT_POS_STD_M, EXT_QUAT_STD
 from sim.crazyflie.toc import Param
 
 _PID_RATE = {"roll": (250.0, 500.0, 2.5), "pitch": (250.0, 500.0, 2.5), "yaw": (120.0, 16.7, 0.0)}
@@ -41,6 +42,10 @@ def default_params() -> list[Param]:
         Param("motorPowerSet", "m3", "u16", 0),
         Param("motorPowerSet", "m4", "u16", 0),
         Param("commander", "enHighLevel", "u8", 0),
+        # crtp_localization_service.c and estimator_kalman.c: PARAM_ADD, not persistent.
+        Param("locSrv", "extPosStdDev", "float", EXT_POS_STD_M),
+        Param("locSrv", "extQuatStdDev", "float", EXT_QUAT_STD),
+        Param("kalman", "resetEstimation", "u8", 0),
         Param("firmware", "revision0", "u32", 0x5117E000, read_only=True),
         Param("firmware", "modified", "u8", 0, read_only=True),
         Param("cpu", "flash", "u16", 1024, read_only=True),

@@ -15,7 +15,7 @@ CRAZYFLOW := crazyflow==0.4.0
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[dev,bench,dask]'
+	$(BIN)/python -m pip install --quiet -e '.[dev,bench,dask,mocap]'
 	touch $(STAMP)
 
 demo: $(STAMP)

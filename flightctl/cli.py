@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 from collections.abc import Sequence
@@ -356,15 +357,16 @@ def cmd_demo(args: argparse.Namespace) -> int:
     print(f"flightctl demo: SITL dry run, {args.scenario} at {args.speed} m/s, through cflib "
           "over udp://127.0.0.1", file=sys.stderr)
     rover = args.platform_source == "autopilot"
-    if rover and args.beacon_message != "global_position_int":
-        raise ConfigError("--platform-source autopilot sends GLOBAL_POSITION_INT: not with "
-                          f"--beacon-message {args.beacon_message}")
+    if args.platform_source != "beacon" and args.beacon_message != "global_position_int":
+        raise ConfigError(f"--beacon-message is the beacon's: not with --platform-source "
+                          f"{args.platform_source}")
     # The rover: asked for 10 Hz of 2 cm RTK fixes with velocity noise (the route model).
     summary = demo(args.scenario, args.speed, args.out, args.seed, cfg=cfg,
                    plots=not args.no_plots, beacon_message=args.beacon_message,
                    autopilot=rover, rtk_after_s=args.rtk_after,
                    beacon_hz=10.0 if rover else 100.0, beacon_noise_m=0.02 if rover else 0.005,
-                   beacon_vel_noise_mps=0.02 if rover else 0.0)
+                   beacon_vel_noise_mps=0.02 if rover else 0.0,
+                   positioning=args.positioning, mocap_deck=args.platform_source == "mocap")
     if args.json:
         print(json.dumps(summary))
     else:
@@ -375,13 +377,14 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_fly(args: argparse.Namespace) -> int:
-    from flightctl.alignment import AlignedFeed
+    from flightctl.alignment import IDENTITY, AlignedFeed
     from flightctl.beacon.bridge import BeaconBridge
     from flightctl.beacon.monitor import settled_stats, source_line
     from flightctl.errors import PreflightError
     from flightctl.fly import DEFAULT_PARAMS, fly_uri
     from flightctl.link.crazyflie import LinkError
     from flightctl.loop import WallClock
+    from flightctl.positioning.mocap import MocapError
     from flightctl.vehicle import load_vehicle
 
     cfg = _with_qp_solver(_flight_config(args.config), args)
@@ -400,27 +403,72 @@ def cmd_fly(args: argparse.Namespace) -> int:
         if not params.is_file():
             raise ConfigError(f"--params: no such file {params} (pass the firmware_params "
                               "file this vehicle flies with, or --no-params-check)")
-    alignment = _alignment(args)
+    if args.platform_source == "mocap":
+        from flightctl.fly import for_mocap_deck
+
+        cfg = for_mocap_deck(cfg)
+    one_mocap_frame = args.positioning == "mocap" and args.platform_source == "mocap"
+    alignment = IDENTITY if one_mocap_frame and not args.alignment else _alignment(args)
     clock = WallClock()
-    bridge = BeaconBridge(_bridge_config(args, args.beacon), lambda m: m - clock.t0)
+    session = _mocap_session(args, clock)
+    bridge = BeaconBridge(_bridge_config(args, args.beacon), lambda m: m - clock.t0) \
+        if args.platform_source == "beacon" else None
+    feed: Any = bridge if bridge is not None else session.deck if session else None
     try:
-        with bridge:
-            _, summary = fly_uri(args.uri, AlignedFeed(bridge, alignment), clock, cfg,
+        with contextlib.ExitStack() as stack:
+            if bridge is not None:
+                stack.enter_context(bridge)
+            if session is not None:
+                print(f"flightctl fly: connecting to the mocap system {session.source}",
+                      file=sys.stderr, flush=True)
+                session.open()
+                stack.callback(session.close)
+            deck_line = (lambda: source_line(settled_stats(bridge))) if bridge is not None \
+                else session.deck_line if session is not None else None
+            _, summary = fly_uri(args.uri, AlignedFeed(feed, alignment), clock, cfg,
                                  load_vehicle(args.vehicle), args.log,
                                  {"mode": "fly", "beacon": args.beacon,
                                   "beacon_insecure": args.insecure,
                                   "platform_frame": args.platform_frame,
+                                  "platform_source": args.platform_source,
+                                  "positioning": args.positioning,
+                                  "mocap": str(args.mocap) if args.mocap else None,
                                   "alignment": alignment.describe()}, params_file=params,
-                                 source_report=lambda: source_line(settled_stats(bridge)))
-    except (LinkError, PreflightError) as exc:
+                                 source_report=deck_line,
+                                 positioning=session if args.positioning == "mocap" else None)
+    except (LinkError, PreflightError, MocapError) as exc:
         print(f"flightctl fly: {exc}", file=sys.stderr)
         return EXIT_FAILED
-    summary.setdefault("beacon", {"bridge": bridge.stats()})
+    if bridge is not None:
+        summary.setdefault("beacon", {"bridge": bridge.stats()})
     if args.json:
         print(json.dumps(summary))
     else:
         _print_landing(summary)
     return EXIT_OK if summary["landed"] else EXIT_FAILED
+
+
+def _mocap_session(args: argparse.Namespace, clock: Any) -> Any:
+    """The flight's mocap session (not yet connected) when anything uses ``--mocap``."""
+    from flightctl.positioning.session import MocapSession
+
+    used = args.positioning == "mocap" or args.platform_source == "mocap"
+    if args.mocap is None:
+        if used:
+            raise ConfigError("--mocap: missing: --positioning mocap and --platform-source mocap "
+                              "read the room's motion capture (e.g. --mocap "
+                              "qualisys://192.168.1.5:22222)")
+        return None
+    if not used:
+        raise ConfigError("--mocap: nothing uses it: add --positioning mocap (the drone's "
+                          "position) and/or --platform-source mocap (the deck's)")
+    if args.mocap_body == args.deck_body and args.positioning == "mocap" and \
+            args.platform_source == "mocap":
+        raise ConfigError(f"--deck-body: the drone and the deck are both {args.mocap_body!r}")
+    return MocapSession(args.mocap,
+                        args.mocap_body if args.positioning == "mocap" else None,
+                        args.deck_body if args.platform_source == "mocap" else None,
+                        lambda m: m - clock.t0, orientation=not args.mocap_position_only)
 
 
 def _alignment(args: argparse.Namespace) -> Any:
@@ -613,6 +661,36 @@ def _add_beacon_options(p: argparse.ArgumentParser) -> None:
                    help="the bridge's own MAVLink system id (not 255: a GCS's)")
 
 
+def _mocap_source(text: str) -> Any:
+    from flightctl.positioning.mocap import MocapSource
+
+    try:
+        return MocapSource.parse(text)
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix("--mocap: ")) from None
+
+
+def _add_mocap_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--positioning", choices=("deck", "mocap"), default="deck",
+                   help="the drone's position: its own positioning deck (Lighthouse, Loco), or "
+                        "the room's motion capture (--mocap) sent to it as external pose")
+    p.add_argument("--platform-source", choices=("beacon", "mocap"), default="beacon",
+                   help="the deck's position: the MAVLink beacon (--beacon), or its rigid "
+                        "body in the room's motion capture (--mocap; with --positioning mocap "
+                        "one frame, nothing to align)")
+    p.add_argument("--mocap", metavar="SYSTEM://HOST[:PORT]", type=_mocap_source,
+                   help="the motion-capture system (the motioncapture package): "
+                        "qualisys://HOST[:BASE_PORT], optitrack://HOST[:COMMAND_PORT], "
+                        "vicon://HOST or vrpn://HOST")
+    p.add_argument("--mocap-body", default="cf", help="the drone's rigid body name")
+    p.add_argument("--deck-body", default="deck", help="the deck's rigid body name (its "
+                   "origin on the deck's surface centre)")
+    p.add_argument("--mocap-position-only", action="store_true",
+                   help="send the drone's mocap position only (cflib send_extpos), not its "
+                        "orientation (send_extpose): for bodies whose axes are not the "
+                        "drone's")
+
+
 LANDING_FIX_TYPES = {"rtk_fixed": 6, "rtk_float": 5, "3d": 3}
 """--landing-fix: the GPS fix types (GPS_RAW_INT fix_type) a landing may be made on."""
 
@@ -734,9 +812,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the platform's position message: GPS, or a rover autopilot's local "
                         "NED one (read with --platform-frame local)")
     _add_qp_solver(p)
-    p.add_argument("--platform-source", choices=("beacon", "autopilot"), default="beacon",
-                   help="the deck's position from the GPS beacon (100 Hz), or from a "
-                        "simulated ArduPilot rover asked for 10 Hz (2 cm RTK)")
+    p.add_argument("--platform-source", choices=("beacon", "autopilot", "mocap"),
+                   default="beacon",
+                   help="the deck's position from the GPS beacon (100 Hz), from a "
+                        "simulated ArduPilot rover asked for 10 Hz (2 cm RTK), or from the "
+                        "room's motion capture (the deck's rigid body, 100 Hz)")
+    p.add_argument("--positioning", choices=("deck", "mocap"), default="deck",
+                   help="the drone's position from its own positioning deck, or from the "
+                        "room's motion capture sent to it as external pose (the SITL's "
+                        "Qualisys server through the motioncapture package)")
     p.add_argument("--rtk-after", type=number(0.0, 600.0), default=0.0, metavar="S",
                    help="with --platform-source autopilot: RTK float (no landing) for S s")
     p.add_argument("--json", action="store_true")
@@ -762,6 +846,7 @@ def build_parser() -> argparse.ArgumentParser:
                               "frame (warns; the default on udp://, the SITL's frames are one)")
     p.add_argument("--no-params-check", action="store_true",
                    help="skip the firmware params preflight (warns)")
+    _add_mocap_options(p)
     _add_qp_solver(p)
     p.add_argument("--vehicle", help="vehicle TOML file")
     p.add_argument("--config", help="flight config TOML: overrides of the defaults "

@@ -38,6 +38,8 @@ from flightctl.link.crazyflie import CrazyflieLink, LinkError
 from flightctl.link.io import LinkVehicleIO
 from flightctl.link.options import TOC_CACHE_DIR
 from flightctl.loop import FlightLoop, PlatformFeed, WallClock
+from flightctl.positioning.mocap import MocapSource
+from flightctl.positioning.session import MocapSession
 from flightctl.realtime import (
     CollectorPauses,
     companion_priority,
@@ -95,6 +97,7 @@ def fly_uri(uri: str, feed: PlatformFeed, clock: WallClock, cfg: FlightConfig,
             final_summary: Callable[[FlightLoop], dict[str, Any]] | None = None,
             on_loop: Callable[[FlightLoop], None] | None = None,
             source_report: Callable[[], str] | None = None,
+            positioning: MocapSession | None = None,
             ) -> tuple[FlightLoop, dict[str, Any]]:
     """Fly one mission; return (loop, summary). Ctrl-C lands in place (on the ground: stops),
     a second Ctrl-C or ``operator_stop`` asks for the supervisor emergency stop. With
@@ -103,13 +106,16 @@ def fly_uri(uri: str, feed: PlatformFeed, clock: WallClock, cfg: FlightConfig,
     loop's own, without ground truth) is called after the link is down, and what it returns
     is stored in the log and returned. ``source_report`` (the platform source's streams and
     fix quality, measured while the link connected) is printed and logged before the loop
-    starts."""
+    starts. ``positioning`` (an open mocap session) forwards the drone's pose to the
+    Crazyflie from the moment the link is up until it closes."""
     # cflib's threads and the feed share the GIL with the loop: a short switch interval keeps a
     # tick from waiting up to the default 5 ms for one of them.
     sys.setswitchinterval(0.0005)
     TOC_CACHE_DIR.mkdir(parents=True, exist_ok=True)
     link = CrazyflieLink(uri, vehicle, cache_dir=str(TOC_CACHE_DIR))
     link.connect()
+    if positioning is not None:
+        positioning.attach(lambda: link.cf)
     params_meta: dict[str, Any] = {"file": None, "verified": False}
     try:
         if params_file is not None:
@@ -129,13 +135,20 @@ def fly_uri(uri: str, feed: PlatformFeed, clock: WallClock, cfg: FlightConfig,
                       record=recorder.record if recorder else None,
                       event=recorder.event if recorder else None,
                       params_verified=params_meta["verified"] or params_file is None)
+    if positioning is not None:
+        loop.safety.positioning_age = positioning.age_s
     collector: CollectorPauses | None = None
+    flight_start_s: float | None = None
     if on_loop is not None:  # a hook for the fault scenarios (flightctl faults)
         on_loop(loop)
     if source_report is not None:
         line = source_report()
         print(f"flightctl: {line}", file=sys.stderr, flush=True)
         loop.event(clock.now(), "platform_source", {"report": line})
+    if positioning is not None:
+        line = positioning.line()
+        print(f"flightctl: {line}", file=sys.stderr, flush=True)
+        loop.event(clock.now(), "positioning", {"report": line})
     try:
         link.unlock_thrust()
         deadline = time.monotonic() + FIRST_TELEMETRY_TIMEOUT_S
@@ -158,6 +171,7 @@ def fly_uri(uri: str, feed: PlatformFeed, clock: WallClock, cfg: FlightConfig,
                                       "one_cpu": {"applied": pinned.applied, "cpu": pinned.cpu,
                                                   "reason": pinned.reason}}
             loop.event(clock.now(), "realtime_priority", loop.realtime_priority)
+            flight_start_s = time.monotonic()
             loop.run(clock, should_stop=lambda: intr.requested or operator_stop(),
                      should_land=lambda: intr.land_requested)
     finally:
@@ -167,6 +181,9 @@ def fly_uri(uri: str, feed: PlatformFeed, clock: WallClock, cfg: FlightConfig,
             summary = (final_summary or (lambda lp: summarise(lp, [])))(loop)
             summary["link"] = link_summary(link)
             summary["gc"] = collector.summary() if collector is not None else None
+            if positioning is not None:
+                positioning.close()
+                summary["positioning"] = positioning.describe(flight_start_s)
         finally:  # the summary must never cost the log its clean close
             if recorder is not None:
                 recorder.event(clock.now(), "shutdown", {"supervisor_landed": landed})
@@ -180,6 +197,21 @@ estimate is never bit-identical from one sample to the next; a noiseless one is,
 at rest, which the frozen-telemetry rule (rightly) reads as a stuck estimator: past 70 ms of
 TAKEOFF spin-up it asked for HOLD, which kept the drone on the floor until the 300 ms rule
 landed it in place (a later ``--state-noise`` in ``sitl_args`` wins)."""
+
+
+MOCAP_DECK_SIGMA_M = 0.001
+MOCAP_DECK_VEL_SIGMA = 0.02
+"""The deck's velocity from its mocap positions (:mod:`flightctl.positioning.deck`): about
+2 cm/s of noise at 0.5 mm and 100 Hz."""
+
+
+def for_mocap_deck(cfg: FlightConfig, frame_hz: float = 100.0) -> FlightConfig:
+    """``cfg`` for a deck tracked by motion capture: the platform filter told the fix's noise
+    (1 mm, 2 cm/s), and the model a feed of that rate and velocity noise gets."""
+    return cfg.with_(platform_model=platform_model_for(cfg.platform_model, frame_hz,
+                                                       1.0 / cfg.mpc.ts_s,
+                                                       MOCAP_DECK_VEL_SIGMA),
+                     platform_sigma_m=MOCAP_DECK_SIGMA_M, platform_sigma_mps=MOCAP_DECK_VEL_SIGMA)
 
 
 DEMO_WORLD_PRIORITY = 5
@@ -246,7 +278,8 @@ def demo(scenario: str = "ellipse", speed_mps: float = 1.0, out_dir: str | Path 
          operator_stop: Callable[[], bool] = lambda: False,
          beacon_message: str = "global_position_int",
          alignment: Alignment | None = None, autopilot: bool = False,
-         rtk_after_s: float = 0.0) -> dict[str, Any]:
+         rtk_after_s: float = 0.0, positioning: str = "deck",
+         mocap_deck: bool = False) -> dict[str, Any]:
     """A full SITL dry run: world up, fly, land, world down; summary with ground truth.
     The platform is seen only through the world's signed beacon and the bridge: by default
     100 Hz, 5 mm position noise (vertical 1 cm), exact velocity, 20 ms latency; below 100 Hz
@@ -257,16 +290,21 @@ def demo(scenario: str = "ellipse", speed_mps: float = 1.0, out_dir: str | Path 
     the beacon's fixes into the drone's frame (a world whose ``--platform-frame`` puts them
     apart). ``autopilot``: the platform source is a simulated rover autopilot instead
     (:mod:`sim.autopilot`: ArduPilot's dialect at its 3 Hz default until the bridge asks for
-    ``beacon_hz``; 2 cm RTK; RTK float until ``rtk_after_s``)."""
+    ``beacon_hz``; 2 cm RTK; RTK float until ``rtk_after_s``). ``positioning``: "deck" (the
+    Crazyflie's own positioning deck) or "mocap" (no deck: the room's motion capture, read
+    with the motioncapture package and sent to the Crazyflie as external pose);
+    ``mocap_deck``: the deck's mocap body is the platform source instead of the beacon."""
+    if positioning not in ("deck", "mocap"):
+        raise ValueError(f"positioning must be 'deck' or 'mocap', got {positioning!r}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     vehicle = load_vehicle()
     cfg = cfg or FlightConfig()
-    cfg = cfg.with_(platform_model=platform_model_for(PlatformModel.ROUTE, beacon_hz,
-                                                      1.0 / cfg.mpc.ts_s,
-                                                      beacon_vel_noise_mps),
-                    platform_sigma_m=beacon_noise_m,
-                    platform_sigma_mps=max(beacon_vel_noise_mps, beacon_noise_m))
+    cfg = for_mocap_deck(cfg) if mocap_deck else \
+        cfg.with_(platform_model=platform_model_for(PlatformModel.ROUTE, beacon_hz,
+                                                    1.0 / cfg.mpc.ts_s, beacon_vel_noise_mps),
+                  platform_sigma_m=beacon_noise_m,
+                  platform_sigma_mps=max(beacon_vel_noise_mps, beacon_noise_m))
     clock = WallClock()
     key_path = generate_key_file(out / "beacon.key", overwrite=True)
     local = beacon_message != "global_position_int"
@@ -286,7 +324,9 @@ def demo(scenario: str = "ellipse", speed_mps: float = 1.0, out_dir: str | Path 
             *source, "--beacon-latency-ms", str(beacon_latency_ms),
             "--truth-log", str(truth_path),
             "--params", str(DEFAULT_PARAMS), "--state-noise", str(DEMO_STATE_NOISE_M),
-            "--realtime", str(DEMO_WORLD_PRIORITY), *world_cpu_args(cfg), *sitl_args]
+            "--realtime", str(DEMO_WORLD_PRIORITY), *world_cpu_args(cfg),
+            *(["--positioning", "none"] if positioning == "mocap" else []),
+            *(["--mocap", "0"] if positioning == "mocap" or mocap_deck else []), *sitl_args]
     info: dict[str, Any] = {}
 
     def with_ground_truth(loop: FlightLoop) -> dict[str, Any]:
@@ -302,25 +342,41 @@ def demo(scenario: str = "ellipse", speed_mps: float = 1.0, out_dir: str | Path 
         summary["sitl"]["realtime_shortfall"] = realtime_shortfall(report)
         summary["clock_t0_monotonic_s"] = clock.t0
         summary["beacon"] = {"bridge": bridge.stats(), "sent": report.get("beacon")}
+        summary["sitl"]["positioning"] = report.get("positioning")
+        summary["sitl"]["mocap"] = report.get("mocap")
         summary["log"] = str(log_path)
         summary["truth_log"] = str(truth_path)
         info["summary"] = summary   # the same dict: fly_uri adds the link figures to it
         return summary
 
+    session: MocapSession | None = None
     try:
         with bridge, Sitl(args) as sitl:
-            fly_uri(sitl.uri, AlignedFeed(bridge, alignment or IDENTITY), clock, cfg,
+            if sitl.mocap_uri is not None:
+                session = MocapSession(MocapSource.parse(sitl.mocap_uri),
+                                       "cf" if positioning == "mocap" else None,
+                                       "deck" if mocap_deck else None,
+                                       lambda m: m - clock.t0).open()
+            feed: PlatformFeed = session.deck if session is not None and \
+                session.deck is not None else bridge
+            deck_line = session.deck_line if session is not None and mocap_deck else \
+                (lambda: source_line(settled_stats(bridge)))
+            fly_uri(sitl.uri, AlignedFeed(feed, alignment or IDENTITY), clock, cfg,
                     vehicle, log_path,
                     {"mode": "sitl", "scenario": scenario, "speed_mps": speed_mps,
                      "seed": seed, "beacon_hz": beacon_hz, "beacon_noise_m": beacon_noise_m,
                      "beacon_vel_noise_mps": beacon_vel_noise_mps,
                      "beacon_latency_ms": beacon_latency_ms,
                      "beacon_message": beacon_message, "autopilot": autopilot,
+                     "positioning": positioning, "mocap_deck": mocap_deck,
                      "alignment": (alignment or IDENTITY).describe()}, operator_stop,
                     params_file=DEFAULT_PARAMS, final_summary=with_ground_truth,
-                    source_report=lambda: source_line(settled_stats(bridge)))
+                    source_report=deck_line,
+                    positioning=session if positioning == "mocap" else None)
     finally:
         bridge.close()
+        if session is not None:
+            session.close()
     summary = info.get("summary", {})
     if plots:
         summary["plots"] = [str(f) for f in plot_log(open_log(log_path), out / "plots")]

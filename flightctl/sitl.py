@@ -19,6 +19,7 @@ from types import TracebackType
 from typing import Any
 
 READY = re.compile(r"SITL ready on (udp://[\d.]+:(\d+))")
+MOCAP_READY = re.compile(r"mocap ready on (\w+://[\d.]+:\d+)")
 
 STARVED_MAX_LATE_MS = 50.0
 """A world physics step run this long after its scheduled time [ms] means the host held the
@@ -79,6 +80,7 @@ class Sitl:
         self.startup_timeout_s = startup_timeout_s
         self.proc: subprocess.Popen[str] | None = None
         self.uri = ""
+        self.mocap_uri: str | None = None     # the world's motion capture (``--mocap``)
         self.port = 0
         self.report: dict[str, Any] | None = None
         self.exit_line = ""
@@ -93,6 +95,9 @@ class Sitl:
             if not line:
                 err = self.proc.stderr.read() if self.proc.stderr else ""
                 raise SitlError(f"SITL exited before it was ready: {err.strip()}")
+            mocap = MOCAP_READY.search(line)
+            if mocap:
+                self.mocap_uri = mocap.group(1)
             m = READY.search(line)
             if m:
                 self.uri, self.port = m.group(1), int(m.group(2))

@@ -16,7 +16,8 @@ __all__ = ["pytest_collection_modifyitems", "pytest_sessionfinish", "pytest_term
 # and modules slower than a quick check wants (lock-step batches, wheel builds, crazyflow).
 SITL_MODULES = frozenset({"test_sitl", "test_flight", "test_crash_safety", "test_identify",
                           "test_log_record", "test_params", "test_preflight", "test_faults",
-                          "test_log_bench", "test_fuzz_crtp", "test_real_firmware", "test_align"})
+                          "test_log_bench", "test_fuzz_crtp", "test_real_firmware", "test_align",
+                          "test_mocap"})
 SLOW_MODULES = frozenset({"test_mc", "test_packaging", "test_crazyflow", "test_lockstep_logs",
                           "test_determinism", "test_lockstep"})
 

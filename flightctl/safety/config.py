@@ -30,8 +30,14 @@ class SafetyConfig:
     """Battery voltage the preflight check requires [V]."""
     battery_filter_s: float = 1.0
     """Time constant of the monitor's first-order battery filter (0 = unfiltered) [s]."""
+    positioning_land_s: float = 0.2
+    """External positions (motion capture) last sent to the Crazyflie longer ago than this:
+    LAND_IN_PLACE while its estimate is still good, and preflight refuses [s]. The onboard
+    filter dead-reckons on the IMU meanwhile: its uncertainty alone would take about 2 s to
+    pass ``max_position_std_m``."""
     max_position_std_m: float = 0.1
-    """Preflight: largest estimator 1-sigma position uncertainty [m]."""
+    """Largest estimator 1-sigma position uncertainty [m]: preflight refuses to take off
+    above it, and in flight it lands in place (``position_uncertain``)."""
     geofence_min_m: tuple[float, float, float] = (-30.0, -30.0, -0.3)
     """Lower corner of the allowed box [m], world ENU (a lab sets its room's)."""
     geofence_max_m: tuple[float, float, float] = (30.0, 30.0, 2.5)

@@ -75,6 +75,9 @@ class SafetyInputs:
     operator_land: bool = False
     """The operator asked to land now (the first Ctrl-C): land in place, or stop on the
     ground."""
+    positioning_age_s: float = 0.0
+    """Since the last external position went to the Crazyflie [s] (motion capture as its
+    positioning; 0 when it positions itself)."""
 
 
 class Finding(NamedTuple):
@@ -137,6 +140,13 @@ def findings(inputs: SafetyInputs, config: SafetyConfig, *,
         rule(battery < c.battery_land_v, "battery_low", land)
         rule(inputs.low_power_flag, "low_power", land)
         rule(outside_geofence(inputs.vehicle_pos_m, c), "geofence", land)
+        # A finite but large uncertainty: the positioning stopped (mocap stream, Lighthouse
+        # occluded) and the onboard filter dead-reckons; stale telemetry reads as inf and
+        # has its own rules.
+        std = inputs.position_std_m
+        rule(math.isfinite(std) and std > c.max_position_std_m, "position_uncertain", land)
+        rule(not inputs.positioning_age_s <= c.positioning_land_s,
+             f"positioning_stale_{_ms(c.positioning_land_s)}", land)
         failures = inputs.solver_failures_in_row
         rule(failures >= c.solver_failures_land, f"solver_failures_{c.solver_failures_land}",
              land)
@@ -162,7 +172,8 @@ def preflight_checks(inputs: SafetyInputs, config: SafetyConfig) -> list[str]:
     """Names of the failed preflight checks; empty means ready to take off.
 
     link (radio up), telemetry (fresh and finite), battery (>= battery_preflight_v),
-    estimator_variance (position std <= max_position_std_m), platform_feed (age <=
+    estimator_variance (position std <= max_position_std_m), positioning (external positions
+    sent within positioning_land_s, where mocap positions the drone), platform_feed (age <=
     platform_hold_s), params_verified, supervisor (not tumbled, crashed or locked), geofence
     (inside the box), takeoff_plan (the MPC solved the takeoff on the last tick). NaN values
     fail their check.
@@ -173,6 +184,7 @@ def preflight_checks(inputs: SafetyInputs, config: SafetyConfig) -> list[str]:
         "telemetry": inputs.telemetry_finite and inputs.telemetry_age_s <= c.telemetry_hold_s,
         "battery": inputs.battery_v >= c.battery_preflight_v,
         "estimator_variance": inputs.position_std_m <= c.max_position_std_m,
+        "positioning": inputs.positioning_age_s <= c.positioning_land_s,
         "platform_feed": inputs.platform_age_s <= c.platform_hold_s,
         "params_verified": inputs.params_verified,
         "supervisor": not (inputs.tumbled or inputs.crashed or inputs.locked),
@@ -190,6 +202,8 @@ PREFLIGHT_HINTS = {
     "estimator_variance": "no positioning system: the Crazyflie's own position estimate is "
                           "unknown (fit a Lighthouse or Loco deck, or send motion capture as "
                           "external position)",
+    "positioning": "no external position reaches the Crazyflie: the mocap stream sends "
+                   "nothing for the drone's body (is it tracked? flightctl fly --mocap-body)",
     "platform_feed": "no platform fix: the bridge accepts nothing from the deck's source "
                      "(flightctl beacon monitor shows what arrives and why it is refused)",
     "params_verified": "the firmware params were not verified",

@@ -40,6 +40,9 @@ class SafetyStage:
         self.operator_stop = False
         self.operator_land = False
         self._airborne_since: float | None = None
+        self.positioning_age: Callable[[], float] | None = None
+        """Seconds since the last external position went to the Crazyflie (set when motion
+        capture positions it)."""
 
     def update(self, now: float, phase: Phase, obs: VehicleObservation | None, tel_age: float,
                frozen: float, platform_age: float, pos: Vec3,
@@ -63,7 +66,8 @@ class SafetyStage:
             solver_failures_in_row=solver_failures, operator_stop=self.operator_stop,
             operator_land=self.operator_land, airborne=airborne, link_ok=link_ok,
             params_verified=self.params_verified, position_std_m=std,
-            takeoff_plan_ok=takeoff_plan_ok)
+            takeoff_plan_ok=takeoff_plan_ok,
+            positioning_age_s=self.positioning_age() if self.positioning_age else 0.0)
         action, events = self.monitor.update(sin)
         for ev in events:
             self.events.append(ev)

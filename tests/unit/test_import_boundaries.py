@@ -9,6 +9,7 @@ ROOT = Path(__file__).resolve().parents[2]
 CORE = ("flightctl/loop.py", "flightctl/stages", "flightctl/runner.py", "flightctl/control",
         "flightctl/estimation", "flightctl/mission",
         "flightctl/safety", "flightctl/link", "flightctl/beacon", "flightctl/flightlog",
+        "flightctl/positioning",
         "flightctl/model", "flightctl/types.py", "flightctl/vehicle.py",
         "flightctl/flightconfig.py", "flightctl/realtime.py", "flightctl/errors.py")
 FORBIDDEN = ("sim", "flightctl.bench", "flightctl.faults", "flightctl.montecarlo",

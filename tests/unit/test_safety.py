@@ -76,7 +76,15 @@ def _inputs(**changes):
     ({"operator_land": True}, 0.0, A.LAND_IN_PLACE, ("operator_land",)),
     ({"operator_land": True, "operator_stop": True}, 0.0, A.EMERGENCY_STOP,
      ("operator_stop", "operator_land")),
-    ({"link_ok": False, "params_verified": False, "position_std_m": 1.0}, 0.0, A.NONE, ()),
+    ({"link_ok": False, "params_verified": False}, 0.0, A.NONE, ()),
+    # in the air a large estimate uncertainty is the positioning gone: land while the onboard
+    # filter's dead reckoning still holds; inf is stale telemetry's (its own rules)
+    ({"position_std_m": 0.11}, 0.0, A.LAND_IN_PLACE, ("position_uncertain",)),
+    ({"position_std_m": 0.1}, 0.0, A.NONE, ()),
+    ({"position_std_m": math.inf}, 0.0, A.NONE, ()),
+    ({"positioning_age_s": 0.2}, 0.0, A.NONE, ()),
+    ({"positioning_age_s": 0.21}, 0.0, A.LAND_IN_PLACE, ("positioning_stale_200ms",)),
+    ({"positioning_age_s": math.nan}, 0.0, A.LAND_IN_PLACE, ("positioning_stale_200ms",)),
 ])
 def test_each_rule_alone(changes, nonfinite_s, action, reasons):
     assert evaluate(_inputs(**changes), CFG, nonfinite_s=nonfinite_s) == (action, reasons)
@@ -86,6 +94,7 @@ def test_each_rule_alone(changes, nonfinite_s, action, reasons):
     {"tumbled": True}, {"crashed": True}, {"locked": True}, {"telemetry_age_s": math.inf},
     {"platform_age_s": math.inf}, {"battery_v": 3.0}, {"low_power_flag": True},
     {"vehicle_pos_m": (9.0, 9.0, 9.0)}, {"telemetry_finite": False},
+    {"position_std_m": 5.0}, {"positioning_age_s": math.inf},
     {"solver_failures_in_row": 50},
 ])
 def test_on_the_ground_only_the_operator_counts(changes):
@@ -351,8 +360,10 @@ def test_every_preflight_check_tells_the_bench_what_is_missing():
 
     nothing = _inputs(airborne=False, link_ok=False, telemetry_finite=False, battery_v=3.0,
                       position_std_m=100.0, platform_age_s=math.inf, params_verified=False,
+                      positioning_age_s=math.inf,
                       tumbled=True, vehicle_pos_m=(math.nan,) * 3, takeoff_plan_ok=False)
     failed = preflight_checks(nothing, CFG)
     assert sorted(failed) == sorted(PREFLIGHT_HINTS)
     assert "positioning system" in PREFLIGHT_HINTS["estimator_variance"]
+    assert "mocap" in PREFLIGHT_HINTS["positioning"]
     assert "no platform fix" in PREFLIGHT_HINTS["platform_feed"]

@@ -2,7 +2,8 @@
 
     .venv/bin/python tools/sitl_landings.py --scenario ellipse --seeds 10 \
         [--latency-ms 10 --loss 0.02] [--beacon-rate 10 [--beacon-noise 0.02 \
-        --beacon-vel-noise 0.02 --beacon-latency-ms 50]] [--beacon-message MSG] [--json]
+        --beacon-vel-noise 0.02 --beacon-latency-ms 50]] [--beacon-message MSG] \
+        [--positioning mocap] [--platform-source mocap] [--json]
 
 The beacon defaults to the demo's (100 Hz FOLLOW_TARGET, 5 mm, exact velocity, 20 ms);
 below 100 Hz the loop predicts the deck with the route model.
@@ -38,6 +39,11 @@ def main() -> int:
     p.add_argument("--beacon-message", default="global_position_int",
                    help="global_position_int, or a rover autopilot's local_position_ned, "
                         "odometry or att_pos_mocap (the bridge reads the local frame)")
+    p.add_argument("--positioning", choices=("deck", "mocap"), default="deck",
+                   help="the drone's position from its deck, or from the world's motion "
+                        "capture sent to it as external pose")
+    p.add_argument("--platform-source", choices=("beacon", "mocap"), default="beacon",
+                   help="the deck's position from the beacon, or its mocap body")
     p.add_argument("--alignment", help="an alignment file (flightctl align) applied to the "
                                        "beacon's fixes")
     p.add_argument("--sitl-args", default="",
@@ -54,7 +60,8 @@ def main() -> int:
                  beacon_hz=a.beacon_rate, beacon_noise_m=a.beacon_noise,
                  beacon_latency_ms=a.beacon_latency_ms,
                  beacon_vel_noise_mps=a.beacon_vel_noise, beacon_message=a.beacon_message,
-                 alignment=load_alignment(a.alignment) if a.alignment else None)
+                 alignment=load_alignment(a.alignment) if a.alignment else None,
+                 positioning=a.positioning, mocap_deck=a.platform_source == "mocap")
         row = {"seed": seed, "landed": s["landed"], "final_phase": s["final_phase"],
                "offset_m": s["touchdown_offset_m"], "rel_speed_mps": s["rel_speed_mps"],
                "tilt_deg": s["tilt_deg"], "time_to_land_s": s["time_to_land_s"],
@@ -66,6 +73,11 @@ def main() -> int:
                # why a flight did not land: the definition's checks and the safety events
                "landing_checks": s["landing_checks"],
                "safety_events": [e["reason"] for e in s["safety_events"]]}
+        mocap = (s.get("sitl") or {}).get("mocap")
+        if mocap is not None:   # capture -> Crazyflie, and the sends' gaps in flight
+            row["mocap_latency_ms"] = mocap["extpos"]["latency_ms"]
+            row["extpos_gap_ms"] = ((s.get("positioning") or {}).get("extpos_in_flight")
+                                    or {}).get("gap_ms")
         rows.append(row)
         print(json.dumps(row), file=sys.stderr, flush=True)
     landed = sum(r["landed"] for r in rows)

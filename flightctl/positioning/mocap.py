@@ -158,7 +158,8 @@ class MocapStream:
         """Stop handing out frames and disconnect. The thread leaves at its next frame; it is
         joined here, because a daemon thread woken inside the library while the interpreter
         exits aborts the process (pthread_exit unwinding through C++). A stalled stream
-        leaves it blocked, harmlessly, and the connection open."""
+        leaves it blocked, harmlessly, and the connection open (with Qualisys that keeps
+        the library's fixed UDP port 6734: one streaming client per machine)."""
         self._stop.set()
         if self._thread is not None and self._thread.is_alive():
             self._thread.join(timeout_s)

@@ -176,13 +176,14 @@ def fly_uri(uri: str, feed: PlatformFeed, clock: WallClock, cfg: FlightConfig,
                      should_land=lambda: intr.land_requested)
     finally:
         landed = link.shutdown()
+        if positioning is not None:
+            positioning.close()   # while its frames still flow: its thread leaves the library
         summary: dict[str, Any] | None = None
         try:
             summary = (final_summary or (lambda lp: summarise(lp, [])))(loop)
             summary["link"] = link_summary(link)
             summary["gc"] = collector.summary() if collector is not None else None
             if positioning is not None:
-                positioning.close()
                 summary["positioning"] = positioning.describe(flight_start_s)
         finally:  # the summary must never cost the log its clean close
             if recorder is not None:
@@ -330,6 +331,8 @@ def demo(scenario: str = "ellipse", speed_mps: float = 1.0, out_dir: str | Path 
     info: dict[str, Any] = {}
 
     def with_ground_truth(loop: FlightLoop) -> dict[str, Any]:
+        if session is not None:
+            session.close()   # before the world (and its frames) stops
         time.sleep(1.2)  # let the world judge whether the drone stayed on the deck
         report = sitl.stop() or {}
         # The world's clock starts at its epoch, after the loop's (connect, TOC, params).

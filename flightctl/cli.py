@@ -366,7 +366,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
                    autopilot=rover, rtk_after_s=args.rtk_after,
                    beacon_hz=10.0 if rover else 100.0, beacon_noise_m=0.02 if rover else 0.005,
                    beacon_vel_noise_mps=0.02 if rover else 0.0,
-                   positioning=args.positioning, mocap_deck=args.platform_source == "mocap")
+                   positioning=args.positioning, mocap_deck=args.platform_source == "mocap",
+                   live=None if args.no_live else args.live)
     if args.json:
         print(json.dumps(summary))
     else:
@@ -435,7 +436,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
                                   "mocap": str(args.mocap) if args.mocap else None,
                                   "alignment": alignment.describe()}, params_file=params,
                                  source_report=deck_line,
-                                 positioning=session if args.positioning == "mocap" else None)
+                                 positioning=session if args.positioning == "mocap" else None,
+                                 live=None if args.no_live else args.live)
     except (LinkError, PreflightError, MocapError) as exc:
         print(f"flightctl fly: {exc}", file=sys.stderr)
         return EXIT_FAILED
@@ -661,6 +663,29 @@ def _add_beacon_options(p: argparse.ArgumentParser) -> None:
                    help="the bridge's own MAVLink system id (not 255: a GCS's)")
 
 
+def _live_address(text: str) -> tuple[str, int]:
+    host, sep, port_text = text.rpartition(":")
+    try:
+        port = int(port_text)
+    except ValueError:
+        port = -1
+    if not sep or not host or not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"expected HOST:PORT (port 0-65535; 0: any free), "
+                                         f"got {text!r}")
+    return host, port
+
+
+def _add_live_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--live", type=_live_address, default=("127.0.0.1", 8765),
+                   metavar="HOST:PORT",
+                   help="serve the live Foxglove view here (default 127.0.0.1:8765, the "
+                        "Foxglove app's default connection; open "
+                        "flightctl/data/foxglove/flightctl-layout.json as its layout)")
+    g.add_argument("--no-live", action="store_true",
+                   help="no live view (the log still gets its Foxglove channels)")
+
+
 def _mocap_source(text: str) -> Any:
     from flightctl.positioning.mocap import MocapSource
 
@@ -821,6 +846,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the drone's position from its own positioning deck, or from the "
                         "room's motion capture sent to it as external pose (the SITL's "
                         "Qualisys server through the motioncapture package)")
+    _add_live_options(p)
     p.add_argument("--rtk-after", type=number(0.0, 600.0), default=0.0, metavar="S",
                    help="with --platform-source autopilot: RTK float (no landing) for S s")
     p.add_argument("--json", action="store_true")
@@ -847,6 +873,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-params-check", action="store_true",
                    help="skip the firmware params preflight (warns)")
     _add_mocap_options(p)
+    _add_live_options(p)
     _add_qp_solver(p)
     p.add_argument("--vehicle", help="vehicle TOML file")
     p.add_argument("--config", help="flight config TOML: overrides of the defaults "

@@ -37,6 +37,7 @@ from flightctl.flightlog.recorder import (
 from flightctl.link.crazyflie import CrazyflieLink, LinkError
 from flightctl.link.io import LinkVehicleIO
 from flightctl.link.options import TOC_CACHE_DIR
+from flightctl.live.server import LiveError, LivePublisher
 from flightctl.loop import FlightLoop, PlatformFeed, WallClock
 from flightctl.positioning.mocap import MocapSource
 from flightctl.positioning.session import MocapSession
@@ -57,6 +58,7 @@ PID_CONTROLLER_PARAM = "stabilizer.controller"
 # The settings the stack flies with (package data, so a wheel install has them too; pass
 # --params for another file).
 DEFAULT_PARAMS = Path(__file__).resolve().parent / "data" / "firmware_params" / "crazyflie2.yaml"
+FOXGLOVE_LAYOUT = Path(__file__).resolve().parent / "data" / "foxglove" / "flightctl-layout.json"
 
 
 class _Interrupt:
@@ -98,6 +100,7 @@ def fly_uri(uri: str, feed: PlatformFeed, clock: WallClock, cfg: FlightConfig,
             on_loop: Callable[[FlightLoop], None] | None = None,
             source_report: Callable[[], str] | None = None,
             positioning: MocapSession | None = None,
+            live: tuple[str, int] | None = None,
             ) -> tuple[FlightLoop, dict[str, Any]]:
     """Fly one mission; return (loop, summary). Ctrl-C lands in place (on the ground: stops),
     a second Ctrl-C or ``operator_stop`` asks for the supervisor emergency stop. With
@@ -107,7 +110,8 @@ def fly_uri(uri: str, feed: PlatformFeed, clock: WallClock, cfg: FlightConfig,
     is stored in the log and returned. ``source_report`` (the platform source's streams and
     fix quality, measured while the link connected) is printed and logged before the loop
     starts. ``positioning`` (an open mocap session) forwards the drone's pose to the
-    Crazyflie from the moment the link is up until it closes."""
+    Crazyflie from the moment the link is up until it closes. ``live`` = (host, port): serve
+    the live Foxglove view there (the log gets its channels either way)."""
     # cflib's threads and the feed share the GIL with the loop: a short switch interval keeps a
     # tick from waiting up to the default 5 ms for one of them.
     sys.setswitchinterval(0.0005)
@@ -129,11 +133,11 @@ def fly_uri(uri: str, feed: PlatformFeed, clock: WallClock, cfg: FlightConfig,
             "uri": uri, "vehicle": vehicle.source,
             "config": _config_dict(cfg), "firmware_params": params_meta,
             "clock_t0_monotonic_s": clock.t0, **(meta or {})},
-            flight_attachments(vehicle, cfg, params_file))
+            flight_attachments(vehicle, cfg, params_file), t0_unix_s=time.time() - clock.now())
+    publisher = start_publisher(live, recorder, cfg, clock)
     io = LinkVehicleIO(link, lambda m: m - clock.t0)
-    loop = FlightLoop(vehicle, io, feed, cfg,
-                      record=recorder.record if recorder else None,
-                      event=recorder.event if recorder else None,
+    loop = FlightLoop(vehicle, io, feed, cfg, record=_fan_out_records(recorder, publisher),
+                      event=_fan_out_events(recorder, publisher),
                       params_verified=params_meta["verified"] or params_file is None)
     if positioning is not None:
         loop.safety.positioning_age = positioning.age_s
@@ -179,17 +183,75 @@ def fly_uri(uri: str, feed: PlatformFeed, clock: WallClock, cfg: FlightConfig,
         if positioning is not None:
             positioning.close()   # while its frames still flow: its thread leaves the library
         summary: dict[str, Any] | None = None
+        if publisher is not None:
+            publisher.close()
         try:
             summary = (final_summary or (lambda lp: summarise(lp, [])))(loop)
             summary["link"] = link_summary(link)
             summary["gc"] = collector.summary() if collector is not None else None
             if positioning is not None:
                 summary["positioning"] = positioning.describe(flight_start_s)
+            if publisher is not None:
+                summary["live"] = publisher.describe()
         finally:  # the summary must never cost the log its clean close
             if recorder is not None:
                 recorder.event(clock.now(), "shutdown", {"supervisor_landed": landed})
                 recorder.close(summary)
     return loop, summary or {}
+
+
+def start_publisher(live: tuple[str, int] | None, recorder: FlightRecorder | None,
+                    cfg: FlightConfig, clock: WallClock) -> LivePublisher | None:
+    """The live view's publisher: serving at ``live`` and writing its channels into the
+    log, every message stamped with its tick's wall-clock time. A server that cannot start
+    (the port taken) is a warning: the flight goes on."""
+    if live is None and recorder is None:
+        return None
+    dims = (cfg.deck_length_m, cfg.deck_width_m)
+    unix_at_zero = time.time() - clock.now()
+
+    def own(t: float) -> int:
+        return int((unix_at_zero + t) * 1e9)
+    stamp = recorder.stamp_ns if recorder is not None else own   # the log's: the same clock
+    publisher: LivePublisher | None
+    try:
+        publisher = LivePublisher(live, recorder, stamp, *dims)
+    except LiveError as exc:
+        print(f"flightctl: WARNING: {exc}; flying without the live view", file=sys.stderr,
+              flush=True)
+        publisher = LivePublisher(None, recorder, stamp, *dims) if recorder else None
+    if publisher is not None and publisher.address is not None:
+        print(f"flightctl: live view on {publisher.address} (Foxglove: Open connection; "
+              f"layout {FOXGLOVE_LAYOUT})", file=sys.stderr, flush=True)
+    return publisher
+
+
+def _fan_out_records(recorder: FlightRecorder | None, publisher: LivePublisher | None
+                     ) -> Callable[[Any], None] | None:
+    if recorder is None:
+        return publisher.offer if publisher is not None else None
+    if publisher is None:
+        return recorder.record
+    rec, pub = recorder.record, publisher.offer
+
+    def both(r: Any) -> None:
+        rec(r)
+        pub(r)
+    return both
+
+
+def _fan_out_events(recorder: FlightRecorder | None, publisher: LivePublisher | None
+                    ) -> Callable[[float, str, dict[str, Any]], None] | None:
+    if recorder is None:
+        return publisher.event if publisher is not None else None
+    if publisher is None:
+        return recorder.event
+    rec, pub = recorder.event, publisher.event
+
+    def both(t: float, kind: str, data: dict[str, Any]) -> None:
+        rec(t, kind, data)
+        pub(t, kind, data)
+    return both
 
 
 DEMO_STATE_NOISE_M = 0.0005
@@ -280,7 +342,7 @@ def demo(scenario: str = "ellipse", speed_mps: float = 1.0, out_dir: str | Path 
          beacon_message: str = "global_position_int",
          alignment: Alignment | None = None, autopilot: bool = False,
          rtk_after_s: float = 0.0, positioning: str = "deck",
-         mocap_deck: bool = False) -> dict[str, Any]:
+         mocap_deck: bool = False, live: tuple[str, int] | None = None) -> dict[str, Any]:
     """A full SITL dry run: world up, fly, land, world down; summary with ground truth.
     The platform is seen only through the world's signed beacon and the bridge: by default
     100 Hz, 5 mm position noise (vertical 1 cm), exact velocity, 20 ms latency; below 100 Hz
@@ -294,7 +356,8 @@ def demo(scenario: str = "ellipse", speed_mps: float = 1.0, out_dir: str | Path 
     ``beacon_hz``; 2 cm RTK; RTK float until ``rtk_after_s``). ``positioning``: "deck" (the
     Crazyflie's own positioning deck) or "mocap" (no deck: the room's motion capture, read
     with the motioncapture package and sent to the Crazyflie as external pose);
-    ``mocap_deck``: the deck's mocap body is the platform source instead of the beacon."""
+    ``mocap_deck``: the deck's mocap body is the platform source instead of the beacon.
+    ``live``: serve the live Foxglove view at (host, port)."""
     if positioning not in ("deck", "mocap"):
         raise ValueError(f"positioning must be 'deck' or 'mocap', got {positioning!r}")
     out = Path(out_dir)
@@ -375,7 +438,7 @@ def demo(scenario: str = "ellipse", speed_mps: float = 1.0, out_dir: str | Path 
                      "alignment": (alignment or IDENTITY).describe()}, operator_stop,
                     params_file=DEFAULT_PARAMS, final_summary=with_ground_truth,
                     source_report=deck_line,
-                    positioning=session if positioning == "mocap" else None)
+                    positioning=session if positioning == "mocap" else None, live=live)
     finally:
         bridge.close()
         if session is not None:

@@ -17,7 +17,7 @@ __all__ = ["pytest_collection_modifyitems", "pytest_sessionfinish", "pytest_term
 SITL_MODULES = frozenset({"test_sitl", "test_flight", "test_crash_safety", "test_identify",
                           "test_log_record", "test_params", "test_preflight", "test_faults",
                           "test_log_bench", "test_fuzz_crtp", "test_real_firmware", "test_align",
-                          "test_mocap"})
+                          "test_mocap", "test_live_view"})
 SLOW_MODULES = frozenset({"test_mc", "test_packaging", "test_crazyflow", "test_lockstep_logs",
                           "test_determinism", "test_lockstep"})
 

@@ -29,6 +29,7 @@ import json
 import math
 import struct
 import subprocess
+import threading
 import time
 from collections.abc import Iterator
 from enum import Enum
@@ -119,13 +120,15 @@ class LogWriter:
     """Writes rows (dicts over :data:`COLUMNS`) and events into one MCAP file."""
 
     def __init__(self, path: str | Path, meta: dict[str, Any],
-                 attachments: dict[str, Path | bytes] | None = None) -> None:
+                 attachments: dict[str, Path | bytes] | None = None,
+                 t0_unix_s: float | None = None) -> None:
+        """``t0_unix_s``: the Unix time of loop time 0 (default: now), the messages' clock."""
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._f: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in close()
         self._w = Writer(self._f, compression=CompressionType.NONE)
         self._w.start(profile="", library=f"flightctl {library_versions()['flightctl']}")
-        self.t0_unix_s = time.time()
+        self.t0_unix_s = time.time() if t0_unix_s is None else t0_unix_s
         header = {"schema_version": SCHEMA_VERSION, "units": UNITS, "frames": FRAMES,
                   "columns": list(COLUMNS), "versions": library_versions(),
                   "git": git_describe(),
@@ -145,6 +148,32 @@ class LogWriter:
         self.rows = 0
         self.events = 0
         self.closed = False
+        # The live publisher writes its Foxglove channels from a thread of its own.
+        self._lock = threading.Lock()
+        self._extra_sequence: dict[int, int] = {}
+
+    def add_channel(self, topic: str, schema_name: str, schema_encoding: str,
+                    schema_data: bytes, message_encoding: str) -> int:
+        """One more channel (the live view's Foxglove topics) beside the tick and event ones;
+        its id for :meth:`write_message`."""
+        with self._lock:
+            schema = self._w.register_schema(schema_name, schema_encoding, schema_data)
+            channel = self._w.register_channel(topic, message_encoding, schema)
+            self._extra_sequence[channel] = 0
+            return int(channel)
+
+    def write_message(self, channel: int, t: float, data: bytes) -> None:
+        """A message on a channel of :meth:`add_channel`, at loop time ``t``."""
+        with self._lock:
+            if self.closed:
+                return
+            seq = self._extra_sequence[channel]
+            self._extra_sequence[channel] = seq + 1
+            self._w.add_message(channel, self._stamp(t), data, self._stamp(t), seq)
+
+    def stamp_ns(self, t: float) -> int:
+        """Loop time ``t`` as the log's message time (Unix ns)."""
+        return self._stamp(t)
 
     def _stamp(self, t: float) -> int:
         return int((self.t0_unix_s + t) * 1e9)
@@ -153,25 +182,28 @@ class LogWriter:
         """One tick; ``row`` maps every column to its value (missing ones are written null)."""
         t = float(row["t"])
         data = json.dumps({c: _clean(row.get(c)) for c in COLUMNS}).encode()
-        self._w.add_message(self._tick, self._stamp(t), data, self._stamp(t), self.rows)
-        self.rows += 1
-        if self.rows % FLUSH_EVERY == 0:
-            self._w.flush()
+        with self._lock:
+            self._w.add_message(self._tick, self._stamp(t), data, self._stamp(t), self.rows)
+            self.rows += 1
+            if self.rows % FLUSH_EVERY == 0:
+                self._w.flush()
 
     def event(self, t: float, kind: str, data: dict[str, Any]) -> None:
         msg = json.dumps({"t": round(t, 4), "kind": kind, **_clean(data)}).encode()
-        self._w.add_message(self._event, self._stamp(t), msg, self._stamp(t), self.events)
-        self.events += 1
-        self._w.flush()
+        with self._lock:
+            self._w.add_message(self._event, self._stamp(t), msg, self._stamp(t), self.events)
+            self.events += 1
+            self._w.flush()
 
     def close(self, summary: dict[str, Any] | None = None) -> None:
-        if self.closed:
-            return
-        self.closed = True
-        if summary is not None:
-            self._w.add_metadata(SUMMARY_KEY, {"summary": json.dumps(_clean(summary))})
-        self._w.finish()
-        self._f.close()
+        with self._lock:
+            if self.closed:
+                return
+            self.closed = True
+            if summary is not None:
+                self._w.add_metadata(SUMMARY_KEY, {"summary": json.dumps(_clean(summary))})
+            self._w.finish()
+            self._f.close()
 
     def __enter__(self) -> LogWriter:
         return self

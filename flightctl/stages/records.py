@@ -72,6 +72,9 @@ class TickRecord:
     safety_action: str
     compute_ms: float
     lateness_ms: float
+    preview_pos: np.ndarray | None = None   # the platform prediction over the horizon (N+1, 3)
+    plan_pos: np.ndarray | None = None      # the MPC's predicted positions (N+1, 3; NaN rows:
+    # not computed, the loop does not need them)
 
 
 @dataclass
@@ -151,4 +154,5 @@ def tick_record(t: float, phase: str, x: np.ndarray | None, obs: VehicleObservat
         solve_ms=result.solve_time_s * 1e3 if result else 0.0,
         u=pad4(result.u) if result else np.zeros(4),
         du=pad4(result.du) if result else np.zeros(4), command=cmd,
-        safety_action=action, compute_ms=compute_s * 1e3, lateness_ms=lateness_s * 1e3)
+        safety_action=action, compute_ms=compute_s * 1e3, lateness_ms=lateness_s * 1e3,
+        preview_pos=pp, plan_pos=result.predicted_x[:, :3] if result else None)

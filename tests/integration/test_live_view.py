@@ -1,0 +1,124 @@
+"""The live view: a SITL flight served over the Foxglove SDK's WebSocket server, watched by a
+client speaking the Foxglove WebSocket protocol; the flight log holds the same channels with
+the same Foxglove schemas, and the shipped layout names only channels that exist."""
+
+from __future__ import annotations
+
+import base64
+import json
+import socket
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from mcap.reader import make_reader
+
+from flightctl.beacon.bridge import BeaconBridge, BridgeConfig
+from flightctl.flightconfig import FlightConfig
+from flightctl.flightlog.recorder import open_log
+from flightctl.fly import DEFAULT_PARAMS, FOXGLOVE_LAYOUT, fly_uri
+from flightctl.live.client import FoxgloveClient
+from flightctl.live.scene import LOG_TOPIC, SCENE_TOPIC, TF_TOPIC, TICK_TOPIC
+from flightctl.loop import WallClock
+from flightctl.sitl import Sitl
+from flightctl.vehicle import load_vehicle
+
+FOXGLOVE_TOPICS = (TF_TOPIC, SCENE_TOPIC, LOG_TOPIC)
+
+
+def _free_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _decoder(schema_name: str, descriptor_set: bytes) -> Any:
+    fds = descriptor_pb2.FileDescriptorSet.FromString(descriptor_set)
+    pool = descriptor_pool.DescriptorPool()
+    for fd in fds.file:
+        pool.Add(fd)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema_name))
+
+
+def test_a_live_flight_reaches_a_foxglove_client_and_its_log_has_the_same_channels(tmp_path):
+    port = _free_tcp_port()
+    client = FoxgloveClient(f"ws://127.0.0.1:{port}")
+    clock = WallClock()
+    bridge = BeaconBridge(BridgeConfig("udpin:127.0.0.1:0", None, insecure=True,
+                                       latency_s=0.02), lambda m: m - clock.t0)
+    log = tmp_path / "flight.mcap"
+    stop_at = clock.now() + 25.0
+    args = ["--params", str(DEFAULT_PARAMS), "--scenario", "line", "--state-noise", "0.0005",
+            "--beacon-rate", "100", "--beacon-noise", "0.005", "--beacon-latency-ms", "20",
+            "--beacon-follow-target", "--beacon-insecure"]
+    with bridge, Sitl([*args, "--beacon", f"127.0.0.1:{bridge.address[1]}"]) as sitl:
+        client.start(wait_s=None)   # connects as soon as the flight's server is up
+        _, summary = fly_uri(sitl.uri, bridge, clock, FlightConfig(), load_vehicle(), log,
+                             params_file=DEFAULT_PARAMS, live=("127.0.0.1", port),
+                             operator_stop=lambda: clock.now() > stop_at)
+    time.sleep(0.2)
+    client.close()
+    assert summary["final_phase"] == "LANDED"
+    assert summary["live"]["address"] == f"ws://127.0.0.1:{port}"
+    assert summary["live"]["dropped"] == 0 and summary["live"]["errors"] == 0
+
+    # every channel advertised with its Foxglove schema; the main ones carry nearly every tick
+    assert client.error is None or "ConnectionClosed" in client.error, client.error
+    assert client.connected, (client.attempts, client.frames)
+    advertised = {ch["topic"]: ch for ch in client.channels.values()}
+    assert set(advertised) == {TF_TOPIC, SCENE_TOPIC, LOG_TOPIC, TICK_TOPIC}, client.frames
+    ticks = open_log(log).rows
+    received = client.topic(TICK_TOPIC)
+    assert len(received) >= 0.95 * len(ticks), (len(received), len(ticks))
+    assert len(client.topic(TF_TOPIC)) >= 0.95 * len(ticks)
+    delays_ms = [(m.rx_unix_ns - m.log_time_ns) / 1e6 for m in received]
+    assert float(np.median(delays_ms)) <= 50.0
+
+    properties = json.loads(advertised[TICK_TOPIC]["schema"])["properties"]
+    phases = set()
+    for m in received:
+        tick = json.loads(m.payload)
+        assert set(tick) <= set(properties)
+        phases.add(tick["phase"])
+    assert {"APPROACH", "DESCEND", "LANDED"} <= phases
+    tf_type = _decoder(advertised[TF_TOPIC]["schemaName"],
+                       base64.b64decode(advertised[TF_TOPIC]["schema"]))
+    last = tf_type.FromString(client.topic(TF_TOPIC)[-1].payload)
+    frames = {t.child_frame_id: t for t in last.transforms}
+    assert set(frames) == {"drone", "deck"} and frames["drone"].parent_frame_id == "world"
+    # the drone sits on the deck at the end: the two transforms nearly coincide
+    d, k = frames["drone"].translation, frames["deck"].translation
+    assert abs(d.x - k.x) < 0.05 and abs(d.y - k.y) < 0.05 and abs(d.z - k.z) < 0.05
+    scene_type = _decoder(advertised[SCENE_TOPIC]["schemaName"],
+                          base64.b64decode(advertised[SCENE_TOPIC]["schema"]))
+    scene = scene_type.FromString(client.topic(SCENE_TOPIC)[-1].payload)
+    deck = next(e for e in scene.entities if e.id == "deck")
+    assert (deck.cubes[0].size.x, deck.cubes[0].size.y) == (0.2, 0.1)   # the 10 x 20 cm deck
+
+    # the log: the same topics, schemas and encodings, as many transforms as ticks
+    with open(log, "rb") as f:
+        s = make_reader(f).get_summary()
+    assert s is not None
+    in_log = {ch.topic: (s.schemas[ch.schema_id], ch, s.statistics.channel_message_counts[cid])
+              for cid, ch in s.channels.items()}
+    for topic in FOXGLOVE_TOPICS:
+        schema, channel, _ = in_log[topic]
+        assert schema.name == advertised[topic]["schemaName"]
+        assert channel.message_encoding == advertised[topic]["encoding"] == "protobuf"
+        assert schema.data == base64.b64decode(advertised[topic]["schema"])
+    assert in_log[TF_TOPIC][2] == in_log[TICK_TOPIC][2] == len(ticks)
+
+    # the shipped layout plots and shows only channels the flight has
+    layout = json.loads(Path(FOXGLOVE_LAYOUT).read_text())
+    referenced = set()
+    for panel in layout["configById"].values():
+        for p in panel.get("paths", []):
+            topic, _, field = p["value"].partition(".")
+            referenced.add(topic)
+            assert field in properties, p["value"]
+        referenced.update(t for t in panel.get("topics", {}))
+        if "topicToRender" in panel:
+            referenced.add(panel["topicToRender"])
+    assert referenced and referenced <= set(in_log)

@@ -367,7 +367,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
                    beacon_hz=10.0 if rover else 100.0, beacon_noise_m=0.02 if rover else 0.005,
                    beacon_vel_noise_mps=0.02 if rover else 0.0,
                    positioning=args.positioning, mocap_deck=args.platform_source == "mocap",
-                   live=None if args.no_live else args.live)
+                   live=None if args.no_live else args.live, quiet=args.quiet)
     if args.json:
         print(json.dumps(summary))
     else:
@@ -386,6 +386,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
     from flightctl.link.crazyflie import LinkError
     from flightctl.loop import WallClock
     from flightctl.positioning.mocap import MocapError
+    from flightctl.progress import ConnectSteps
     from flightctl.vehicle import load_vehicle
 
     cfg = _with_qp_solver(_flight_config(args.config), args)
@@ -437,7 +438,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
                                   "alignment": alignment.describe()}, params_file=params,
                                  source_report=deck_line,
                                  positioning=session if args.positioning == "mocap" else None,
-                                 live=None if args.no_live else args.live)
+                                 live=None if args.no_live else args.live,
+                                 progress=ConnectSteps(quiet=args.quiet))
     except (LinkError, PreflightError, MocapError) as exc:
         print(f"flightctl fly: {exc}", file=sys.stderr)
         return EXIT_FAILED
@@ -676,6 +678,9 @@ def _live_address(text: str) -> tuple[str, int]:
 
 
 def _add_live_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--quiet", action="store_true",
+                   help="print no connect steps and no status line (warnings and the final "
+                        "summary still)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--live", type=_live_address, default=("127.0.0.1", 8765),
                    metavar="HOST:PORT",

@@ -41,6 +41,7 @@ from flightctl.live.server import LiveError, LivePublisher
 from flightctl.loop import FlightLoop, PlatformFeed, WallClock
 from flightctl.positioning.mocap import MocapSource
 from flightctl.positioning.session import MocapSession
+from flightctl.progress import ConnectSteps, StatusLine
 from flightctl.realtime import (
     CollectorPauses,
     companion_priority,
@@ -101,6 +102,7 @@ def fly_uri(uri: str, feed: PlatformFeed, clock: WallClock, cfg: FlightConfig,
             source_report: Callable[[], str] | None = None,
             positioning: MocapSession | None = None,
             live: tuple[str, int] | None = None,
+            progress: ConnectSteps | None = None,
             ) -> tuple[FlightLoop, dict[str, Any]]:
     """Fly one mission; return (loop, summary). Ctrl-C lands in place (on the ground: stops),
     a second Ctrl-C or ``operator_stop`` asks for the supervisor emergency stop. With
@@ -111,21 +113,36 @@ def fly_uri(uri: str, feed: PlatformFeed, clock: WallClock, cfg: FlightConfig,
     fix quality, measured while the link connected) is printed and logged before the loop
     starts. ``positioning`` (an open mocap session) forwards the drone's pose to the
     Crazyflie from the moment the link is up until it closes. ``live`` = (host, port): serve
-    the live Foxglove view there (the log gets its channels either way)."""
+    the live Foxglove view there (the log gets its channels either way). ``progress``
+    prints each step as it happens (default: to stderr); a flight stopped before it starts
+    (Ctrl-C, a refusal) still leaves a log at ``log_path`` saying at which step."""
     # cflib's threads and the feed share the GIL with the loop: a short switch interval keeps a
     # tick from waiting up to the default 5 ms for one of them.
     sys.setswitchinterval(0.0005)
+    steps = progress or ConnectSteps()
     TOC_CACHE_DIR.mkdir(parents=True, exist_ok=True)
     link = CrazyflieLink(uri, vehicle, cache_dir=str(TOC_CACHE_DIR))
-    link.connect()
-    if positioning is not None:
-        positioning.attach(lambda: link.cf)
     params_meta: dict[str, Any] = {"file": None, "verified": False}
     try:
+        steps.begin("link", f"connecting to {uri}")
+        cached = set(TOC_CACHE_DIR.glob("*.json"))
+        t_link = time.monotonic()
+        link.connect()
+        fetched = set(TOC_CACHE_DIR.glob("*.json")) - cached
+        steps.done("link", f"{uri} up in {time.monotonic() - t_link:.2f} s, TOC "
+                           + ("fetched" if fetched else "from the cache"))
+        if positioning is not None:
+            positioning.attach(lambda: link.cf)
         if params_file is not None:
+            steps.begin("params", f"verifying the firmware params against {params_file}")
             params_meta = preflight_params(link, Path(params_file))
-    except BaseException:
+            steps.done("params", f"the firmware params match {Path(params_file).name}")
+    except BaseException as exc:
         link.shutdown()
+        if log_path is not None:
+            write_stopped_log(log_path, steps, exc, {"uri": uri, "vehicle": vehicle.source,
+                                                     "config": _config_dict(cfg),
+                                                     **(meta or {})})
         raise
     recorder = None
     if log_path is not None:
@@ -136,9 +153,19 @@ def fly_uri(uri: str, feed: PlatformFeed, clock: WallClock, cfg: FlightConfig,
             flight_attachments(vehicle, cfg, params_file), t0_unix_s=time.time() - clock.now())
     publisher = start_publisher(live, recorder, cfg, clock)
     io = LinkVehicleIO(link, lambda m: m - clock.t0)
-    loop = FlightLoop(vehicle, io, feed, cfg, record=_fan_out_records(recorder, publisher),
+    latest: list[Any] = [None]
+    record = _fan_out_records(recorder, publisher)
+
+    def keep_latest(r: Any) -> None:
+        latest[0] = r
+        if record is not None:
+            record(r)
+    loop = FlightLoop(vehicle, io, feed, cfg, record=keep_latest,
                       event=_fan_out_events(recorder, publisher),
                       params_verified=params_meta["verified"] or params_file is None)
+    for done in steps.steps:
+        loop.event(clock.now(), "connect_step", done)
+    steps.on_done = lambda done: loop.event(clock.now(), "connect_step", done)
     if positioning is not None:
         loop.safety.positioning_age = positioning.age_s
     collector: CollectorPauses | None = None
@@ -147,12 +174,13 @@ def fly_uri(uri: str, feed: PlatformFeed, clock: WallClock, cfg: FlightConfig,
         on_loop(loop)
     if source_report is not None:
         line = source_report()
-        print(f"flightctl: {line}", file=sys.stderr, flush=True)
+        steps.done("platform source", line.removeprefix("platform source: "))
         loop.event(clock.now(), "platform_source", {"report": line})
     if positioning is not None:
         line = positioning.line()
-        print(f"flightctl: {line}", file=sys.stderr, flush=True)
+        steps.done("positioning", line.removeprefix("positioning: "))
         loop.event(clock.now(), "positioning", {"report": line})
+    status: StatusLine | None = None
     try:
         link.unlock_thrust()
         deadline = time.monotonic() + FIRST_TELEMETRY_TIMEOUT_S
@@ -176,9 +204,12 @@ def fly_uri(uri: str, feed: PlatformFeed, clock: WallClock, cfg: FlightConfig,
                                                   "reason": pinned.reason}}
             loop.event(clock.now(), "realtime_priority", loop.realtime_priority)
             flight_start_s = time.monotonic()
+            status = StatusLine(loop, lambda: latest[0], steps, steps.quiet).start()
             loop.run(clock, should_stop=lambda: intr.requested or operator_stop(),
                      should_land=lambda: intr.land_requested)
     finally:
+        if status is not None:
+            status.stop()
         landed = link.shutdown()
         if positioning is not None:
             positioning.close()   # while its frames still flow: its thread leaves the library
@@ -198,6 +229,23 @@ def fly_uri(uri: str, feed: PlatformFeed, clock: WallClock, cfg: FlightConfig,
                 recorder.event(clock.now(), "shutdown", {"supervisor_landed": landed})
                 recorder.close(summary)
     return loop, summary or {}
+
+
+def write_stopped_log(path: str | Path, steps: ConnectSteps, exc: BaseException,
+                      meta: dict[str, Any]) -> None:
+    """The log of a flight that stopped before it started: its steps, where it stopped and
+    why (``logs show`` prints it)."""
+    reason = "interrupted (Ctrl-C)" if isinstance(exc, KeyboardInterrupt) else \
+        (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+    where = steps.current or "start"
+    recorder = FlightRecorder(path, {"mode": meta.pop("mode", "fly"), **meta,
+                                     "stopped_before_flight": True})
+    for done in steps.steps:
+        recorder.event(done["t_s"], "connect_step", done)
+    t = time.monotonic() - steps.t0
+    recorder.event(t, "stopped", {"at": where, "reason": reason})
+    recorder.close({"landed": False, "stopped_at": where, "stopped_reason": reason,
+                    "connect_steps": steps.steps})
 
 
 def start_publisher(live: tuple[str, int] | None, recorder: FlightRecorder | None,
@@ -342,7 +390,8 @@ def demo(scenario: str = "ellipse", speed_mps: float = 1.0, out_dir: str | Path 
          beacon_message: str = "global_position_int",
          alignment: Alignment | None = None, autopilot: bool = False,
          rtk_after_s: float = 0.0, positioning: str = "deck",
-         mocap_deck: bool = False, live: tuple[str, int] | None = None) -> dict[str, Any]:
+         mocap_deck: bool = False, live: tuple[str, int] | None = None,
+         quiet: bool = False) -> dict[str, Any]:
     """A full SITL dry run: world up, fly, land, world down; summary with ground truth.
     The platform is seen only through the world's signed beacon and the bridge: by default
     100 Hz, 5 mm position noise (vertical 1 cm), exact velocity, 20 ms latency; below 100 Hz
@@ -357,7 +406,8 @@ def demo(scenario: str = "ellipse", speed_mps: float = 1.0, out_dir: str | Path 
     Crazyflie's own positioning deck) or "mocap" (no deck: the room's motion capture, read
     with the motioncapture package and sent to the Crazyflie as external pose);
     ``mocap_deck``: the deck's mocap body is the platform source instead of the beacon.
-    ``live``: serve the live Foxglove view at (host, port)."""
+    ``live``: serve the live Foxglove view at (host, port). ``quiet``: no connect steps and
+    no status line."""
     if positioning not in ("deck", "mocap"):
         raise ValueError(f"positioning must be 'deck' or 'mocap', got {positioning!r}")
     out = Path(out_dir)
@@ -438,7 +488,8 @@ def demo(scenario: str = "ellipse", speed_mps: float = 1.0, out_dir: str | Path 
                      "alignment": (alignment or IDENTITY).describe()}, operator_stop,
                     params_file=DEFAULT_PARAMS, final_summary=with_ground_truth,
                     source_report=deck_line,
-                    positioning=session if positioning == "mocap" else None, live=live)
+                    positioning=session if positioning == "mocap" else None, live=live,
+                    progress=ConnectSteps(quiet=quiet))
     finally:
         bridge.close()
         if session is not None:

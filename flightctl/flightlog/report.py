@@ -54,6 +54,8 @@ def describe(log: FlightLog) -> dict[str, Any]:
         "phases": phase_spans(t, cols["phase"]),
         "final_phase": str(cols["phase"][-1]) if t.size else None,
         "landed": s.get("landed"),
+        "stopped_at": s.get("stopped_at"),
+        "stopped_reason": s.get("stopped_reason"),
         "touchdown_offset_m": s.get("touchdown_offset_m"),
         "rel_speed_mps": s.get("rel_speed_mps"),
         "touchdown_source": s.get("touchdown_source"),
@@ -88,6 +90,9 @@ def format_description(d: dict[str, Any]) -> str:
                  + (", ".join(d["attachments"]) or "none"))
     lines.append("  phases: " + " -> ".join(f"{p['name']}@{p['t_start_s']:.2f}"
                                            for p in d["phases"]))
+    if d.get("stopped_at"):
+        lines.append(f"  stopped before the flight, at step {d['stopped_at']}: "
+                     f"{d.get('stopped_reason')}")
     if d["landed"] is None:
         lines.append(f"  landing: not recorded (final phase {d['final_phase']})")
     else:

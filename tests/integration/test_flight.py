@@ -3,6 +3,7 @@ real cflib over udp:// (the world is a separate process; nothing is mocked)."""
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 import time
@@ -212,8 +213,53 @@ def test_sitl_ellipse_landing_through_a_signed_10hz_beacon(tmp_path):
     assert _deck_inside(s["touchdown_offset_m"]) and s["rel_speed_mps"][1] <= 0.5
 
 
+def _in_a_terminal(argv: list[str], timeout_s: float = 120.0) -> tuple[int, str]:
+    """Run ``python -m flightctl ARGV`` with a pseudo-terminal as its stdin, stdout and
+    stderr; (exit code, everything it wrote)."""
+    import os
+    import pty
+    import select
+
+    master, slave = pty.openpty()
+    proc = subprocess.Popen([sys.executable, "-m", "flightctl", *argv], stdin=slave,
+                            stdout=slave, stderr=slave, close_fds=True)
+    os.close(slave)
+    out = b""
+    deadline = time.monotonic() + timeout_s
+    try:
+        while time.monotonic() < deadline:
+            ready, _, _ = select.select([master], [], [], 0.5)
+            if ready:
+                try:
+                    data = os.read(master, 65536)
+                except OSError:   # EIO: the child closed the terminal
+                    break
+                if not data:
+                    break
+                out += data
+            elif proc.poll() is not None:
+                break
+        code = proc.wait(timeout=max(1.0, deadline - time.monotonic()))
+    finally:
+        os.close(master)
+        if proc.poll() is None:
+            proc.kill()
+    return code, out.decode(errors="replace")
+
+
 def test_full_landing_over_udp_through_cflib(tmp_path):
-    s = demo("line", 1.0, tmp_path, seed=0, plots=True)
+    # `flightctl demo` as a user runs it, in a terminal: each connect step as it happens, in
+    # order, then the status line rewritten in place, then the summary (--json).
+    code, text = _in_a_terminal(["demo", "--scenario", "line", "--seed", "0", "--json",
+                                 "--no-live", "--out", str(tmp_path)])
+    lines = text.replace("\r\n", "\n").split("\n")
+    s = json.loads(next(line for line in reversed(lines) if line.startswith('{"')))
+    assert code == 0, text[-2000:]
+    marks = ["link: connecting to udp://127.0.0.1:", "TOC ", "params: verifying",
+             "params: the firmware params match", "platform source: ", "preflight: ",
+             "\r\x1b[KAPPROACH", "\r\x1b[KDESCEND"]
+    at = [text.find(m) for m in marks]
+    assert all(i >= 0 for i in at) and at == sorted(at), list(zip(marks, at, strict=True))
     assert s["landed"], (s["final_phase"], s["landing_checks"], s["phases"])
     assert _deck_inside(s["touchdown_offset_m"])
     # The world's touchdown time, on the loop's clock, falls in the loop's own descent.
@@ -367,3 +413,44 @@ def test_motor_commands_over_a_10_ms_link_land_through_the_commands_in_flight(sc
     held = run_landing(VEHICLE, make_path(scenario, speed_mps=1.0),
                        FlightConfig().with_(motor_latency_compensation=False), run)
     assert not held["landed"]
+
+
+def test_ctrl_c_while_connecting_leaves_a_log_saying_where_it_stopped(tmp_path):
+    import os
+    import pty
+    import select
+    import signal
+    import socket
+
+    from flightctl.flightlog.recorder import open_log
+
+    silent = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)   # takes datagrams, answers none
+    silent.bind(("127.0.0.1", 0))
+    log = tmp_path / "flight.mcap"
+    master, slave = pty.openpty()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "flightctl", "fly", "--uri",
+         f"udp://127.0.0.1:{silent.getsockname()[1]}", "--beacon", "udpin:127.0.0.1:0",
+         "--insecure", "--no-live", "--log", str(log)],
+        stdin=slave, stdout=slave, stderr=slave, close_fds=True)
+    os.close(slave)
+    out = b""
+    try:
+        deadline = time.monotonic() + 30.0
+        while b"link: connecting" not in out and time.monotonic() < deadline:
+            if select.select([master], [], [], 0.2)[0]:
+                out += os.read(master, 65536)
+        assert b"link: connecting" in out, out
+        proc.send_signal(signal.SIGINT)
+        code = proc.wait(timeout=10.0)
+    finally:
+        os.close(master)
+        silent.close()
+        if proc.poll() is None:
+            proc.kill()
+    assert code == 130
+    stopped = open_log(log)
+    assert stopped.summary["stopped_at"] == "link"
+    assert stopped.summary["stopped_reason"] == "interrupted (Ctrl-C)"
+    assert stopped.rows == [] and stopped.complete
+    assert next(e for e in stopped.events if e["kind"] == "stopped")["at"] == "link"

@@ -5,6 +5,7 @@ from __future__ import annotations
 import yaml
 
 from flightctl.cli import main
+from flightctl.flightlog.recorder import open_log
 from flightctl.fly import DEFAULT_PARAMS
 from flightctl.sitl import Sitl
 
@@ -22,7 +23,12 @@ def test_fly_refuses_a_vehicle_whose_firmware_params_differ(tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 1
     assert "pid_rate.roll_kp" in err and "flightctl params push" in err
-    assert not log.exists(), "nothing flew, so no flight log"
+    # nothing flew; the log says where it stopped and why
+    stopped = open_log(log)
+    assert stopped.rows == [] and stopped.summary["stopped_at"] == "params"
+    assert "pid_rate.roll_kp" in stopped.summary["stopped_reason"] or \
+        "firmware params differ" in stopped.summary["stopped_reason"]
+    assert [e["step"] for e in stopped.events if e["kind"] == "connect_step"] == ["link"]
     assert report is not None and report["touchdowns"] == []
     assert report["supervisor_state"] != "FLYING"
 

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from flightctl.errors import ConfigError
 from flightctl.flightlog.record_cli import add_record_command
 from flightctl.flightlog.usd_cli import add_usd_command
 
@@ -39,6 +40,12 @@ def _add_view_commands(logs: argparse._SubParsersAction) -> None:
     q.add_argument("--csv", required=True, metavar="OUT")
     q.add_argument("--events", metavar="OUT", help="also the events as JSON lines")
     q.set_defaults(func=cmd_export)
+    q = logs.add_parser("report", help="one page about a flight: the summary and the key "
+                                       "plots, phases shaded (PNG or PDF)")
+    q.add_argument("file")
+    q.add_argument("--out", default=None,
+                   help="the page, .png or .pdf (default: <file>_report.png)")
+    q.set_defaults(func=cmd_report)
     q = logs.add_parser("plot", help="the paper's figures and a landing close-up as PNG")
     q.add_argument("file")
     q.add_argument("--out", default=None, help="directory (default: <file>_plots)")
@@ -91,6 +98,20 @@ def cmd_export(args: argparse.Namespace) -> int:
     if args.events:
         m = export_events(log, args.events)
         print(f"{args.events}: {m} events")
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from flightctl.flightlog.page import FORMATS, write_report
+
+    out = Path(args.out) if args.out else Path(args.file).with_name(
+        Path(args.file).stem + "_report.png")
+    if out.suffix.lower() not in FORMATS:
+        raise ConfigError(f"--out: the report is written as .png or .pdf, got {out}")
+    log = _open(args.file)
+    if not log.rows:
+        raise ConfigError(f"{args.file}: no ticks to report (the flight never started)")
+    print(write_report(log, out))
     return 0
 
 

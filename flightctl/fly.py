@@ -123,11 +123,13 @@ def fly_uri(uri: str, feed: PlatformFeed, clock: WallClock, cfg: FlightConfig,
     TOC_CACHE_DIR.mkdir(parents=True, exist_ok=True)
     link = CrazyflieLink(uri, vehicle, cache_dir=str(TOC_CACHE_DIR))
     params_meta: dict[str, Any] = {"file": None, "verified": False}
+    connected = False
     try:
         steps.begin("link", f"connecting to {uri}")
         cached = set(TOC_CACHE_DIR.glob("*.json"))
         t_link = time.monotonic()
         link.connect()
+        connected = True
         fetched = set(TOC_CACHE_DIR.glob("*.json")) - cached
         steps.done("link", f"{uri} up in {time.monotonic() - t_link:.2f} s, TOC "
                            + ("fetched" if fetched else "from the cache"))
@@ -138,7 +140,10 @@ def fly_uri(uri: str, feed: PlatformFeed, clock: WallClock, cfg: FlightConfig,
             params_meta = preflight_params(link, Path(params_file))
             steps.done("params", f"the firmware params match {Path(params_file).name}")
     except BaseException as exc:
-        link.shutdown()
+        if connected:
+            link.shutdown()
+        else:
+            link.abandon()
         if log_path is not None:
             write_stopped_log(log_path, steps, exc, {"uri": uri, "vehicle": vehicle.source,
                                                      "config": _config_dict(cfg),

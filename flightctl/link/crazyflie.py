@@ -339,6 +339,11 @@ class CrazyflieLink:
         self._teardown()
         return landed
 
+    def abandon(self) -> None:
+        """Close a link that never came up (no stop setpoints to stream: nothing flew)."""
+        self._closing = True
+        self._teardown()
+
     def _teardown(self) -> None:
         cf, self.cf = self.cf, None
         if cf is None:

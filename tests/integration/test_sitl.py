@@ -329,8 +329,12 @@ def test_link_round_trip_is_the_median_of_recent_pings_not_cflibs_p95():
 
     from flightctl.link.crazyflie import RTT_WINDOW, CrazyflieLink
 
+    from flightctl.link.options import TOC_CACHE_DIR
+
     with Sitl(["--platform-start", "1000", "--latency-ms", "20"]) as s:
-        link = CrazyflieLink(s.uri, load_vehicle())
+        # the TOC from the cache: fetched item by item over 40 ms round trips it took 6 s
+        TOC_CACHE_DIR.mkdir(parents=True, exist_ok=True)
+        link = CrazyflieLink(s.uri, load_vehicle(), cache_dir=str(TOC_CACHE_DIR))
         link.connect()
         try:
             deadline = time.monotonic() + 10.0

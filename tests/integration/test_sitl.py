@@ -328,7 +328,6 @@ def test_link_round_trip_is_the_median_of_recent_pings_not_cflibs_p95():
     from cflib.crtp.crtpstack import CRTPPacket, CRTPPort
 
     from flightctl.link.crazyflie import RTT_WINDOW, CrazyflieLink
-
     from flightctl.link.options import TOC_CACHE_DIR
 
     with Sitl(["--platform-start", "1000", "--latency-ms", "20"]) as s:

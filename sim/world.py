@@ -45,6 +45,7 @@ from sim.world_mocap import WorldMocap
 DT_S = 0.001
 PARENT_CHECK_S = 0.5   # how often the world looks for its parent (WorldConfig.parent_pid)
 MAX_CATCH_UP_S = 0.2
+RECEIVE_BUFFER_BYTES = 4 * 1024 * 1024
 TRUTH_COLUMNS = ("t", "x", "y", "z", "vx", "vy", "vz", "qw", "qx", "qy", "qz", "p", "q", "r",
                  "m1", "m2", "m3", "m4", "deck_x", "deck_y", "deck_z", "deck_heading",
                  "supervisor_state")
@@ -435,6 +436,10 @@ class World:
     # ---- real time --------------------------------------------------------------------
     def bind(self) -> int:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        # cflib sends bursts (a param or log TOC fetch, its bandwidth test): the default
+        # ~200 kB buffer held about 256 datagrams and dropped the rest in silence.
+        with contextlib.suppress(OSError):
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
         self.sock.bind((self.cfg.host, self.cfg.port))
         self.sock.setblocking(False)
         self._port = int(self.sock.getsockname()[1])

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import os
 import random
@@ -425,3 +426,26 @@ def _running(pid: int) -> bool:
             return False
         return True
     return state != "Z"
+
+
+def test_a_burst_of_2000_datagrams_is_received_whole():
+    """cflib's TOC fetches and bandwidth test send bursts; the world's receive buffer takes
+    2000 datagrams sent back to back (the default one held 256 and dropped the rest)."""
+    import socket
+
+    with Sitl(["--platform-start", "1000"]) as s:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            for i in range(2000):
+                sock.sendto(bytes([0xF3]) + i.to_bytes(2, "little"), ("127.0.0.1", s.port))
+            sock.settimeout(1.0)
+            echoes = 0
+            with contextlib.suppress(TimeoutError):
+                while True:
+                    sock.recvfrom(64)
+                    echoes += 1
+        finally:
+            sock.close()
+        report = s.stop()
+    assert report is not None and report["uplink"]["received"] == 2000
+    assert echoes == 2000

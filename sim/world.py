@@ -652,6 +652,8 @@ class World:
                             "extpos_received": fw.extpos_received,
                             "extpos_fused": fw.extpos.updates},
             "mocap": self.mocap.report() if self.mocap is not None else None,
+            "high_level": {"commands": dict(fw.hl.commands),
+                           "unsupported": dict(fw.hl.unsupported)},
         }
 
     def _write_outputs(self, report: dict[str, Any]) -> None:

@@ -31,6 +31,7 @@ from sim.crazyflie.controller import ControlOutput, PidController, cap_motors, l
 from sim.crazyflie.crtp import MalformedPacketError, Port, encode, parse
 from sim.crazyflie.extpos import ExternalPositionEstimator
 from sim.crazyflie.fwtypes import NULL_SETPOINT, fw_state, level_out, to_firmware
+from sim.crazyflie.hl_commander import LOW_LEVEL_PRIORITY_MS, HighLevelCommander
 from sim.crazyflie.imu import Imu
 from sim.crazyflie.logsvc import LogService
 from sim.crazyflie.params import ParamService
@@ -150,6 +151,8 @@ class SimulatedCrazyflie:
         self.setpoint: Setpoint = STOP
         self.motors_on = False
         self.setpoint_ms: int | None = None
+        self.hl = HighLevelCommander()
+        self.low_level_ms: int | None = None   # the last low-level setpoint (its priority)
         self.thrust_locked = True
         self.estop = False
         self.estop_reason = ""
@@ -225,6 +228,9 @@ class SimulatedCrazyflie:
             return []
         if port == Port.SUPERVISOR:
             return self._supervisor(ch, data, now_ms)
+        if port == Port.SETPOINT_HL:
+            self.hl.handle(data, now_ms / 1000.0, self.est.pos, self.est.euler[2])
+            return []
         if port == Port.LOCALIZATION:
             if ch == 0:
                 self._external_position(struct.unpack("<fff", data), now_ms)
@@ -283,14 +289,17 @@ class SimulatedCrazyflie:
                 self.thrust_locked = False
             sp = Setpoint(Mode.ATTITUDE, roll=sp.roll, pitch=sp.pitch, yaw_rate=sp.yaw_rate)
         self._accept(sp, now_ms)
+        self.low_level_ms = now_ms
 
     def _generic(self, ch: int, data: bytes, now_ms: int) -> None:
         if ch == 1:
             if data[:1] != b"\x00" or len(data) != 5:
                 raise CommanderError("unknown commander meta command")
-            self._accept(STOP, now_ms)  # priority relaxed; no high-level planner is simulated
+            self._accept(STOP, now_ms)
+            self.low_level_ms = None    # notify-setpoint-stop: the high level may take over
             return
         self._accept(decode_generic(data), now_ms)
+        self.low_level_ms = now_ms
 
     def _accept(self, sp: Setpoint, now_ms: int) -> None:
         self.setpoint, self.setpoint_ms = sp, now_ms
@@ -341,6 +350,11 @@ class SimulatedCrazyflie:
         25 Hz, the setpoint it allows, the controller, and the motors when allowed."""
         self.now_ms = now_ms
         self._estimate(s)
+        if self.hl.active and (self.low_level_ms is None
+                               or now_ms - self.low_level_ms > LOW_LEVEL_PRIORITY_MS):
+            hl = self.hl.setpoint(now_ms / 1000.0)
+            if hl is not None:
+                self._accept(hl, now_ms)
         if self.estop_watchdog_until is not None and now_ms > self.estop_watchdog_until:
             self.emergency_stop("e-stop watchdog expired")
         if self.battery.state == PmState.SHUT_DOWN:

@@ -449,3 +449,37 @@ def test_a_burst_of_2000_datagrams_is_received_whole():
         report = s.stop()
     assert report is not None and report["uplink"]["received"] == 2000
     assert echoes == 2000
+
+
+def test_cflibs_position_hl_commander_flies_the_sitl(tmp_path):
+    """The firmware's high-level commander: cflib's PositionHlCommander takes off, goes to a
+    point and lands, judged from the world's ground truth; an uploaded-trajectory command the
+    SITL does not simulate is counted by name, not dropped in silence."""
+    import numpy as np
+    from cflib.crazyflie import Crazyflie
+    from cflib.crazyflie.syncCrazyflie import SyncCrazyflie
+    from cflib.positioning.position_hl_commander import PositionHlCommander
+
+    from flightctl.link.options import TOC_CACHE_DIR
+
+    truth = tmp_path / "truth.csv"
+    TOC_CACHE_DIR.mkdir(parents=True, exist_ok=True)
+    with Sitl(["--platform-start", "1000", "--state-noise", "0.0005",
+               "--truth-log", str(truth)]) as s:
+        with SyncCrazyflie(s.uri, cf=Crazyflie(rw_cache=str(TOC_CACHE_DIR))) as scf:
+            with PositionHlCommander(scf, default_height=0.5, default_velocity=0.5,
+                                     controller=PositionHlCommander.CONTROLLER_PID) as pc:
+                pc.go_to(-0.6, 0.3, 0.5)
+            scf.cf.high_level_commander.start_trajectory(1, 1.0)
+            time.sleep(0.1)
+        report = s.stop()
+    assert report is not None
+    hl = report["high_level"]
+    assert hl["commands"]["takeoff"] == 1 and hl["commands"]["go_to"] >= 1
+    assert hl["commands"]["land"] == 1 and hl["unsupported"] == {"start_trajectory": 1}
+    assert "FLYING" in [state for _, state in report["supervisor_history"]]
+    t = np.loadtxt(truth, delimiter=",", skiprows=1)
+    pos = t[:, 1:4]
+    assert 0.45 <= pos[:, 2].max() <= 0.56, "took off to the default height"
+    assert np.linalg.norm(pos - np.array([-0.6, 0.3, 0.5]), axis=1).min() < 0.06
+    assert pos[-1, 2] < 0.02 and report["touchdowns"], "landed on the floor"

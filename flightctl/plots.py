@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -17,6 +18,29 @@ ATTITUDE_INPUTS = "attitude"
 attitude model's input w = [roll_c, pitch_c (rad), a_z (m/s^2)] (u4 unused)."""
 
 
+PHASE_COLOURS = {"PREFLIGHT": "#eeeeee", "TAKEOFF": "#dde8f5", "APPROACH": "#e3f1e0",
+                 "DESCEND": "#fdf0d5", "TOUCHDOWN": "#fbe0d0", "LANDED": "#e8e0f0",
+                 "ABORT": "#f8d0d0", "LAND_IN_PLACE": "#f8d0d0", "HOLD": "#f0f0c8"}
+
+
+def shade_phases(ax: Any, t: np.ndarray, phase: np.ndarray | None,
+                 named: bool = False) -> None:
+    """The mission's phases as bands behind the curves of a time plot (``named``: in the
+    legend, once each). No-op for a run without phases (a tracking run)."""
+    if phase is None or not len(t):
+        return
+    seen: set[str] = set()
+    start = 0
+    for k in range(1, len(t) + 1):
+        if k == len(t) or phase[k] != phase[start]:
+            name = str(phase[start])
+            ax.axvspan(float(t[start]), float(t[k - 1]), zorder=0, lw=0,
+                       color=PHASE_COLOURS.get(name, "#f4f4f4"),
+                       label=name if named and name not in seen else None)
+            seen.add(name)
+            start = k
+
+
 def _save(fig: plt.Figure, out: Path, name: str) -> Path:
     path = out / name
     fig.tight_layout()
@@ -28,7 +52,8 @@ def _save(fig: plt.Figure, out: Path, name: str) -> Path:
 def tracking_figures(a: dict[str, np.ndarray], out_dir: str | Path, title: str,
                      ts_s: float = 0.01, inputs: str = MOTOR_INPUTS) -> list[Path]:
     """Path, u and du (``inputs``: what u holds, :data:`ATTITUDE_INPUTS`), position error,
-    velocity error and compute time per tick."""
+    velocity error and compute time per tick; with ``a["phase"]`` (a flight) the time plots
+    shade the mission's phases."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t = a["t"]
@@ -59,6 +84,7 @@ def tracking_figures(a: dict[str, np.ndarray], out_dir: str | Path, title: str,
         ref = a["target_pos"] if key == "pos" else a["target_vel"]
         err = a[key] - ref
         fig, ax = plt.subplots(figsize=(7, 4))
+        shade_phases(ax, t, a.get("phase"), named=True)
         for i in range(3):
             ax.plot(t, err[:, i], lw=1, label=AXES[i])
         ax.plot(t, np.linalg.norm(err, axis=1), "k", lw=1.2, label="|e|")
@@ -66,10 +92,11 @@ def tracking_figures(a: dict[str, np.ndarray], out_dir: str | Path, title: str,
         ax.set_xlabel("t [s]")
         ax.set_ylabel(f"quadrotor - target [{unit}], world ENU")
         ax.set_title(f"{name}: {title}")
-        ax.legend(ncol=4)
+        ax.legend(ncol=4, fontsize=7)
         files.append(_save(fig, out, fname))
 
     fig, ax = plt.subplots(figsize=(7, 3.5))
+    shade_phases(ax, t, a.get("phase"))
     ax.plot(t, a["compute_ms"], lw=0.8, label="controller tick")
     ax.plot(t, a["solve_ms"], lw=0.8, label="QP update + solve")
     ax.axhline(ts_s * 1e3, color="r", lw=1, ls="--", label="deadline (Ts)")
@@ -87,6 +114,8 @@ def _control_figure(a: dict[str, np.ndarray], out: Path, title: str, inputs: str
     t = a["t"]
     if inputs == ATTITUDE_INPUTS:
         fig, (a1, a2, a3) = plt.subplots(3, 1, figsize=(7, 6.5), sharex=True)
+        for ax in (a1, a2, a3):
+            shade_phases(ax, t, a.get("phase"))
         for i, (name, sign) in enumerate((("roll_c", "+ right side down"),
                                           ("pitch_c", "+ nose down"))):
             a1.plot(t, np.degrees(a["u"][:, i]), lw=1, label=f"{name} ({sign})")
@@ -105,6 +134,8 @@ def _control_figure(a: dict[str, np.ndarray], out: Path, title: str, inputs: str
         a1.set_title(f"Attitude-model input w = [roll_c, pitch_c, a_z]: {title}")
     else:
         fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
+        for ax in (a1, a2):
+            shade_phases(ax, t, a.get("phase"))
         for i in range(4):
             a1.plot(t, a["u"][:, i], lw=1, label=f"m{i + 1}")
             a2.plot(t, a["du"][:, i], lw=1, label=f"m{i + 1}")

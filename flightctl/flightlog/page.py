@@ -15,23 +15,11 @@ from typing import Any
 import numpy as np
 
 from flightctl.flightlog.recorder import FlightLog
-from flightctl.flightlog.report import describe, format_description, phase_spans
+from flightctl.flightlog.report import describe, format_description
+from flightctl.plots import shade_phases
 
-PHASE_COLOURS = {"PREFLIGHT": "#eeeeee", "TAKEOFF": "#dde8f5", "APPROACH": "#e3f1e0",
-                 "DESCEND": "#fdf0d5", "TOUCHDOWN": "#fbe0d0", "LANDED": "#e8e0f0",
-                 "ABORT": "#f8d0d0", "LAND_IN_PLACE": "#f8d0d0", "HOLD": "#f0f0c8"}
 FORMATS = (".png", ".pdf")
 WRAP = 78   # characters of summary text per line beside the track
-
-
-def shade_phases(ax: Any, spans: list[dict[str, Any]], named: bool = False) -> None:
-    """Each phase as a band behind the curves (``named``: in the legend, once each)."""
-    seen: set[str] = set()
-    for p in spans:
-        name = str(p["name"])
-        ax.axvspan(p["t_start_s"], p["t_end_s"], color=PHASE_COLOURS.get(name, "#f4f4f4"),
-                   zorder=0, label=name if named and name not in seen else None)
-        seen.add(name)
 
 
 def write_report(log: FlightLog, out: str | Path) -> Path:
@@ -49,7 +37,6 @@ def write_report(log: FlightLog, out: str | Path) -> Path:
         raise ValueError(f"{log.path}: no ticks to report (the flight never started)")
     c = log.columns()
     t = c["t"]
-    spans = phase_spans(t, c["phase"])
     dx, dy = c["est_x"] - c["platform_x"], c["est_y"] - c["platform_y"]
     fig = plt.figure(figsize=(11.0, 8.5))
     grid = fig.add_gridspec(3, 2, height_ratios=(1.25, 1.0, 1.0), hspace=0.45, wspace=0.25)
@@ -76,14 +63,14 @@ def write_report(log: FlightLog, out: str | Path) -> Path:
     )
     for k, (cell, curves, label, title) in enumerate(panels):
         ax = fig.add_subplot(cell)
-        shade_phases(ax, spans, named=k == 0)
+        shade_phases(ax, t, c["phase"], named=k == 0)
         for y, name in curves:
             ax.plot(t, y, label=name)
         ax.set(xlabel="t [s] (loop clock)", ylabel=label, title=title)
         if k != 1:
             ax.legend(fontsize=6, loc="upper right", ncols=2)
     thrust = fig.add_subplot(grid[2, 1])
-    shade_phases(thrust, spans)
+    shade_phases(thrust, t, c["phase"])
     thrust.plot(t, c["cmd_thrust_n"], color="tab:red")
     thrust.set(xlabel="t [s] (loop clock)", ylabel="collective thrust [N]",
                title="setpoint thrust")

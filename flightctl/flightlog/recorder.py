@@ -475,4 +475,5 @@ def plot_arrays(cols: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         "meas_pos": stack("meas_x", "meas_y", "meas_z"),
         "u": stack("u1", "u2", "u3", "u4"), "du": stack("du1", "du2", "du3", "du4"),
         "compute_ms": cols["compute_ms"], "solve_ms": cols["solve_ms"],
+        "phase": cols["phase"],
     }

@@ -6,7 +6,7 @@ float32, or channel 1 type 8 ``EXT_POSE``), which its Kalman filter fuses with t
 is that filter reduced to what the ground station sees, position and velocity per world axis
 (kalman_core.c's structure and defaults, not trace-checked against it):
 
-    predict, every PREDICT_DT_S with the measured acceleration a:
+    predict, every PREDICT_DT_S with a the mean of the accelerations measured since the last:
         p += v dt + a dt^2 / 2,   v += a dt
         P = F P F^T + diag((q dt^2)^2, (q dt)^2),   F = [[1, dt], [0, 1]]
         q = procNoiseAcc: 0.5 m/s^2 (x, y), 1.0 m/s^2 (z)

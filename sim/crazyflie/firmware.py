@@ -122,6 +122,8 @@ class SimulatedCrazyflie:
         self.rng = rng
         self.positioning = positioning
         self.extpos = ExternalPositionEstimator()
+        self._acc_sum = [0.0, 0.0, 0.0, 0.0]   # world acceleration summed since the last
+        # prediction, and the number of samples
         self.extpos_received = 0
         self.on_extpos: Callable[[tuple[float, float, float], int], None] | None = None
         """Called with each external position received (the world times the mocap loop)."""
@@ -434,11 +436,22 @@ class SimulatedCrazyflie:
             self._noise_p, self._noise_v, self._noise_a = n_p, n_v, n_a
         e = self.est
         if self.positioning == "none":
+            # The Kalman filter predicts at 100 Hz with the IMU samples accumulated since
+            # its last prediction, averaged (estimator_kalman.c): an impact's 1 ms spike then
+            # moves the velocity by what it really changed, not ten times that.
+            acc = self._acc_sum
+            ax, ay, az = s.acc_world.tolist()
+            acc[0] += ax
+            acc[1] += ay
+            acc[2] += az
+            acc[3] += 1.0
             if self.now_ms % 10 == 0:
-                ax, ay, az = s.acc_world.tolist()
+                n = acc[3]
                 sigma = ACC_NOISE_G * G if self.attitude_noise_deg > 0 else 0.0
                 wx, wy, wz = self.rng.standard_normal(3).tolist() if sigma else (0.0, 0.0, 0.0)
-                self.extpos.predict((ax + sigma * wx, ay + sigma * wy, az + sigma * wz))
+                self.extpos.predict((acc[0] / n + sigma * wx, acc[1] / n + sigma * wy,
+                                     acc[2] / n + sigma * wz))
+                self._acc_sum = [0.0, 0.0, 0.0, 0.0]
             f = self.extpos
             e.pos = (f.pos[0], f.pos[1], f.pos[2])
             e.vel = (f.vel[0], f.vel[1], f.vel[2])

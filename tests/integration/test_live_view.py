@@ -1,6 +1,8 @@
 """The live view: a SITL flight served over the Foxglove SDK's WebSocket server, watched by a
 client speaking the Foxglove WebSocket protocol; the flight log holds the same channels with
-the same Foxglove schemas, and the shipped layout names only channels that exist."""
+the same Foxglove schemas, and the shipped layout names only channels that exist. The flight
+is a Crazyflie without a positioning deck, on the room's motion capture: its landing is
+checked here too."""
 
 from __future__ import annotations
 
@@ -12,20 +14,44 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from mcap.reader import make_reader
 
-from flightctl.beacon.bridge import BeaconBridge, BridgeConfig
 from flightctl.flightconfig import FlightConfig
 from flightctl.flightlog.recorder import open_log
-from flightctl.fly import DEFAULT_PARAMS, FOXGLOVE_LAYOUT, fly_uri
+from flightctl.fly import DEFAULT_PARAMS, FOXGLOVE_LAYOUT, fly_uri, for_mocap_deck
 from flightctl.live.client import FoxgloveClient
 from flightctl.live.scene import LOG_TOPIC, SCENE_TOPIC, TF_TOPIC, TICK_TOPIC
 from flightctl.loop import WallClock
+from flightctl.positioning.mocap import MocapSource
+from flightctl.positioning.session import MocapSession
 from flightctl.sitl import Sitl
 from flightctl.vehicle import load_vehicle
 
+pytest.importorskip("motioncapture")
+
 FOXGLOVE_TOPICS = (TF_TOPIC, SCENE_TOPIC, LOG_TOPIC)
+MOCAP_WORLD = ("--params", str(DEFAULT_PARAMS), "--positioning", "none", "--mocap", "0",
+               "--scenario", "line", "--state-noise", "0.0005", "--seed", "3")
+
+
+def _check_the_mocap_flight(summary: dict[str, Any], report: dict[str, Any], log: Path) -> None:
+    """Landed on the deck, every pose the station sent fused onboard, timed from capture."""
+    touchdowns = [t for t in report["touchdowns"] if t["surface"] == "deck"]
+    assert touchdowns and touchdowns[0]["stayed"], report["touchdowns"]
+    assert summary["final_phase"] == "LANDED" and not summary["safety_events"]
+    fw = report["positioning"]
+    assert fw["source"] == "none" and fw["extpos_fused"] == fw["extpos_received"] > 300
+    mocap = report["mocap"]
+    assert mocap["extpos"]["matched"] == fw["extpos_received"]
+    assert mocap["extpos"]["unmatched"] == 0
+    assert 5.0 <= mocap["extpos"]["latency_ms"]["p50"] <= 20.0   # 5 ms of it is the mocap's
+    flight = summary["positioning"]["extpos_in_flight"]
+    assert flight["api"] == "extpose" and flight["rate_hz"] == pytest.approx(100.0, rel=0.05)
+    assert flight["gap_ms"]["p50"] == pytest.approx(10.0, abs=1.0)
+    events = [e for e in open_log(log).events if e.get("kind") == "positioning"]
+    assert events and "external pose" in json.dumps(events[0])
 
 
 def _free_tcp_port() -> int:
@@ -43,24 +69,31 @@ def _decoder(schema_name: str, descriptor_set: bytes) -> Any:
 
 
 def test_a_live_flight_reaches_a_foxglove_client_and_its_log_has_the_same_channels(tmp_path):
+    # One SITL flight for two things: the live view, and a Crazyflie with no positioning deck
+    # flown on the room's motion capture (tests/integration/test_mocap.py has its failures).
     port = _free_tcp_port()
     client = FoxgloveClient(f"ws://127.0.0.1:{port}")
     clock = WallClock()
-    bridge = BeaconBridge(BridgeConfig("udpin:127.0.0.1:0", None, insecure=True,
-                                       latency_s=0.02), lambda m: m - clock.t0)
     log = tmp_path / "flight.mcap"
     stop_at = clock.now() + 25.0
-    args = ["--params", str(DEFAULT_PARAMS), "--scenario", "line", "--state-noise", "0.0005",
-            "--beacon-rate", "100", "--beacon-noise", "0.005", "--beacon-latency-ms", "20",
-            "--beacon-follow-target", "--beacon-insecure"]
-    with bridge, Sitl([*args, "--beacon", f"127.0.0.1:{bridge.address[1]}"]) as sitl:
+    with Sitl(list(MOCAP_WORLD)) as sitl:
+        assert sitl.mocap_uri is not None
+        session = MocapSession(MocapSource.parse(sitl.mocap_uri), "cf", "deck",
+                               lambda m: m - clock.t0).open()
         client.start(wait_s=None)   # connects as soon as the flight's server is up
-        _, summary = fly_uri(sitl.uri, bridge, clock, FlightConfig(), load_vehicle(), log,
-                             params_file=DEFAULT_PARAMS, live=("127.0.0.1", port),
-                             operator_stop=lambda: clock.now() > stop_at)
+        try:
+            _, summary = fly_uri(sitl.uri, session.deck, clock, for_mocap_deck(FlightConfig()),
+                                 load_vehicle(), log, params_file=DEFAULT_PARAMS,
+                                 positioning=session, live=("127.0.0.1", port),
+                                 operator_stop=lambda: clock.now() > stop_at)
+        finally:
+            session.close()
+        time.sleep(1.2)   # the world judges whether the drone stayed where it touched down
+        report = sitl.stop()
     time.sleep(0.2)
     client.close()
-    assert summary["final_phase"] == "LANDED"
+    assert report is not None
+    _check_the_mocap_flight(summary, report, log)
     assert summary["live"]["address"] == f"ws://127.0.0.1:{port}"
     assert summary["live"]["dropped"] == 0 and summary["live"]["errors"] == 0
 
@@ -96,6 +129,10 @@ def test_a_live_flight_reaches_a_foxglove_client_and_its_log_has_the_same_channe
     scene = scene_type.FromString(client.topic(SCENE_TOPIC)[-1].payload)
     deck = next(e for e in scene.entities if e.id == "deck")
     assert (deck.cubes[0].size.x, deck.cubes[0].size.y) == (0.2, 0.1)   # the 10 x 20 cm deck
+    # while the MPC plans, the horizon entity holds the platform prediction and its path
+    planned = [scene_type.FromString(m.payload) for m in client.topic(SCENE_TOPIC)]
+    horizons = [e for sc in planned for e in sc.entities if e.id == "horizon"]
+    assert any(len(e.lines) == 2 and len(e.lines[1].points) > 5 for e in horizons)
 
     # the log: the same topics, schemas and encodings, as many transforms as ticks
     with open(log, "rb") as f:

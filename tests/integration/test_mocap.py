@@ -1,6 +1,8 @@
 """A Crazyflie with no positioning deck, positioned by the room's motion capture: the SITL's
 Qualisys server read by the real ``motioncapture`` package, the drone's pose sent through
-cflib's external-position API over udp://, the deck's body as the platform source."""
+cflib's external-position API over udp://, the deck's body as the platform source. Its
+landing is checked with the live view's flight (tests/integration/test_live_view.py); here
+what stops it."""
 
 from __future__ import annotations
 
@@ -15,7 +17,6 @@ from typing import Any
 import pytest
 
 from flightctl.flightconfig import FlightConfig
-from flightctl.flightlog.recorder import open_log
 from flightctl.fly import DEFAULT_PARAMS, fly_uri, for_mocap_deck
 from flightctl.loop import FlightLoop, WallClock
 from flightctl.positioning.mocap import MocapSource
@@ -57,26 +58,6 @@ def _fly(tmp_path: Path, world: tuple[str, ...] = (), cfg: FlightConfig | None =
         report = sitl.stop()
     assert report is not None
     return summary, report
-
-
-def test_a_crazyflie_positioned_by_mocap_lands_on_the_mocap_tracked_deck(tmp_path):
-    summary, report = _fly(tmp_path)
-    (touchdown,) = [t for t in report["touchdowns"] if t["surface"] == "deck"] or [None]
-    assert touchdown is not None and touchdown["stayed"], report["touchdowns"]
-    assert summary["final_phase"] == "LANDED" and not summary["safety_events"]
-    # every pose the station sent reached the firmware's filter, timed from its capture
-    fw = report["positioning"]
-    assert fw["source"] == "none" and fw["extpos_fused"] == fw["extpos_received"] > 300
-    mocap = report["mocap"]
-    assert mocap["extpos"]["matched"] == fw["extpos_received"]
-    assert mocap["extpos"]["unmatched"] == 0
-    assert 5.0 <= mocap["extpos"]["latency_ms"]["p50"] <= 20.0   # 5 ms of it is the mocap's
-    flight = summary["positioning"]["extpos_in_flight"]
-    assert flight["api"] == "extpose" and flight["rate_hz"] == pytest.approx(100.0, rel=0.05)
-    assert flight["gap_ms"]["p50"] == pytest.approx(10.0, abs=1.0)
-    events = [e for e in open_log(tmp_path / "flight.mcap").events
-              if e.get("kind") == "positioning"]
-    assert events and "external pose" in json.dumps(events[0])
 
 
 def test_without_positioning_preflight_names_it_and_nothing_flies(tmp_path):

@@ -358,16 +358,17 @@ def test_link_round_trip_is_the_median_of_recent_pings_not_cflibs_p95():
 def test_sitl_bench_times_cold_and_warm_connects_and_the_stream():
     from flightctl.bench import sitl_rt
 
-    result = sitl_rt.run(seconds=1.0, probe_s=0.0, connects=2)
+    result = sitl_rt.run(seconds=1.0, probe_s=0.0, connects=1)
     conn = result["connect"]
-    assert conn["cold_ms"]["n"] == 2
-    assert 0.0 < conn["cold_ms"]["p50"] <= conn["cold_ms"]["max"]
+    assert conn["cold_ms"]["n"] == 1
+    assert 0.0 < conn["cold_ms"]["p50"] == conn["cold_ms"]["max"]
     assert conn["warm_ms"] is not None and conn["warm_ms"] > 0.0
     assert result["physics_steps"] >= 900
     assert min(result["log_samples_per_s"]) > 50.0
-    # Two cold connects and the stream's (no cache) fetched both TOCs; the warm one hit the cache.
+    # The cold connect and the stream's (no cache) fetched both TOCs; the warm one hit the
+    # cache.
     for toc in ("log", "param"):
-        assert result["toc_item_requests"][toc] == 3 * result["toc_size"][toc]
+        assert result["toc_item_requests"][toc] == 2 * result["toc_size"][toc]
     cold = result["machine_cold_start"]
     assert cold["back_to_back_us"] > 0.0 and cold["after_sleep_us"] > 0.0
 

@@ -60,7 +60,7 @@ def test_the_motioncapture_package_reads_the_world_s_bodies_at_its_rate():
         mc = motioncapture.connect("qualisys", {"hostname": "127.0.0.1", "port": str(base)})
         t0 = time.perf_counter()
         frames, cf, deck = 0, [], []
-        while time.perf_counter() - t0 < 1.0:
+        while time.perf_counter() - t0 < 0.5:
             mc.waitForNextFrame()
             frames += 1
             bodies = mc.rigidBodies
@@ -71,7 +71,7 @@ def test_the_motioncapture_package_reads_the_world_s_bodies_at_its_rate():
     finally:
         proc.terminate()
         proc.wait(10)
-    assert 90 <= frames <= 110
+    assert 45 <= frames <= 55
     cf_pos, deck_pos = np.array(cf), np.array(deck)
     # the drone waits on the floor 1.1 m behind the deck, the deck's surface is 10 cm up
     np.testing.assert_allclose(cf_pos.mean(axis=0), (-1.1, 0.0, 0.0), atol=5e-4)

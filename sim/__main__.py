@@ -15,6 +15,7 @@ from flightctl.realtime import other_cpus
 from sim.beacon import add_beacon_arguments, autopilot_config, beacon_config, hostport
 from sim.crazyflie.firmware import POSITIONING
 from sim.crazyflie.real_firmware import FirmwareBindingsMissingError
+from sim.crazyflie.tables import DECKS
 from sim.impair import Impairments
 from sim.mocap import MocapConfig
 from sim.path_options import SPEED_HELP, platform_speed
@@ -134,6 +135,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="where the Crazyflie's onboard position comes from: a positioning deck "
                         "(Lighthouse, Loco), or none: only the external positions a ground "
                         "station sends (from --mocap)")
+    p.add_argument("--decks", type=_decks, metavar="DECK[,DECK]",
+                   help="the decks attached (their deck.* params read 1): "
+                        + ", ".join(DECKS) + "; 'none' for a bare Crazyflie (default: "
+                        "lighthouse, none with --positioning none)")
     p.add_argument("--mocap", type=int, metavar="BASE_PORT",
                    help="run the room's motion capture: a Qualisys (QTM RT protocol) server "
                         "on HOST, tracking bodies 'cf' (the drone) and 'deck'; it listens on "
@@ -149,6 +154,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--avoid-cpu", type=int, metavar="CPU",
                    help="keep the world off this CPU (the flight loop's, with its one_cpu)")
     return p
+
+
+def _decks(text: str) -> tuple[str, ...]:
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    if names == ("none",):
+        return ()
+    bad = [n for n in names if n not in DECKS]
+    if bad or not names:
+        raise argparse.ArgumentTypeError(f"expected decks from {', '.join(DECKS)} (or none), "
+                                         f"got {text!r}")
+    return names
 
 
 def _mocap(args: argparse.Namespace) -> MocapConfig | None:
@@ -194,7 +210,7 @@ def main(argv: list[str] | None = None) -> int:
             beacon_autopilot=autopilot_config(args, "beacon-", args.seed + 4),
             faults=tuple(args.fault), fault_control=args.fault_control,
             firmware=args.firmware, thrust_model=args.thrust_model, plant=args.plant,
-            positioning=args.positioning, mocap=_mocap(args))
+            positioning=args.positioning, mocap=_mocap(args), decks=args.decks)
         world = World(cfg)
         port = world.bind()
     except (ConfigError, ValueError, OSError, FirmwareBindingsMissingError) as exc:

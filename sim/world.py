@@ -177,6 +177,7 @@ class WorldConfig:
     # the external positions the ground station sends (from ``mocap``).
     positioning: str = "deck"
     mocap: MocapConfig | None = None                 # the room's QTM server, if any
+    decks: tuple[str, ...] | None = None             # None: lighthouse, none without positioning
 
 
 @dataclass
@@ -227,7 +228,7 @@ class World:
                                      cfg.state_noise_mps, cfg.battery_soc, hover,
                                      cfg.battery_capacity_mah, ThrustModel(cfg.thrust_model),
                                      cfg.firmware, cfg.sensor_noise, cfg.thrust_scale,
-                                     cfg.positioning)
+                                     cfg.positioning, cfg.decks)
         if cfg.params_file:
             for name, value in read_stored_params(cfg.params_file).items():
                 if name not in self.fw.params.by_name:

@@ -115,7 +115,8 @@ class SimulatedCrazyflie:
                  hover_thrust_n: float = 0.275, battery_capacity_mah: float = 250.0,
                  thrust_model: ThrustModel = ThrustModel.COMPENSATED,
                  controller: str = "imitation", sensor_noise: bool = True,
-                 rotor_scale: float = 1.0, positioning: str = "deck") -> None:
+                 rotor_scale: float = 1.0, positioning: str = "deck",
+                 decks: tuple[str, ...] | None = None) -> None:
         if positioning not in POSITIONING:
             raise ValueError(f"positioning must be one of {', '.join(POSITIONING)}, got "
                              f"{positioning!r}")
@@ -128,7 +129,10 @@ class SimulatedCrazyflie:
         self.on_extpos: Callable[[tuple[float, float, float], int], None] | None = None
         """Called with each external position received (the world times the mocap loop)."""
         self.noise_m, self.noise_mps = state_noise_m, state_noise_mps
-        self.params = ParamService(default_params())
+        # Attached decks (deck.* params): a Lighthouse deck unless there is no positioning.
+        self.decks = decks if decks is not None else \
+            (("lighthouse",) if positioning == "deck" else ())
+        self.params = ParamService(default_params(self.decks))
         self._param_version = self.params.version
         self.controller = PidController(self.params.value)
         self.controller_kind = controller

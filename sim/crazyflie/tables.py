@@ -12,8 +12,28 @@ _VEL = {"x": (25.0, 1.0, 0.0), "y": (25.0, 1.0, 0.0), "z": (25.0, 15.0, 0.0)}
 _POS = {"x": (2.0, 0.0, 0.0), "y": (2.0, 0.0, 0.0), "z": (2.0, 0.5, 0.0)}
 
 
-def default_params() -> list[Param]:
-    """Every parameter the SITL exposes, in TOC order (grouped)."""
+DECKS = {"lighthouse": ("bcLighthouse4",), "loco": ("bcLoco", "bcDWM1000"),
+         "flow2": ("bcFlow2",), "zranger2": ("bcZRanger2",), "multiranger": ("bcMultiranger",),
+         "usd": ("bcUSD",), "ledring": ("bcLedRing",), "ai": ("bcAI",)}
+"""The decks ``--decks`` can attach and the ``deck.*`` params each sets to 1 (the firmware's
+deck drivers: PARAM_UINT8 | PARAM_RONLY, nonzero when attached)."""
+DECK_PARAMS = ("bcAI", "bcActiveMarker", "bcDWM1000", "bcFlow", "bcFlow2", "bcLedRing",
+               "bcLighthouse4", "bcLoco", "bcMultiranger", "bcOA", "bcUSD", "bcZRanger",
+               "bcZRanger2")
+
+
+def deck_params(decks: tuple[str, ...]) -> list[Param]:
+    """``deck.*``: every deck driver of a cf2_defconfig build, 1 for the attached ones."""
+    unknown = [d for d in decks if d not in DECKS]
+    if unknown:
+        raise ValueError(f"unknown deck {unknown[0]!r}: one of {', '.join(DECKS)}")
+    on = {name for d in decks for name in DECKS[d]}
+    return [Param("deck", name, "u8", 1.0 if name in on else 0.0, read_only=True)
+            for name in DECK_PARAMS]
+
+
+def default_params(decks: tuple[str, ...] = ("lighthouse",)) -> list[Param]:
+    """Every parameter the SITL exposes, in TOC order (grouped), with ``decks`` attached."""
     out: list[Param] = []
     for group, table in (("pid_rate", _PID_RATE), ("pid_attitude", _PID_ATTITUDE)):
         for axis, gains in table.items():
@@ -46,6 +66,17 @@ def default_params() -> list[Param]:
         Param("locSrv", "extPosStdDev", "float", EXT_POS_STD_M),
         Param("locSrv", "extQuatStdDev", "float", EXT_QUAT_STD),
         Param("kalman", "resetEstimation", "u8", 0),
+        # led_ring12.c (the effects a LED-ring deck shows; cflib's persistent_params example
+        # stores ring.effect)
+        Param("ring", "effect", "u8", 6, persistent=True),
+        Param("ring", "neffect", "u8", 20, read_only=True),
+        Param("ring", "solidRed", "u8", 20, persistent=True),
+        Param("ring", "solidGreen", "u8", 20, persistent=True),
+        Param("ring", "solidBlue", "u8", 20, persistent=True),
+        Param("ring", "headlightEnable", "u8", 0),
+        Param("ring", "fadeColor", "u32", 0, persistent=True),
+        Param("ring", "fadeTime", "float", 0.5, persistent=True),
+        *deck_params(decks),
         Param("firmware", "revision0", "u32", 0x5117E000, read_only=True),
         Param("firmware", "modified", "u8", 0, read_only=True),
         Param("cpu", "flash", "u16", 1024, read_only=True),

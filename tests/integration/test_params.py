@@ -147,7 +147,7 @@ def test_pull_writes_a_file_that_verify_accepts(tmp_path, capsys):
         assert params("pull", stored, "--stored-only")[0] == 0
         assert params("verify", stored)[0] == 0
     pulled = load_param_file(full)
-    assert len(pulled.entries) == 39  # every persistent param of the SITL
+    assert len(pulled.entries) == 45  # every persistent param of the SITL (6 of them ring.*)
     assert pulled.entries["pid_rate.yaw_kp"].stored_value is None
     assert pulled.entries["pid_rate.roll_ki"].default_value == 500.0
     # the stored-only pull is the file the SITL booted with

@@ -484,3 +484,30 @@ def test_cflibs_position_hl_commander_flies_the_sitl(tmp_path):
     assert 0.45 <= pos[:, 2].max() <= 0.56, "took off to the default height"
     assert np.linalg.norm(pos - np.array([-0.6, 0.3, 0.5]), axis=1).min() < 0.06
     assert pos[-1, 2] < 0.02 and report["touchdowns"], "landed on the floor"
+
+
+def test_cflib_finds_the_decks_the_ring_and_resets_the_estimator():
+    """What cflib's examples and cfclient read at connect: deck.* (here a Flow v2 and a LED
+    ring attached, no Lighthouse), ring.* (persistent effect), and reset_estimator's
+    kalman.resetEstimation, which acts on a deckless Crazyflie's filter."""
+    from cflib.crazyflie import Crazyflie
+    from cflib.crazyflie.syncCrazyflie import SyncCrazyflie
+    from cflib.utils.reset_estimator import reset_estimator
+
+    from flightctl.link.options import TOC_CACHE_DIR
+
+    TOC_CACHE_DIR.mkdir(parents=True, exist_ok=True)
+    with Sitl(["--platform-start", "1000", "--decks", "flow2,ledring", "--state-noise",
+               "0.0005"]) as s:
+        with SyncCrazyflie(s.uri, cf=Crazyflie(rw_cache=str(TOC_CACHE_DIR))) as scf:
+            p = scf.cf.param
+            assert p.get_value("deck.bcFlow2") == "1" and p.get_value("deck.bcLedRing") == "1"
+            assert p.get_value("deck.bcLighthouse4") == "0"
+            assert p.get_value("ring.effect") == "6"
+            assert p.toc.get_element_by_complete_name("ring.effect").is_persistent()
+            assert not p.toc.get_element_by_complete_name("deck.bcFlow2").is_persistent()
+            t0 = time.monotonic()
+            reset_estimator(scf)   # returns once kalman.varP* settle
+            assert time.monotonic() - t0 < 5.0
+        report = s.stop()
+    assert report is not None and report["refused_param_writes"] == 0

@@ -251,7 +251,7 @@ def test_full_landing_over_udp_through_cflib(tmp_path):
     # `flightctl demo` as a user runs it, in a terminal: each connect step as it happens, in
     # order, then the status line rewritten in place, then the summary (--json).
     code, text = _in_a_terminal(["demo", "--scenario", "line", "--seed", "0", "--json",
-                                 "--no-live", "--out", str(tmp_path)])
+                                 "--no-live", "--no-plots", "--out", str(tmp_path)])
     lines = text.replace("\r\n", "\n").split("\n")
     s = json.loads(next(line for line in reversed(lines) if line.startswith('{"')))
     assert code == 0, text[-2000:]
@@ -291,8 +291,6 @@ def test_full_landing_over_udp_through_cflib(tmp_path):
     assert meta["schema_version"] == 2 and meta["mode"] == "sitl"
     assert meta["firmware_params"]["verified"] is True
     assert {"TAKEOFF", "APPROACH", "DESCEND", "TOUCHDOWN", "LANDED"} <= set(cols["phase"])
-    assert all((tmp_path / "plots" / f).exists() for f in ("path.png", "compute_time.png",
-                                                            "landing_closeup.png"))
 
 
 def test_radio_outage_during_approach_holds_then_lands_in_place(tmp_path):

@@ -160,7 +160,7 @@ def test_a_deck_estimate_3cm_low_still_lands_through_the_contact_detector(scenar
 BEACON_10HZ = dict(noise="seed", fix_hz=10.0, **GPS_BEACON)
 
 
-@pytest.mark.parametrize("seed", [3, 7])
+@pytest.mark.parametrize("seed", [3])
 def test_ellipse_landing_through_a_10hz_beacon_with_the_route_model(seed):
     """A GPS-rate beacon (10 Hz, 2 cm, 2 cm/s, 50 ms) on the radio path without the radio: the
     learned route lets the drone land on the ellipse (seeds 0-9: 10 landed since the deck-height

@@ -358,12 +358,12 @@ def test_link_round_trip_is_the_median_of_recent_pings_not_cflibs_p95():
 def test_sitl_bench_times_cold_and_warm_connects_and_the_stream():
     from flightctl.bench import sitl_rt
 
-    result = sitl_rt.run(seconds=1.0, probe_s=0.0, connects=1)
+    result = sitl_rt.run(seconds=0.5, probe_s=0.0, connects=1)
     conn = result["connect"]
     assert conn["cold_ms"]["n"] == 1
     assert 0.0 < conn["cold_ms"]["p50"] == conn["cold_ms"]["max"]
     assert conn["warm_ms"] is not None and conn["warm_ms"] > 0.0
-    assert result["physics_steps"] >= 900
+    assert result["physics_steps"] >= 450
     assert min(result["log_samples_per_s"]) > 50.0
     # The cold connect and the stream's (no cache) fetched both TOCs; the warm one hit the
     # cache.

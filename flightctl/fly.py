@@ -173,9 +173,6 @@ def fly_uri(uri: str, feed: PlatformFeed, clock: WallClock, cfg: FlightConfig,
     steps.on_done = lambda done: loop.event(clock.now(), "connect_step", done)
     if positioning is not None:
         loop.safety.positioning_age = positioning.age_s
-    if publisher is not None and publisher.address is not None and \
-            hasattr(loop.mpc, "predict_states"):
-        loop.mpc.predict_states = True   # the MPC's planned path for the live 3D scene
     collector: CollectorPauses | None = None
     flight_start_s: float | None = None
     if on_loop is not None:  # a hook for the fault scenarios (flightctl faults)

@@ -129,10 +129,11 @@ def test_a_live_flight_reaches_a_foxglove_client_and_its_log_has_the_same_channe
     scene = scene_type.FromString(client.topic(SCENE_TOPIC)[-1].payload)
     deck = next(e for e in scene.entities if e.id == "deck")
     assert (deck.cubes[0].size.x, deck.cubes[0].size.y) == (0.2, 0.1)   # the 10 x 20 cm deck
-    # while the MPC plans, the horizon entity holds the platform prediction and its path
+    # the horizon entity: the platform prediction over the MPC's horizon (the attitude MPC's
+    # own predicted states are not computed in flight: they cost the tick 0.5 ms at p99)
     planned = [scene_type.FromString(m.payload) for m in client.topic(SCENE_TOPIC)]
     horizons = [e for sc in planned for e in sc.entities if e.id == "horizon"]
-    assert any(len(e.lines) == 2 and len(e.lines[1].points) > 5 for e in horizons)
+    assert any(len(e.lines) >= 1 and len(e.lines[0].points) > 5 for e in horizons)
 
     # the log: the same topics, schemas and encodings, as many transforms as ticks
     with open(log, "rb") as f:

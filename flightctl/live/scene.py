@@ -45,7 +45,8 @@ from foxglove.messages import (
 )
 
 TF_TOPIC, SCENE_TOPIC, TICK_TOPIC, LOG_TOPIC = "/tf", "/scene", "/flight/tick", "/flight/log"
-FOXGLOVE_TOPICS = {TF_TOPIC: FrameTransforms, SCENE_TOPIC: SceneUpdate, LOG_TOPIC: Log}
+FOXGLOVE_TOPICS: dict[str, Any] = {TF_TOPIC: FrameTransforms, SCENE_TOPIC: SceneUpdate,
+                                   LOG_TOPIC: Log}
 """The Foxglove-schema topics and their message types (protobuf, the SDK's schemas)."""
 DRONE_SIZE_M = (0.092, 0.092, 0.03)      # a Crazyflie 2.x, motor to motor
 MIN_HEADING_SPEED_MPS = 0.05

@@ -20,9 +20,9 @@ from collections.abc import Callable
 from typing import Any
 
 import foxglove
-from foxglove.messages import FrameTransforms, Log, SceneUpdate
 
 from flightctl.live.scene import (
+    FOXGLOVE_TOPICS,
     LOG_TOPIC,
     SCENE_TOPIC,
     TF_TOPIC,
@@ -72,8 +72,7 @@ class LivePublisher:
         if serve is not None:
             self._start_server(*serve)
         if recorder is not None:
-            for topic, kind in ((TF_TOPIC, FrameTransforms), (SCENE_TOPIC, SceneUpdate),
-                                (LOG_TOPIC, Log)):
+            for topic, kind in FOXGLOVE_TOPICS.items():
                 schema = kind.get_schema()
                 self._log[topic] = recorder.add_channel(topic, schema.name, schema.encoding,
                                                         bytes(schema.data), "protobuf")
@@ -92,8 +91,7 @@ class LivePublisher:
         except Exception as exc:   # the SDK raises its own error types for a taken port
             raise LiveError(f"--live {host}:{port}: cannot serve ({exc})") from exc
         self.address = f"ws://{host}:{self.server.port}"
-        for topic, kind in ((TF_TOPIC, FrameTransforms), (SCENE_TOPIC, SceneUpdate),
-                            (LOG_TOPIC, Log)):
+        for topic, kind in FOXGLOVE_TOPICS.items():
             self._live[topic] = foxglove.Channel(topic, schema=kind.get_schema(),
                                                  message_encoding="protobuf", context=ctx)
         self._live[TICK_TOPIC] = foxglove.Channel(TICK_TOPIC, schema=TICK_JSON_SCHEMA,

@@ -1,6 +1,8 @@
 """The live view's cost to the flight loop: SITL flights with no live view, then the same
-seeds with the live server on and a Foxglove client subscribed to every channel; the loop's
-tick time (p50 / p99 per flight, then their medians) and what the client received.
+seeds with the live server on and a Foxglove client subscribed to every channel, each seed
+flown both ways in turn (a drift of the machine's speed hits both arms alike); the loop's tick
+time (p50 / p99 per flight, then their medians and the median of the per-seed differences) and
+what the client received.
 
     .venv/bin/python tools/live_bench.py [--seeds 5] [--scenario line] [--json]
 """
@@ -34,8 +36,8 @@ def main() -> int:
     p.add_argument("--json", action="store_true")
     a = p.parse_args()
     rows = []
-    for live in (False, True):
-        for seed in range(a.seeds):
+    for seed in range(a.seeds):
+        for live in (False, True):
             client = None
             address = None
             if live:
@@ -64,14 +66,18 @@ def main() -> int:
             "tick_p50_ms": statistics.median(x["tick_p50_ms"] for x in r),
             "tick_p99_ms": statistics.median(x["tick_p99_ms"] for x in r)}
     out["p99_rise_ms"] = out["live"]["tick_p99_ms"] - out["off"]["tick_p99_ms"]
+    by_seed = {(x["seed"], x["live"]): x["tick_p99_ms"] for x in rows}
+    out["p99_rise_paired_ms"] = statistics.median(
+        by_seed[(seed, True)] - by_seed[(seed, False)] for seed in range(a.seeds))
     live_rows = [x for x in rows if x["live"]]
     out["received_fraction_min"] = min(x["received_ticks"] / x["ticks"] for x in live_rows)
     out["delay_ms_p50"] = statistics.median(x["delay_ms_p50"] for x in live_rows
                                             if x["delay_ms_p50"] is not None)
     print(json.dumps(out) if a.json else
+          f"landed {out['off']['landed'] + out['live']['landed']}/{len(rows)}; "
           f"tick p99 median: {out['off']['tick_p99_ms']:.3f} ms without the live view, "
           f"{out['live']['tick_p99_ms']:.3f} ms with a client subscribed (rise "
-          f"{out['p99_rise_ms']:+.3f} ms); p50 {out['off']['tick_p50_ms']:.3f} / "
+          f"{out['p99_rise_ms']:+.3f} ms, per seed {out['p99_rise_paired_ms']:+.3f} ms); p50 {out['off']['tick_p50_ms']:.3f} / "
           f"{out['live']['tick_p50_ms']:.3f} ms; the client got >= "
           f"{100 * out['received_fraction_min']:.1f} % of the ticks, delay p50 "
           f"{out['delay_ms_p50']:.1f} ms")

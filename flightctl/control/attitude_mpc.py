@@ -27,7 +27,7 @@ from scipy.linalg import expm
 
 from flightctl.control.condensed import CondensedQP, QpSolution, SolverSettings, StateRows
 from flightctl.control.config import default_move_blocks
-from flightctl.control.mpc import Applied, MpcResult, _lqr
+from flightctl.control.mpc import Applied, MpcResult, PlannedPath, _lqr
 from flightctl.control.reference import TargetPreview, flat_attitude
 from flightctl.vehicle import Vehicle
 
@@ -172,7 +172,8 @@ class AttitudeMpc:
         self._no_upper = np.full((self.N, 1), np.inf)
         self.predict_states = True
         """False: ``predicted_x`` rows 1..N are NaN, not computed (the flight loop sends the
-        MPC's own first input and never reads the prediction: 3 % of its tick)."""
+        MPC's own first input and never reads the prediction: 3 % of its tick); the result's
+        ``plan`` computes them when asked (the live view, on its own thread)."""
 
     def reset(self) -> None:
         self.u_prev = np.zeros(NW)
@@ -261,6 +262,7 @@ class AttitudeMpc:
         xa, Z0, D, lo, xr = self._problem(x, target)
         sol = self.qp.solve(Z0, D, self.u_prev, lo, self._no_upper)
         ok = sol.ok and not force_failure
+        plan: PlannedPath | None = None
         if ok:
             du = sol.U[:NW].copy()
             if self.predict_states:
@@ -268,6 +270,7 @@ class AttitudeMpc:
                 pred8 = np.vstack([xa, Z[:, :NXA] + xr[1:]])
             else:
                 pred8 = xa[None, :]   # rows 1..N are NaN below
+                plan = PlannedPath(self.qp, Z0, D, sol.U, xa, xr)
             applied = Applied.MPC
             self.failures_in_row = 0
             planned = sol.U.reshape(self.N, NW)
@@ -294,7 +297,7 @@ class AttitudeMpc:
                          else "forced_failure", u=u.copy(), du=du, planned_du=planned,
                          predicted_x=pred, iterations=sol.iterations,
                          solve_time_s=sol.solve_time_s, slack=sol.slack,
-                         failures_in_row=self.failures_in_row)
+                         failures_in_row=self.failures_in_row, plan=plan)
 
     def setpoint(self, u: np.ndarray) -> tuple[float, float, float]:
         """(roll, pitch, collective thrust) to send for the plan's ``u`` = [phi_c, theta_c,

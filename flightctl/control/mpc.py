@@ -49,6 +49,33 @@ class MpcResult:
     solve_time_s: float
     slack: float
     failures_in_row: int
+    plan: PlannedPath | None = None
+    """The predicted states left to compute (when the controller did not: ``predicted_x``
+    rows 1..N are NaN then); None when ``predicted_x`` holds them or the solve failed."""
+
+
+@dataclass(frozen=True)
+class PlannedPath:
+    """What the MPC's predicted positions follow from, kept so they can be computed off the
+    control thread (the live view draws them):
+
+        Z_1..Z_N = Phi Z_0 + Gam U + Gd D   (:meth:`CondensedQP.predict`),
+        p_0 = x_0[0:3],   p_k = Z_k[0:3] + x_r,k[0:3]   (k = 1..N)
+
+    with Z the error state against the reference x_r. The arrays are this tick's own (no
+    later tick writes to them); ``qp``'s matrices are fixed once it is built."""
+
+    qp: CondensedQP
+    Z0: np.ndarray
+    D: np.ndarray
+    U: np.ndarray
+    x0: np.ndarray
+    xr: np.ndarray
+
+    def positions(self) -> np.ndarray:
+        """(N+1, 3) predicted positions p_0..p_N, world ENU [m]."""
+        Z = self.qp.predict(self.Z0, self.D, self.U)
+        return np.vstack([self.x0[None, 0:3], Z[:, 0:3] + self.xr[1:, 0:3]])
 
 
 def _lqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray

@@ -95,6 +95,17 @@ def _line(points: Any, rgba: tuple[float, float, float, float], width: float) ->
                                                                        b=rgba[2], a=rgba[3]))
 
 
+def planned_positions(r: Any) -> np.ndarray | None:
+    """The MPC's predicted positions of tick record ``r`` (N+1, 3), computed here when the
+    controller left them to be (``r.plan``); None when it planned nothing."""
+    plan = getattr(r, "plan", None)
+    if plan is not None:
+        return np.asarray(plan.positions())
+    if r.plan_pos is not None and np.isfinite(r.plan_pos[1:]).any():
+        return np.asarray(r.plan_pos)
+    return None
+
+
 class SceneBuilder:
     """Builds each tick's messages; remembers the deck's last heading (a deck at rest keeps
     the one it had)."""
@@ -145,8 +156,9 @@ class SceneBuilder:
         lines = []
         if r.preview_pos is not None:
             lines.append(_line(r.preview_pos, (0.2, 0.6, 1.0, 1.0), 2.0))
-        if r.plan_pos is not None and np.isfinite(r.plan_pos[1:]).any():
-            lines.append(_line(r.plan_pos, (1.0, 0.5, 0.1, 1.0), 2.0))
+        plan = planned_positions(r)
+        if plan is not None:
+            lines.append(_line(plan, (1.0, 0.5, 0.1, 1.0), 2.0))
         if lines:
             entities.append(SceneEntity(timestamp=ts, frame_id="world", id="horizon",
                                         lines=lines))

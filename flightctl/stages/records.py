@@ -10,6 +10,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from flightctl.control.mpc import PlannedPath
 from flightctl.mission import Guidance
 from flightctl.types import Command, PlatformFix, VehicleObservation
 
@@ -74,7 +75,8 @@ class TickRecord:
     lateness_ms: float
     preview_pos: np.ndarray | None = None   # the platform prediction over the horizon (N+1, 3)
     plan_pos: np.ndarray | None = None      # the MPC's predicted positions (N+1, 3; NaN rows:
-    # not computed, the loop does not need them)
+    # not computed, the loop does not need them: ``plan`` computes them when asked)
+    plan: PlannedPath | None = None
 
 
 @dataclass
@@ -155,4 +157,5 @@ def tick_record(t: float, phase: str, x: np.ndarray | None, obs: VehicleObservat
         u=pad4(result.u) if result else np.zeros(4),
         du=pad4(result.du) if result else np.zeros(4), command=cmd,
         safety_action=action, compute_ms=compute_s * 1e3, lateness_ms=lateness_s * 1e3,
-        preview_pos=pp, plan_pos=result.predicted_x[:, :3] if result else None)
+        preview_pos=pp, plan_pos=result.predicted_x[:, :3] if result else None,
+        plan=result.plan if result else None)

@@ -129,11 +129,28 @@ def test_a_live_flight_reaches_a_foxglove_client_and_its_log_has_the_same_channe
     scene = scene_type.FromString(client.topic(SCENE_TOPIC)[-1].payload)
     deck = next(e for e in scene.entities if e.id == "deck")
     assert (deck.cubes[0].size.x, deck.cubes[0].size.y) == (0.2, 0.1)   # the 10 x 20 cm deck
-    # the horizon entity: the platform prediction over the MPC's horizon (the attitude MPC's
-    # own predicted states are not computed in flight: they cost the tick 0.5 ms at p99)
-    planned = [scene_type.FromString(m.payload) for m in client.topic(SCENE_TOPIC)]
-    horizons = [e for sc in planned for e in sc.entities if e.id == "horizon"]
-    assert any(len(e.lines) >= 1 and len(e.lines[0].points) > 5 for e in horizons)
+    # the horizon entity: the platform prediction and the MPC's planned path over the
+    # horizon; the plan starts at the drone and, over the deck, ends over the deck's predicted
+    # place (the attitude MPC's own states are computed on the publisher thread)
+    phase_at = {m.log_time_ns: json.loads(m.payload)["phase"] for m in received
+                if json.loads(m.payload)["solver_status"] == "solved"}
+    drone_at = {m.log_time_ns: next(t.translation for t in tf_type.FromString(m.payload)
+                                    .transforms if t.child_frame_id == "drone")
+                for m in client.topic(TF_TOPIC)}
+    over_deck = 0
+    for m in client.topic(SCENE_TOPIC):
+        horizon = [e for e in scene_type.FromString(m.payload).entities if e.id == "horizon"]
+        if phase_at.get(m.log_time_ns) not in ("APPROACH", "DESCEND"):
+            continue
+        assert horizon and len(horizon[0].lines) == 2, m.log_time_ns
+        preview, plan = ([(p.x, p.y, p.z) for p in line.points] for line in horizon[0].lines)
+        assert len(plan) == len(preview) == 31   # N + 1 of the attitude MPC
+        d = drone_at[m.log_time_ns]
+        assert np.allclose(plan[0], (d.x, d.y, d.z), atol=1e-6)
+        if phase_at[m.log_time_ns] == "DESCEND":
+            over_deck += 1
+            assert np.hypot(*np.subtract(plan[-1][:2], preview[-1][:2])) < 0.05
+    assert over_deck >= 10
 
     # the log: the same topics, schemas and encodings, as many transforms as ticks
     with open(log, "rb") as f:

@@ -77,7 +77,8 @@ def main() -> int:
           f"landed {out['off']['landed'] + out['live']['landed']}/{len(rows)}; "
           f"tick p99 median: {out['off']['tick_p99_ms']:.3f} ms without the live view, "
           f"{out['live']['tick_p99_ms']:.3f} ms with a client subscribed (rise "
-          f"{out['p99_rise_ms']:+.3f} ms, per seed {out['p99_rise_paired_ms']:+.3f} ms); p50 {out['off']['tick_p50_ms']:.3f} / "
+          f"{out['p99_rise_ms']:+.3f} ms, per seed {out['p99_rise_paired_ms']:+.3f} ms); "
+          f"p50 {out['off']['tick_p50_ms']:.3f} / "
           f"{out['live']['tick_p50_ms']:.3f} ms; the client got >= "
           f"{100 * out['received_fraction_min']:.1f} % of the ticks, delay p50 "
           f"{out['delay_ms_p50']:.1f} ms")

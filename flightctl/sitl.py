@@ -19,6 +19,7 @@ from types import TracebackType
 from typing import Any
 
 READY = re.compile(r"SITL ready on (udp://[\d.]+:(\d+))")
+SWARM_READY = re.compile(r"^SITL ready on (udp://[\d.]+:\d+) \(world (\d+) of \d+\)")
 MOCAP_READY = re.compile(r"mocap ready on (\w+://[\d.]+:\d+)")
 
 STARVED_MAX_LATE_MS = 50.0
@@ -69,21 +70,36 @@ class SitlError(RuntimeError):
 
 
 class Sitl:
-    """``with Sitl(["--scenario", "line"]) as s: fly(s.uri)``; ``s.report`` after exit."""
+    """``with Sitl(["--scenario", "line"]) as s: fly(s.uri)``; ``s.report`` after exit.
+
+    ``count`` > 1 starts that many worlds (``python -m sim --count N``): their URIs in
+    ``s.uris`` (world i first at index i), their reports in ``s.reports``; ``s.uri`` and
+    ``s.report`` are world 0's.
+    """
 
     def __init__(self, args: Sequence[str] = (), port: int = 0, startup_timeout_s: float = 20.0,
-                 python: str = sys.executable) -> None:
+                 python: str = sys.executable, count: int = 1) -> None:
         self._tmp = tempfile.TemporaryDirectory(prefix="flightctl-sitl-")
         self.report_path = Path(self._tmp.name) / "report.json"
+        self.count = count
         self.cmd = [python, "-m", "sim", "--port", str(port), "--report", str(self.report_path),
                     "--exit-with-parent", *args]
-        self.startup_timeout_s = startup_timeout_s
+        if count > 1:
+            self.cmd += ["--count", str(count)]
+        self.startup_timeout_s = startup_timeout_s * max(1.0, count / 2)
         self.proc: subprocess.Popen[str] | None = None
         self.uri = ""
+        self.uris: list[str] = []
         self.mocap_uri: str | None = None     # the world's motion capture (``--mocap``)
         self.port = 0
         self.report: dict[str, Any] | None = None
+        self.reports: list[dict[str, Any] | None] = []
         self.exit_line = ""
+
+    def _report_paths(self) -> list[Path]:
+        first = self.report_path
+        return [first] + [first.with_name(f"{first.stem}-{i}{first.suffix}")
+                          for i in range(1, self.count)]
 
     def start(self) -> str:
         self.proc = subprocess.Popen(self.cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -98,9 +114,19 @@ class Sitl:
             mocap = MOCAP_READY.search(line)
             if mocap:
                 self.mocap_uri = mocap.group(1)
+            if self.count > 1:
+                world = SWARM_READY.search(line)
+                if world:
+                    self.uris.append(world.group(1))
+                if len(self.uris) == self.count:
+                    self.uri = self.uris[0]
+                    self.port = int(self.uri.rsplit(":", 1)[1])
+                    return self.uri
+                continue
             m = READY.search(line)
             if m:
                 self.uri, self.port = m.group(1), int(m.group(2))
+                self.uris = [self.uri]
                 return self.uri
         self.stop()
         raise SitlError(f"SITL not ready within {self.startup_timeout_s} s")
@@ -117,10 +143,15 @@ class Sitl:
             self.proc.kill()
             out, _ = self.proc.communicate()
         self.exit_line = out.strip()
-        if self.report_path.exists():
-            self.report = json.loads(self.report_path.read_text())
-            for listener in list(_listeners):
-                listener(self.report)
+        self.reports = []
+        for path in self._report_paths():
+            report: dict[str, Any] | None = (json.loads(path.read_text())
+                                              if path.exists() else None)
+            self.reports.append(report)
+            if report is not None:
+                for listener in list(_listeners):
+                    listener(report)
+        self.report = self.reports[0]
         self.proc = None
         return self.report
 

@@ -7,6 +7,7 @@ import json
 import math
 import os
 import sys
+from pathlib import Path
 
 from flightctl.beacon.signing import load_key_file
 from flightctl.cli_types import OneLineParser, number
@@ -21,6 +22,7 @@ from sim.mocap import MocapConfig
 from sim.path_options import SPEED_HELP, platform_speed
 from sim.paths import SCENARIOS
 from sim.platform import DeckGeometry
+from sim.swarm import BOUND_PREFIX, MAX_WORLDS, SwarmLayout, run_swarm
 from sim.world import FAULT_KINDS, Fault, World, WorldConfig, install_signal_handlers
 
 
@@ -149,6 +151,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="mocap position noise sigma per axis [mm]")
     p.add_argument("--mocap-latency-ms", type=number(0.0, 1000.0), default=5.0,
                    help="mocap processing and network delay [ms]")
+    p.add_argument("--count", type=int, default=1, metavar="N",
+                   help=f"run N worlds at once (1-{MAX_WORLDS}), world i on port PORT+i with "
+                        f"seed SEED+i (cflib's UDP scan covers 19850-19859)")
+    p.add_argument("--shared-platform", action="store_true",
+                   help="with --count: one platform for every world, the drones --spacing "
+                        "apart (only world 0 runs the beacon)")
+    p.add_argument("--spacing", type=number(0.05, 100.0), default=0.5,
+                   help="with --shared-platform: the drones' start spacing along y [m]")
+    p.add_argument("--wait-for-go", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--realtime", type=int, default=0, metavar="PRIO",
                    help="SCHED_FIFO priority 1-99 for the world (needs root or CAP_SYS_NICE)")
     p.add_argument("--avoid-cpu", type=int, metavar="CPU",
@@ -189,8 +200,48 @@ def _avoid_cpu(cpu: int) -> str:
     return f", CPUs {','.join(map(str, sorted(left)))}"
 
 
+def _swarm_layout(args: argparse.Namespace) -> SwarmLayout | None:
+    """The layout of ``--count N`` worlds (None for one world); ConfigError if it cannot be."""
+    if not 1 <= args.count <= MAX_WORLDS:
+        raise ConfigError(f"--count: expected 1-{MAX_WORLDS} worlds, got {args.count}")
+    if args.count == 1:
+        if args.shared_platform:
+            raise ConfigError("--shared-platform needs --count of 2 or more")
+        return None
+    if args.mocap is not None:
+        raise ConfigError("--mocap with --count: one motion-capture room for several worlds "
+                          "is not simulated (run one world per mocap server)")
+    if args.beacon is not None and not args.shared_platform:
+        raise ConfigError("--beacon with --count needs --shared-platform (one platform, one "
+                          "beacon; separate platforms would all send to the same address)")
+    return SwarmLayout(count=args.count, base_port=args.port, seed=args.seed,
+                       start_xy_m=args.start, shared_platform=args.shared_platform,
+                       spacing_m=args.spacing, report=args.report, truth_log=args.truth_log,
+                       fault_control=args.fault_control)
+
+
+def _output_files(args: argparse.Namespace) -> None:
+    """Make the folders of ``--report`` and ``--truth-log`` now, not at exit (a world that ran
+    for an hour must not lose its report to a missing folder)."""
+    for flag, path in (("--report", args.report), ("--truth-log", args.truth_log)):
+        if not path:
+            continue
+        if Path(path).is_dir():
+            raise ConfigError(f"{flag} {path}: is a directory, expected a file name")
+        try:
+            Path(path).parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ConfigError(f"{flag} {path}: cannot make its folder ({exc.strerror})") from exc
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    try:
+        _output_files(args)
+        swarm = _swarm_layout(args)
+    except ConfigError as exc:
+        print(f"sim: error: {exc}", file=sys.stderr)
+        return 2
     try:
         cfg = WorldConfig(
             host=args.host, port=args.port, scenario=args.scenario, path_file=args.path,
@@ -212,10 +263,16 @@ def main(argv: list[str] | None = None) -> int:
             firmware=args.firmware, thrust_model=args.thrust_model, plant=args.plant,
             positioning=args.positioning, mocap=_mocap(args), decks=args.decks)
         world = World(cfg)
+        if swarm is not None:   # every option checked once, before any world starts
+            return run_swarm(sys.argv[1:] if argv is None else argv, swarm)
         port = world.bind()
     except (ConfigError, ValueError, OSError, FirmwareBindingsMissingError) as exc:
         print(f"sim: error: {exc}", file=sys.stderr)
         return 2
+    if args.wait_for_go:   # a swarm's world: start the clock with the others
+        print(f"{BOUND_PREFIX}udp://{cfg.host}:{port}", flush=True)
+        if not sys.stdin.readline():
+            return 0
     install_signal_handlers(world)
     if args.realtime:
         try:

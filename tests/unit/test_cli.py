@@ -194,3 +194,35 @@ def test_a_southern_or_western_origin_after_a_space_is_a_value_everywhere():
     assert cli.parse_args(["sim", "--start", "-0.5,-1e-1,0.3"]).start == (-0.5, -0.1, 0.3)
     assert cli.parse_args(["fly", "--uri", "udp://h:1", "--insecure",
                            f"--origin={origin}"]).origin == origin
+
+
+def test_world_count_options_are_checked_before_any_world_starts(tmp_path, capsys):
+    from sim.__main__ import main as world_main
+    from sim.swarm import SwarmLayout, world_argv
+
+    cases = {
+        ("--count", "0"): "--count: expected 1-32 worlds, got 0",
+        ("--count", "33"): "got 33",
+        ("--shared-platform",): "--shared-platform needs --count of 2 or more",
+        ("--count", "2", "--mocap", "0"): "--mocap with --count",
+        ("--count", "2", "--beacon", "127.0.0.1:9"): "--beacon with --count needs",
+        ("--count", "2", "--report", str(tmp_path)): "is a directory",
+    }
+    for extra, message in cases.items():
+        assert world_main(["--port", "0", *extra]) == 2, extra
+        err = capsys.readouterr().err
+        assert message in err and err.count("\n") == 1, (extra, err)
+    layout = SwarmLayout(count=3, base_port=19850, seed=7, start_xy_m=(-1.0, 0.5),
+                         shared_platform=True, spacing_m=0.4, report="out/r.json",
+                         truth_log=None, fault_control=("127.0.0.1", 9000))
+    argv = ["--count", "3", "--port", "19850", "--seed=7", "--beacon", "127.0.0.1:14550",
+            "--shared-platform", "--report", "out/r.json", "--scenario", "line"]
+    world2 = world_argv(argv, layout, 2)
+    assert world2[:2] == ["--scenario", "line"] and "--beacon" not in world2
+    assert world2[world2.index("--port") + 1] == "19852"
+    assert world2[world2.index("--seed") + 1] == "9"
+    assert world2[world2.index("--start") + 1] == "-1.0,1.3"
+    assert world2[world2.index("--report") + 1] == "out/r-2.json"
+    assert world2[world2.index("--fault-control") + 1] == "127.0.0.1:9002"
+    world0 = world_argv(argv, layout, 0)
+    assert world0[world0.index("--beacon") + 1] == "127.0.0.1:14550", "world 0 sends the beacon"

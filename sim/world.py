@@ -655,6 +655,11 @@ class World:
             "mocap": self.mocap.report() if self.mocap is not None else None,
             "high_level": {"commands": dict(fw.hl.commands),
                            "unsupported": dict(fw.hl.unsupported)},
+            "memory": {"reads": dict(fw.memory.counters.reads),
+                       "writes": dict(fw.memory.counters.writes),
+                       "refused": dict(fw.memory.counters.refused),
+                       "tester_write_errors": fw.memory.tester.write_errors,
+                       "config_block": fw.memory.config()},
         }
 
     def _write_outputs(self, report: dict[str, Any]) -> None:

@@ -34,6 +34,7 @@ from sim.crazyflie.fwtypes import NULL_SETPOINT, fw_state, level_out, to_firmwar
 from sim.crazyflie.hl_commander import LOW_LEVEL_PRIORITY_MS, HighLevelCommander
 from sim.crazyflie.imu import Imu
 from sim.crazyflie.logsvc import LogService
+from sim.crazyflie.memory import MemorySubsystem
 from sim.crazyflie.params import ParamService
 from sim.crazyflie.tables import default_params
 from sim.crazyflie.thrust import BatteryCompensation, ThrustModel, rotor_thrust_n
@@ -157,7 +158,8 @@ class SimulatedCrazyflie:
         self.setpoint: Setpoint = STOP
         self.motors_on = False
         self.setpoint_ms: int | None = None
-        self.hl = HighLevelCommander()
+        self.memory = MemorySubsystem(self.decks)
+        self.hl = HighLevelCommander(self.memory.trajectory)
         self.low_level_ms: int | None = None   # the last low-level setpoint (its priority)
         self.thrust_locked = True
         self.estop = False
@@ -223,9 +225,7 @@ class SimulatedCrazyflie:
         if port == Port.PARAM:
             return self.params.handle(ch, data)
         if port == Port.MEM:
-            if ch == 0 and data[:1] == b"\x01":
-                return [(0, bytes([1, 0]))]
-            raise ValueError("no memories are simulated")
+            return self.memory.handle(ch, data)
         if port == Port.COMMANDER:
             self._rpyt(data, now_ms)
             return []

@@ -454,8 +454,8 @@ def test_a_burst_of_2000_datagrams_is_received_whole():
 
 def test_cflibs_position_hl_commander_flies_the_sitl(tmp_path):
     """The firmware's high-level commander: cflib's PositionHlCommander takes off, goes to a
-    point and lands, judged from the world's ground truth; an uploaded-trajectory command the
-    SITL does not simulate is counted by name, not dropped in silence."""
+    point and lands, judged from the world's ground truth; the start of a trajectory never
+    defined is counted by name, not dropped in silence."""
     import numpy as np
     from cflib.crazyflie import Crazyflie
     from cflib.crazyflie.syncCrazyflie import SyncCrazyflie
@@ -477,7 +477,8 @@ def test_cflibs_position_hl_commander_flies_the_sitl(tmp_path):
     assert report is not None
     hl = report["high_level"]
     assert hl["commands"]["takeoff"] == 1 and hl["commands"]["go_to"] >= 1
-    assert hl["commands"]["land"] == 1 and hl["unsupported"] == {"start_trajectory": 1}
+    assert hl["commands"]["land"] == 1
+    assert hl["unsupported"] == {"start_undefined_trajectory": 1}
     assert "FLYING" in [state for _, state in report["supervisor_history"]]
     t = np.loadtxt(truth, delimiter=",", skiprows=1)
     pos = t[:, 1:4]

@@ -10,9 +10,12 @@ import pytest
 
 from sim.crazyflie.commander import STOP, Mode
 from sim.crazyflie.hl_commander import (
+    DEFINE_TRAJECTORY,
     GO_TO_2,
     LAND_2,
     SET_GROUP_MASK,
+    START_TRAJECTORY,
+    START_TRAJECTORY_2,
     STOP_CMD,
     TAKEOFF_2,
     HighLevelCommander,
@@ -72,3 +75,84 @@ def test_the_group_mask_selects_and_stop_cuts_the_motors():
     with pytest.raises(ValueError):
         hl.handle(_packet(GO_TO_2, "<BBBfffff", 0, 0, 0, 1.0, 0.0, 0.0, 0.0, 0.0), 1.0,
                   (0.0, 0.0, 0.0), 0.0)
+
+
+def _rest_to_rest(p0: float, p1: float, duration: float) -> list[float]:
+    """c_0..c_7 of p0 + (p1 - p0) (35 u^4 - 84 u^5 + 70 u^6 - 20 u^7), u = t / T."""
+    shape = [0.0, 0.0, 0.0, 0.0, 35.0, -84.0, 70.0, -20.0]
+    c = [(p1 - p0) * a / duration ** k for k, a in enumerate(shape)]
+    c[0] += p0
+    return c
+
+
+def _uploaded(hl: HighLevelCommander) -> None:
+    """Two pieces as cflib's Poly4D packs them: x 0 -> 1 in 2 s, then y 0 -> 0.5 in 1 s."""
+    from cflib.crazyflie.mem import Poly4D
+
+    pieces = [Poly4D(2.0, x=Poly4D.Poly(_rest_to_rest(0.0, 1.0, 2.0)),
+                     z=Poly4D.Poly([0.5] + [0.0] * 7)),
+              Poly4D(1.0, x=Poly4D.Poly([1.0] + [0.0] * 7),
+                     y=Poly4D.Poly(_rest_to_rest(0.0, 0.5, 1.0)),
+                     z=Poly4D.Poly([0.5] + [0.0] * 7),
+                     yaw=Poly4D.Poly([0.2] + [0.0] * 7))]
+    data = b"".join(bytes(piece.pack()) for piece in pieces)
+    hl.memory[100:100 + len(data)] = data
+    hl.handle(_packet(DEFINE_TRAJECTORY, "<BBBIB", 3, 1, 0, 100, 2), 0.0, (0, 0, 0), 0.0)
+
+
+def test_an_uploaded_trajectory_flies_scaled_reversed_and_shifted():
+    hl = HighLevelCommander()
+    _uploaded(hl)
+    here = (2.0, -1.0, 0.3)
+    hl.handle(_packet(START_TRAJECTORY_2, "<BBBBBf", 0, 0, 0, 0, 3, 1.0), 10.0, here, 0.0)
+    assert hl.setpoint(11.0).pos == pytest.approx((0.5, 0.0, 0.5)), "halfway along x"
+    assert hl.setpoint(11.0).vel[0] == pytest.approx(35 / 32 * 1.0, rel=1e-6)
+    assert hl.setpoint(12.5).pos == pytest.approx((1.0, 0.25, 0.5))
+    end = hl.setpoint(20.0)
+    assert end.pos == pytest.approx((1.0, 0.5, 0.5)) and end.vel == (0.0, 0.0, 0.0)
+    assert end.yaw == pytest.approx(0.2), "held at the last point"
+
+    hl.handle(_packet(START_TRAJECTORY_2, "<BBBBBf", 0, 0, 0, 0, 3, 2.0), 30.0, here, 0.0)
+    assert hl.setpoint(32.0).pos == pytest.approx((0.5, 0.0, 0.5)), "time scale 2: half speed"
+    assert hl.setpoint(32.0).vel[0] == pytest.approx(35 / 64, rel=1e-6)
+
+    hl.handle(_packet(START_TRAJECTORY, "<BBBBf", 0, 0, 1, 3, 1.0), 40.0, here, 0.0)
+    assert hl.setpoint(40.0).pos == pytest.approx((1.0, 0.5, 0.5)), "reversed: from the end"
+    assert hl.setpoint(41.0).pos == pytest.approx((1.0, 0.0, 0.5))
+    assert hl.setpoint(42.0).pos == pytest.approx((0.5, 0.0, 0.5))
+    assert hl.setpoint(42.0).vel[0] == pytest.approx(-35 / 32, rel=1e-6)
+
+    idle = HighLevelCommander()
+    _uploaded(idle)
+    idle.handle(_packet(START_TRAJECTORY_2, "<BBBBBf", 0, 1, 0, 0, 3, 1.0), 0.0, here, 0.0)
+    assert idle.setpoint(0.0).pos == pytest.approx(here), "relative: starts where it is"
+    assert idle.setpoint(3.0).pos == pytest.approx((3.0, -0.5, 0.3)), "shifted by its start"
+
+
+def test_relative_yaw_rotates_about_z_as_the_firmware_planner_does():
+    hl = HighLevelCommander()
+    _uploaded(hl)
+    here = (0.0, 0.0, 0.5)
+    hl.handle(_packet(START_TRAJECTORY_2, "<BBBBBf", 0, 1, 1, 0, 3, 1.0), 0.0, here,
+              np.pi / 2)
+    sp = hl.setpoint(2.0)
+    assert sp.pos == pytest.approx((0.0, 1.0, 0.5), abs=1e-6), "x of the pieces is now y"
+    assert sp.vel == pytest.approx((0.0, 0.0, 0.0), abs=1e-6)
+    assert sp.yaw == pytest.approx(np.pi / 2)
+    assert hl.setpoint(1.0).vel == pytest.approx((0.0, 35 / 32, 0.0), abs=1e-6)
+
+
+def test_undefined_and_compressed_trajectories_are_counted_not_flown():
+    hl = HighLevelCommander()
+    hl.handle(_packet(START_TRAJECTORY_2, "<BBBBBf", 0, 0, 0, 0, 7, 1.0), 0.0, (0, 0, 0), 0.0)
+    hl.handle(_packet(DEFINE_TRAJECTORY, "<BBBIB", 4, 1, 1, 0, 2), 0.0, (0, 0, 0), 0.0)
+    hl.handle(_packet(START_TRAJECTORY_2, "<BBBBBf", 0, 0, 0, 0, 4, 1.0), 0.0, (0, 0, 0), 0.0)
+    hl.handle(_packet(DEFINE_TRAJECTORY, "<BBBIB", 31, 1, 0, 0, 2), 0.0, (0, 0, 0), 0.0)
+    assert not hl.active
+    assert dict(hl.unsupported) == {"start_undefined_trajectory": 1,
+                                    "start_trajectory_compressed": 1,
+                                    "define_trajectory_id_out_of_range": 1}
+    hl.handle(_packet(DEFINE_TRAJECTORY, "<BBBIB", 5, 1, 0, 4090, 1), 0.0, (0, 0, 0), 0.0)
+    with pytest.raises(ValueError, match="past the trajectory memory"):
+        hl.handle(_packet(START_TRAJECTORY_2, "<BBBBBf", 0, 0, 0, 0, 5, 1.0), 0.0,
+                  (0, 0, 0), 0.0)

@@ -31,6 +31,7 @@ from sim.autopilot import AutopilotConfig, SimAutopilot
 from sim.beacon import ROGUE_MODES, BeaconConfig, RogueBeacon, SimBeacon
 from sim.crazyflie import supervisor as sup
 from sim.crazyflie.firmware import Sensors, SimulatedCrazyflie
+from sim.crazyflie.nrf import ACK, NrfPower, Power, is_nrf_command
 from sim.crazyflie.thrust import ThrustModel
 from sim.impair import ImpairedDirection, Impairments, is_streaming
 from sim.independent.crazyflow_plant import CrazyflowPlant, model_of
@@ -188,6 +189,7 @@ class WorldStats:
     cpu_s: float = 0.0
     wall_s: float = 0.0
     uplink_datagrams: int = 0
+    dropped_stm_off: int = 0
 
 
 class World:
@@ -223,12 +225,9 @@ class World:
         self.plant.state.pos = np.array([x0, y0, deck_z]) if cfg.start_on_deck else \
             np.array([x0 + cfg.start_xy_m[0], y0 + cfg.start_xy_m[1], floor])
         self.plant.support = self._deck_support
-        hover = body.mass_kg * body.gravity_mps2
-        self.fw = SimulatedCrazyflie(np.random.default_rng(cfg.seed + 1), cfg.state_noise_m,
-                                     cfg.state_noise_mps, cfg.battery_soc, hover,
-                                     cfg.battery_capacity_mah, ThrustModel(cfg.thrust_model),
-                                     cfg.firmware, cfg.sensor_noise, cfg.thrust_scale,
-                                     cfg.positioning, cfg.decks)
+        self._hover_n = body.mass_kg * body.gravity_mps2
+        self.fw = self._make_firmware(np.random.default_rng(cfg.seed + 1))
+        self.nrf = NrfPower()
         if cfg.params_file:
             for name, value in read_stored_params(cfg.params_file).items():
                 if name not in self.fw.params.by_name:
@@ -281,6 +280,48 @@ class World:
         self._base_r = self.fw.battery.r
         self.supervisor_history: list[tuple[float, str]] = []
         self._last_sup: sup.State | None = None
+        self._hook_firmware()
+
+    def _make_firmware(self, rng: np.random.Generator) -> SimulatedCrazyflie:
+        cfg = self.cfg
+        return SimulatedCrazyflie(rng, cfg.state_noise_m, cfg.state_noise_mps, cfg.battery_soc,
+                                  self._hover_n, cfg.battery_capacity_mah,
+                                  ThrustModel(cfg.thrust_model), cfg.firmware,
+                                  cfg.sensor_noise, cfg.thrust_scale, cfg.positioning,
+                                  cfg.decks)
+
+    def _reboot_firmware(self, now_s: float) -> None:
+        """The STM restarts (nRF SYSON or RESET to firmware): a fresh firmware that keeps
+        what a real reboot keeps (:meth:`SimulatedCrazyflie.survive_reboot`)."""
+        old = self.fw
+        self.fw = self._make_firmware(np.random.default_rng(self.cfg.seed + 1 + 7919 * old.boots))
+        self.fw.survive_reboot(old)
+        self._hook_firmware()
+        self.nrf.events.append((round(now_s, 3), "boot"))
+
+    def _nrf_command(self, sock: socket.socket, data: bytes, addr: tuple[str, int],
+                     now_s: float) -> None:
+        """A power command for the nRF: answered at once to its sender (cflib's PowerSwitch
+        uses a socket of its own), never passed to the firmware or the link impairments."""
+        answer, action = self.nrf.handle(data, self.fw.battery.voltage, now_s)
+        if answer is not None:
+            with contextlib.suppress(OSError):
+                sock.sendto(answer, addr)
+        if action == "halt":
+            self.fw.halted = True
+        elif action == "reboot":
+            self._reboot_firmware(now_s)
+
+    def _while_stm_off(self, sock: socket.socket, data: bytes, addr: tuple[str, int]) -> None:
+        """With the STM32 off the nRF still acknowledges null packets (a scan finds the
+        Crazyflie); everything else goes unanswered. Nothing answers after ALLOFF."""
+        self.stats.dropped_stm_off += 1
+        if self.nrf.state != Power.ALL_OFF and data[:1] and data[0] & 0xF3 == 0xF3:
+            with contextlib.suppress(OSError):
+                sock.sendto(ACK, addr)
+
+    def _hook_firmware(self) -> None:
+        """The fault hooks on the firmware (telemetry corruption, forced tumble)."""
         log = self.fw.log
         for i, var in enumerate(log.variables):
             if var.group in ("stateEstimate", "stateEstimateZ", "kalman"):
@@ -501,6 +542,12 @@ class World:
                     break
                 except OSError:
                     continue
+                if is_nrf_command(data):
+                    self._nrf_command(sock, data, addr, now)
+                    continue
+                if not self.nrf.stm_running:
+                    self._while_stm_off(sock, data, addr)
+                    continue
                 self.client = addr
                 self.stats.uplink_datagrams += 1
                 when = self.uplink.schedule(now, is_streaming(data))
@@ -653,6 +700,10 @@ class World:
                             "extpos_received": fw.extpos_received,
                             "extpos_fused": fw.extpos.updates},
             "mocap": self.mocap.report() if self.mocap is not None else None,
+            "power": {"state": self.nrf.state.value, "boots": fw.boots,
+                      "events": self.nrf.events,
+                      "dropped_while_stm_off": self.stats.dropped_stm_off},
+            "console_dropped": fw.console.dropped,
             "high_level": {"commands": dict(fw.hl.commands),
                            "unsupported": dict(fw.hl.unsupported)},
             "memory": {"reads": dict(fw.memory.counters.reads),

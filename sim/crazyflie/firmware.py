@@ -27,6 +27,7 @@ from sim.crazyflie.commander import (
     decode_generic,
     decode_rpyt,
 )
+from sim.crazyflie.console import Console, boot_banner, boot_estimator
 from sim.crazyflie.controller import ControlOutput, PidController, cap_motors, legacy_mixer
 from sim.crazyflie.crtp import MalformedPacketError, Port, encode, parse
 from sim.crazyflie.extpos import ExternalPositionEstimator
@@ -34,7 +35,7 @@ from sim.crazyflie.fwtypes import NULL_SETPOINT, fw_state, level_out, to_firmwar
 from sim.crazyflie.hl_commander import LOW_LEVEL_PRIORITY_MS, HighLevelCommander
 from sim.crazyflie.imu import Imu
 from sim.crazyflie.logsvc import LogService
-from sim.crazyflie.memory import MemorySubsystem
+from sim.crazyflie.memory import DECK_IDENTITY, TYPE_LH, MemorySubsystem
 from sim.crazyflie.params import ParamService
 from sim.crazyflie.tables import default_params
 from sim.crazyflie.thrust import BatteryCompensation, ThrustModel, rotor_thrust_n
@@ -42,6 +43,12 @@ from sim.crazyflie.toc import LogVariable
 from sim.plant import quat_to_euler_zyx
 
 PROTOCOL_VERSION = 12
+MCU_ID = (0x0032003B, 0x33385113, 0x35373930)
+"""The STM32's unique id the banner prints (any value: the SITL has no silicon)."""
+FREE_HEAP_BYTES = 13384
+RSSI_MINUS_DBM = 40
+"""radio.rssi: the nRF's last RSSI sample as -dBm; the SITL has no radio, so a constant
+strong link (-40 dBm)."""
 LINK_SOURCE = b"Bitcraze Crazyflie"
 ESTOP_WATCHDOG_MS = 1000
 G = 9.81
@@ -176,6 +183,43 @@ class SimulatedCrazyflie:
         self._noise_a: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self._draws: list[list[float]] = []
         self._draw_i = 0
+        self.console = Console()
+        self.heard_client = False      # the console's queue waits for a client, as on radio
+        self.rx_datagrams = 0          # radio.numRxUc
+        self.boots = 1
+        self.halted = False            # the STM powered off by the nRF (SYSOFF)
+        self._print_banner()
+
+    def _print_banner(self) -> None:
+        names = {d: DECK_IDENTITY[d][1] for d in self.decks}
+        estimator = boot_estimator(self.decks, int(self.params.value("stabilizer.estimator")))
+        for line in boot_banner(self.decks, names, estimator,
+                                int(self.params.value("stabilizer.controller")),
+                                MCU_ID, FREE_HEAP_BYTES):
+            self.console.print(line + "\n")
+
+    def survive_reboot(self, old: SimulatedCrazyflie) -> None:
+        """What a reboot keeps from ``old``: the persistent params (stored in the EEPROM),
+        the EEPROM itself, the Lighthouse geometry and calibration (kept in flash), the
+        battery (it is physical), and the counters the world's report sums over boots. The
+        rest (log blocks, non-persistent params, trajectories, the supervisor, the
+        estimate) starts afresh, and the banner is printed again."""
+        for name, p in old.params.by_name.items():
+            if p.persistent and p.stored is not None:
+                self.params.store_at_boot(name, p.stored)
+        self.controller.reload()
+        self.memory.eeprom.data[:] = old.memory.eeprom.data
+        for new_mem, old_mem in zip(self.memory.mems, old.memory.mems, strict=True):
+            if new_mem.type == TYPE_LH:
+                new_mem.data[:] = old_mem.data
+        self.battery = old.battery
+        self.counters, self.memory.counters = old.counters, old.memory.counters
+        self.hl.commands, self.hl.unsupported = old.hl.commands, old.hl.unsupported
+        self.extpos_received, self.on_extpos = old.extpos_received, old.on_extpos
+        self.rx_datagrams = old.rx_datagrams
+        self.boots = old.boots + 1
+        self.console = Console()
+        self._print_banner()
 
     @property
     def status(self) -> sup.Supervisor:
@@ -185,12 +229,16 @@ class SimulatedCrazyflie:
     def receive(self, datagram: bytes, now_ms: int) -> list[bytes]:
         """Replies (encoded datagrams) to one received datagram; malformed input is counted
         by reason and never raises."""
+        if self.halted:
+            return []
         try:
             pkt = parse(datagram)
         except MalformedPacketError as exc:
             self.counters.malformed[exc.reason] += 1
             return []
         self.last_rx_ms = now_ms
+        self.heard_client = True
+        self.rx_datagrams += 1
         try:
             replies = self._dispatch(pkt.port, pkt.channel, pkt.data, now_ms)
         except (ValueError, struct.error, IndexError, KeyError) as exc:
@@ -282,8 +330,12 @@ class SimulatedCrazyflie:
             if cmd == 1:
                 return [(1, bytes([1]) + b"flightctl-sitl")]
             if cmd == 2:
-                return [(1, bytes([2]) + b"CF20")]
-        return [(ch, bytes([cmd]))]
+                return [(1, bytes([2]) + b"Crazyflie 2.0")]
+        if ch == 0 and cmd == 3:      # user notification: an LED sequence, an empty answer
+            return [(0, b"")]
+        if ch == 2:                   # the app channel: no app runs
+            return []
+        return [(ch, bytes(data))]    # platformservice.c answers with the packet itself
 
     def _rpyt(self, data: bytes, now_ms: int) -> None:
         p = self.params
@@ -355,6 +407,9 @@ class SimulatedCrazyflie:
         """One 1 kHz stabilizer step (stabilizer.c): sensors and estimate, supervisor at
         25 Hz, the setpoint it allows, the controller, and the motors when allowed."""
         self.now_ms = now_ms
+        if self.halted:
+            self.motors, self.motors_on = (0, 0, 0, 0), False
+            return []
         self._estimate(s)
         if self.hl.active and (self.low_level_ms is None
                                or now_ms - self.low_level_ms > LOW_LEVEL_PRIORITY_MS):
@@ -393,7 +448,11 @@ class SimulatedCrazyflie:
             self.supervisor.motors_ran(now_ms)
         if now_ms % 10 == 0:
             self.battery.update(0.01, self.thrust_ratio())
-        return [encode(Port.LOG, 2, p) for p in self.log.tick(now_ms, self.last_rx_ms)]
+        out = [encode(Port.LOG, 2, p) for p in self.log.tick(now_ms, self.last_rx_ms)]
+        text = self.console.pop() if self.heard_client else None
+        if text is not None:
+            out.append(encode(Port.CONSOLE, 0, text))
+        return out
 
     def _motor_power_override(self) -> None:
         """motorPowerSet sits inside motorsSetRatio(): it overrides even a stopped, locked
@@ -538,5 +597,8 @@ class SimulatedCrazyflie:
         add("sys", "canfly", "u8", lambda: (e.info_bits >> 3) & 1)
         add("sys", "isFlying", "u8", lambda: (e.info_bits >> 4) & 1)
         add("sys", "isTumbled", "u8", lambda: int(e.tumbled))
+        add("radio", "rssi", "u8", lambda: RSSI_MINUS_DBM)
         add("radio", "isConnected", "u8", lambda: int(e.now_ms - e.last_rx_ms < 1000))
+        add("radio", "numRxBc", "u16", lambda: 0)
+        add("radio", "numRxUc", "u16", lambda: e.rx_datagrams % 65536)
         return v

@@ -46,6 +46,9 @@ PROTOCOL_VERSION = 12
 MCU_ID = (0x0032003B, 0x33385113, 0x35373930)
 """The STM32's unique id the banner prints (any value: the SITL has no silicon)."""
 FREE_HEAP_BYTES = 13384
+DUMP_REQUESTS = ("system.taskDump", "system.assertInfo", "system.storageStats")
+"""Params that ask the firmware to print a dump on its console (cfclient's Console tab
+buttons); the SITL says on the console that it has none."""
 RSSI_MINUS_DBM = 40
 """radio.rssi: the nRF's last RSSI sample as -dBm; the SITL has no radio, so a constant
 strong link (-40 dBm)."""
@@ -254,6 +257,10 @@ class SimulatedCrazyflie:
                 self.params.by_name["kalman.resetEstimation"].value = 0.0
             if self.params.value("stabilizer.stop"):
                 self.emergency_stop("stabilizer.stop")
+            for name in DUMP_REQUESTS:
+                if self.params.value(name):
+                    self.params.by_name[name].value = 0.0
+                    self.console.print(f"SITL: {name}: what it dumps is not simulated\n")
         self.counters.handled[Port(pkt.port).name.lower()] += 1
         return [encode(pkt.port, ch, data) for ch, data in replies]
 

@@ -154,8 +154,8 @@ class DeckMemory(Memory):
     """The deck memory (deck_memory.c): at 0 the info section (version 3, then two 32-byte
     infos per deck: bitfields, required hash and length, base address, name), at 0x1000 the
     command section; deck i's memories at (2 i + 1) and (2 i + 2) x 0x10000000. The
-    simulated decks' memories are started and readable but hold no image (reads of them
-    fail), so a firmware upgrade through them is refused."""
+    simulated decks' memories are started but hold no image: a read within the required
+    length gives erased flash (0xFF), a write (a firmware upgrade) is refused."""
 
     def __init__(self, decks: tuple[str, ...]) -> None:
         super().__init__(TYPE_DECK_MEM, bytearray(0), writable=False)
@@ -183,7 +183,14 @@ class DeckMemory(Memory):
         if addr < DECK_COMMAND_BASE:
             infos = self._infos()
             return infos[addr:addr + length].ljust(length, b"\0")
-        return None
+        slot, offset = divmod(addr, DECK_MEM_MAX_SIZE)
+        deck, j = divmod(slot - 1, 2)
+        if slot == 0 or deck >= len(self.decks):
+            return None
+        memories = DECK_FIRMWARE_MEMORIES.get(self.decks[deck], [])
+        if j >= len(memories) or offset + length > memories[j][1][1]:
+            return None
+        return b"\xff" * length     # the image is not simulated: erased flash
 
     def write(self, addr: int, chunk: bytes) -> bool:
         return False

@@ -77,6 +77,13 @@ def default_params(decks: tuple[str, ...] = ("lighthouse",)) -> list[Param]:
         Param("ring", "fadeColor", "u32", 0, persistent=True),
         Param("ring", "fadeTime", "float", 0.5, persistent=True),
         *deck_params(decks),
+        # led.c (cflib's swarm examples blink with it) and system.c, sysload.c, storage.c
+        # (cfclient's Console tab sets these to ask for a dump)
+        Param("led", "bitmask", "u8", 0),
+        Param("system", "selftestPassed", "i8", 1, read_only=True),
+        Param("system", "taskDump", "u8", 0),
+        Param("system", "assertInfo", "u8", 0),
+        Param("system", "storageStats", "u8", 0),
         Param("firmware", "revision0", "u32", 0x5117E000, read_only=True),
         Param("firmware", "modified", "u8", 0, read_only=True),
         Param("cpu", "flash", "u16", 1024, read_only=True),

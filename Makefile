@@ -10,7 +10,13 @@ CF_VENV := .venv-crazyflow
 CF_STAMP := $(CF_VENV)/.installed
 CRAZYFLOW := crazyflow==0.4.0
 
-.PHONY: demo test test-fast lint clean crazyflow
+# cfclient (the official GUI, driven offscreen by tests/integration/test_cfclient.py) pins its
+# own numpy and scipy: an environment of its own too.
+CFC_VENV := .venv-cfclient
+CFC_STAMP := $(CFC_VENV)/.installed
+CFCLIENT := cfclient==2026.8.1
+
+.PHONY: demo test test-fast lint clean crazyflow cfclient
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -29,7 +35,15 @@ $(CF_STAMP):
 
 crazyflow: $(CF_STAMP)
 
-test: $(STAMP) $(CF_STAMP)
+$(CFC_STAMP):
+	test -x $(CFC_VENV)/bin/python || $(PYTHON) -m venv $(CFC_VENV)
+	$(CFC_VENV)/bin/python -m pip install --quiet --upgrade pip
+	$(CFC_VENV)/bin/python -m pip install --quiet '$(CFCLIENT)'
+	touch $(CFC_STAMP)
+
+cfclient: $(CFC_STAMP)
+
+test: $(STAMP) $(CF_STAMP) $(CFC_STAMP)
 	$(BIN)/python -m pytest -q
 
 # The quick check: no real-time worlds, no lock-step batches (make test runs everything).
@@ -42,4 +56,4 @@ lint: $(STAMP)
 	$(BIN)/python -m pytest -q tests/unit/test_import_boundaries.py
 
 clean:
-	rm -rf $(VENV) $(CF_VENV) out .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) $(CF_VENV) $(CFC_VENV) out .pytest_cache .mypy_cache .ruff_cache

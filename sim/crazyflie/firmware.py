@@ -46,9 +46,10 @@ PROTOCOL_VERSION = 12
 MCU_ID = (0x0032003B, 0x33385113, 0x35373930)
 """The STM32's unique id the banner prints (any value: the SITL has no silicon)."""
 FREE_HEAP_BYTES = 13384
-DUMP_REQUESTS = ("system.taskDump", "system.assertInfo", "system.storageStats")
-"""Params that ask the firmware to print a dump on its console (cfclient's Console tab
-buttons); the SITL says on the console that it has none."""
+CONSOLE_REQUESTS = ("system.taskDump", "system.assertInfo", "system.storageStats",
+                    "health.startPropTest", "health.startBatTest")
+"""Params that ask the firmware for a dump or a test it reports on its console (cfclient's
+Console tab buttons); the SITL says on the console that it does not simulate them."""
 RSSI_MINUS_DBM = 40
 """radio.rssi: the nRF's last RSSI sample as -dBm; the SITL has no radio, so a constant
 strong link (-40 dBm)."""
@@ -257,10 +258,10 @@ class SimulatedCrazyflie:
                 self.params.by_name["kalman.resetEstimation"].value = 0.0
             if self.params.value("stabilizer.stop"):
                 self.emergency_stop("stabilizer.stop")
-            for name in DUMP_REQUESTS:
+            for name in CONSOLE_REQUESTS:
                 if self.params.value(name):
                     self.params.by_name[name].value = 0.0
-                    self.console.print(f"SITL: {name}: what it dumps is not simulated\n")
+                    self.console.print(f"SITL: {name}: not simulated\n")
         self.counters.handled[Port(pkt.port).name.lower()] += 1
         return [encode(pkt.port, ch, data) for ch, data in replies]
 
@@ -601,6 +602,18 @@ class SimulatedCrazyflie:
         add("controller", "cmd_roll", "float", lambda: e.control.roll)
         add("controller", "cmd_pitch", "float", lambda: e.control.pitch)
         add("controller", "cmd_yaw", "float", lambda: e.control.yaw)
+        # controller_pid.c's attitudeDesired and rateDesired, position_controller_pid.c's
+        # PID targets (body-frame x/y, as the firmware's PIDs run): the imitation's loops;
+        # with --firmware real the bindings keep them internal and these read 0.
+        c = self.controller
+        for axis in ("roll", "pitch", "yaw"):
+            add("controller", axis, "float", lambda a=axis: c.att[a].desired)
+        for axis in ("roll", "pitch", "yaw"):
+            add("controller", f"{axis}Rate", "float", lambda a=axis: c.rate[a].desired)
+        for axis in "xyz":
+            add("posCtl", f"target{axis.upper()}", "float", lambda a=axis: c.pos[a].desired)
+        for axis in "xyz":
+            add("posCtl", f"targetV{axis.upper()}", "float", lambda a=axis: c.vel[a].desired)
         add("sys", "canfly", "u8", lambda: (e.info_bits >> 3) & 1)
         add("sys", "isFlying", "u8", lambda: (e.info_bits >> 4) & 1)
         add("sys", "isTumbled", "u8", lambda: int(e.tumbled))

@@ -78,12 +78,18 @@ def default_params(decks: tuple[str, ...] = ("lighthouse",)) -> list[Param]:
         Param("ring", "fadeTime", "float", 0.5, persistent=True),
         *deck_params(decks),
         # led.c (cflib's swarm examples blink with it) and system.c, sysload.c, storage.c
-        # (cfclient's Console tab sets these to ask for a dump)
+        # health.c (cfclient's Console tab sets these to ask for a dump or a test)
         Param("led", "bitmask", "u8", 0),
         Param("system", "selftestPassed", "i8", 1, read_only=True),
         Param("system", "taskDump", "u8", 0),
         Param("system", "assertInfo", "u8", 0),
         Param("system", "storageStats", "u8", 0),
+        Param("health", "startPropTest", "u8", 0),
+        Param("health", "startBatTest", "u8", 0),
+        # sensors_mpu9250_lps25h.c: a CF2.0's magnetometer and barometer (cfclient's Flight
+        # tab lists them)
+        Param("imu_sensors", "AK8963", "u8", 1, read_only=True),
+        Param("imu_sensors", "LPS25H", "u8", 1, read_only=True),
         Param("firmware", "revision0", "u32", 0x5117E000, read_only=True),
         Param("firmware", "modified", "u8", 0, read_only=True),
         Param("cpu", "flash", "u16", 1024, read_only=True),

@@ -13,6 +13,8 @@ import math
 import struct
 from dataclasses import dataclass
 
+from flightctl.link.quatcompress import decompress
+
 RPYT_FMT = "<fffH"
 THRUST_MAX = 60000
 THRUST_MIN_ACCEPTED = 1000
@@ -69,7 +71,24 @@ def decode_rpyt(data: bytes, roll_angle: bool, pitch_angle: bool, yaw_angle: boo
                     pitch_is_rate=not pitch_angle, yaw_is_rate=not yaw_angle)
 
 
-GENERIC_STOP, VELOCITY_WORLD, POSITION, HOVER = 0, 8, 7, 10
+GENERIC_STOP, VELOCITY_WORLD, POSITION, HOVER, FULL_STATE = 0, 8, 7, 10, 6
+FULL_STATE_BYTES = 28
+
+
+def _full_state(body: bytes) -> Setpoint:
+    """crtp_commander_generic.c's fullStateDecoder: position [mm], velocity [mm/s] and
+    acceleration [mm/s^2] as int16, the attitude as a compressed quaternion, body rates
+    [mrad/s]. The PID controller flies it as a position setpoint (its position loop replaces
+    the velocity with its own target, as position_controller_pid.c does) with the
+    quaternion's yaw; the acceleration and rates it does not use."""
+    if len(body) != FULL_STATE_BYTES:
+        raise CommanderError(f"full-state setpoint: {len(body)} bytes, expected "
+                             f"{FULL_STATE_BYTES}")
+    x, y, z, vx, vy, vz, _, _, _, quat, _, _, _ = struct.unpack("<hhhhhhhhhIhhh", body)
+    qx, qy, qz, qw = decompress(quat)
+    yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+    return Setpoint(Mode.POSITION, pos=(x / 1000.0, y / 1000.0, z / 1000.0),
+                    vel=(vx / 1000.0, vy / 1000.0, vz / 1000.0), yaw=yaw, yaw_is_rate=False)
 
 
 def decode_generic(data: bytes) -> Setpoint:
@@ -79,6 +98,8 @@ def decode_generic(data: bytes) -> Setpoint:
     kind, body = data[0], data[1:]
     if kind == GENERIC_STOP:
         return STOP
+    if kind == FULL_STATE:
+        return _full_state(body)
     if kind not in (VELOCITY_WORLD, POSITION, HOVER):
         raise CommanderError(f"generic setpoint type {kind} is not simulated")
     if len(body) != 16:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import struct
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -109,6 +109,16 @@ class Estimate:
     rates: tuple[float, float, float] = (0.0, 0.0, 0.0)
     acc_world: tuple[float, float, float] = (0.0, 0.0, 0.0)
     acc_body_g: tuple[float, float, float] = (0.0, 0.0, 1.0)
+
+
+def _to_body(q_wxyz: Sequence[float], v: Sequence[float]) -> tuple[float, float, float]:
+    """R(q)^T v: a world vector in the body frame (q rotates body to world)."""
+    w, x, y, z = q_wxyz
+    vx, vy, vz = v
+    # v_body = q* v q, written out for a unit quaternion
+    tx, ty, tz = 2.0 * (y * vz - z * vy), 2.0 * (z * vx - x * vz), 2.0 * (x * vy - y * vx)
+    return (vx - w * tx + (y * tz - z * ty), vy - w * ty + (z * tx - x * tz),
+            vz - w * tz + (x * ty - y * tx))
 
 
 @dataclass
@@ -594,6 +604,17 @@ class SimulatedCrazyflie:
             add("kalman", f"varP{axis}", "float", lambda i=i: e.velocity_variance(i))
         for i in range(3):
             add("kalman", f"varD{i}", "float", lambda: 1e-6)
+        # The Kalman state the examples print: position, body-frame velocity, the attitude
+        # error (0 once folded into q after every update) and the attitude quaternion.
+        for i, axis in enumerate("XYZ"):
+            add("kalman", f"state{axis}", "float", lambda i=i: e.est.pos[i])
+        for i, axis in enumerate("XYZ"):
+            add("kalman", f"stateP{axis}", "float",
+                lambda i=i: _to_body(e.est.quat_wxyz, e.est.vel)[i])
+        for i in range(3):
+            add("kalman", f"stateD{i}", "float", lambda: 0.0)
+        for i in range(4):
+            add("kalman", f"q{i}", "float", lambda i=i: e.est.quat_wxyz[i])
         for i, axis in enumerate("xyz"):
             add("acc", axis, "float", lambda i=i: e.est.acc_body_g[i])
         for i, axis in enumerate("xyz"):

@@ -3,6 +3,7 @@ real cflib over udp:// (the world is a separate process; nothing is mocked)."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import subprocess
 import sys
@@ -440,7 +441,12 @@ def test_ctrl_c_while_connecting_leaves_a_log_saying_where_it_stopped(tmp_path):
                 out += os.read(master, 65536)
         assert b"link: connecting" in out, out
         proc.send_signal(signal.SIGINT)
-        code = proc.wait(timeout=10.0)
+        deadline = time.monotonic() + 10.0    # drain the terminal: a full pty blocks its writer
+        while proc.poll() is None and time.monotonic() < deadline:
+            if select.select([master], [], [], 0.1)[0]:
+                with contextlib.suppress(OSError):
+                    out += os.read(master, 65536)
+        code = proc.wait(timeout=1.0)
     finally:
         os.close(master)
         silent.close()

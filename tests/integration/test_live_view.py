@@ -137,7 +137,7 @@ def test_a_live_flight_reaches_a_foxglove_client_and_its_log_has_the_same_channe
     drone_at = {m.log_time_ns: next(t.translation for t in tf_type.FromString(m.payload)
                                     .transforms if t.child_frame_id == "drone")
                 for m in client.topic(TF_TOPIC)}
-    over_deck = 0
+    end_gaps: list[float] = []
     for m in client.topic(SCENE_TOPIC):
         horizon = [e for e in scene_type.FromString(m.payload).entities if e.id == "horizon"]
         if phase_at.get(m.log_time_ns) not in ("APPROACH", "DESCEND"):
@@ -148,9 +148,10 @@ def test_a_live_flight_reaches_a_foxglove_client_and_its_log_has_the_same_channe
         d = drone_at[m.log_time_ns]
         assert np.allclose(plan[0], (d.x, d.y, d.z), atol=1e-6)
         if phase_at[m.log_time_ns] == "DESCEND":
-            over_deck += 1
-            assert np.hypot(*np.subtract(plan[-1][:2], preview[-1][:2])) < 0.05
-    assert over_deck >= 10
+            end_gaps.append(float(np.hypot(*np.subtract(plan[-1][:2], preview[-1][:2]))))
+    assert len(end_gaps) >= 10
+    # the plan's end is a tracked state, not the reference: near the deck's predicted place
+    assert np.median(end_gaps) < 0.03 and max(end_gaps) < 0.10, end_gaps
 
     # the log: the same topics, schemas and encodings, as many transforms as ticks
     with open(log, "rb") as f:

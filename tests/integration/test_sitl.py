@@ -434,17 +434,22 @@ def test_a_burst_of_2000_datagrams_is_received_whole():
     2000 datagrams sent back to back (the default one held 256 and dropped the rest)."""
     import socket
 
+    from sim.world import RECEIVE_BUFFER_BYTES
+
     with Sitl(["--platform-start", "1000"]) as s:
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        # the echoes wait here until the burst is sent: room for all of them, so that a
+        # loaded host cannot drop them on the test's side of the link
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
         try:
-            for i in range(2000):
-                sock.sendto(bytes([0xF3]) + i.to_bytes(2, "little"), ("127.0.0.1", s.port))
+            for i in range(2000):   # null packets; big-endian so that no payload starts
+                # with 0xFE, the nRF's own command target (0xFE 0x01 is its power-off)
+                sock.sendto(bytes([0xF3]) + i.to_bytes(2, "big"), ("127.0.0.1", s.port))
             sock.settimeout(1.0)
             echoes = 0
             with contextlib.suppress(TimeoutError):
-                while True:
-                    sock.recvfrom(64)
-                    echoes += 1
+                while True:   # the answers to the null packets (the console's banner too)
+                    echoes += sock.recvfrom(64)[0][:1] == b"\xf3"
         finally:
             sock.close()
         report = s.stop()

@@ -43,13 +43,8 @@ $(CFC_STAMP):
 
 cfclient: $(CFC_STAMP)
 
-# Two tiers: everything that does not fly a real-time world runs on two workers (lock-step
-# results do not depend on load); the SITL tier runs alone, one world at a time, as its
-# real-time worlds need the machine. Both always run; the target fails if either did.
 test: $(STAMP) $(CF_STAMP) $(CFC_STAMP)
-	$(BIN)/python -m pytest -q -m "not sitl" -n 2; lockstep=$$?; \
-	$(BIN)/python -m pytest -q -m sitl; sitl=$$?; \
-	test $$lockstep -eq 0 && test $$sitl -eq 0
+	$(BIN)/python -m pytest -q
 
 # The quick check: no real-time worlds, no lock-step batches (make test runs everything).
 test-fast: $(STAMP)

@@ -446,6 +446,7 @@ def test_ctrl_c_while_connecting_leaves_a_log_saying_where_it_stopped(tmp_path):
             if select.select([master], [], [], 0.1)[0]:
                 with contextlib.suppress(OSError):
                     out += os.read(master, 65536)
+        assert proc.poll() is not None, out.decode(errors="replace")[-3000:]
         code = proc.wait(timeout=1.0)
     finally:
         os.close(master)

@@ -431,7 +431,10 @@ def test_ctrl_c_while_connecting_leaves_a_log_saying_where_it_stopped(tmp_path):
         [sys.executable, "-m", "flightctl", "fly", "--uri",
          f"udp://127.0.0.1:{silent.getsockname()[1]}", "--beacon", "udpin:127.0.0.1:0",
          "--insecure", "--no-live", "--log", str(log)],
-        stdin=slave, stdout=slave, stderr=slave, close_fds=True)
+        stdin=slave, stdout=slave, stderr=slave, close_fds=True,
+        # a pytest started as a background job (no job control) has SIGINT ignored, and an
+        # ignored signal stays ignored across exec: give the station a terminal's default
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     os.close(slave)
     out = b""
     try:

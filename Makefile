@@ -43,8 +43,10 @@ $(CFC_STAMP):
 
 cfclient: $(CFC_STAMP)
 
+# The real-time (sitl) tier and the rest run side by side where the worlds get SCHED_FIFO
+# (tools/test_tiers.py; FLIGHTCTL_TEST_SERIAL=1 runs one session).
 test: $(STAMP) $(CF_STAMP) $(CFC_STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python tools/test_tiers.py
 
 # The quick check: no real-time worlds, no lock-step batches (make test runs everything).
 test-fast: $(STAMP)

@@ -50,7 +50,7 @@ from flightctl.realtime import (
     realtime_priority,
     single_threaded_blas,
 )
-from flightctl.sitl import Sitl, realtime_shortfall
+from flightctl.sitl import WORLD_PRIORITY, Sitl, realtime_shortfall
 from flightctl.summary import summarise
 from flightctl.vehicle import Vehicle, load_vehicle
 
@@ -330,12 +330,9 @@ def for_mocap_deck(cfg: FlightConfig, frame_hz: float = 100.0) -> FlightConfig:
                      platform_sigma_m=MOCAP_DECK_SIGMA_M, platform_sigma_mps=MOCAP_DECK_VEL_SIGMA)
 
 
-DEMO_WORLD_PRIORITY = 5
+DEMO_WORLD_PRIORITY = WORLD_PRIORITY
 """The dry run's world process under SCHED_FIFO at the loop's companions' priority (where the
-system allows it): it stands in for a drone, which no ground-station load can slow down. On
-a slow 2-core machine the normally scheduled world, 60-70 % of a core, was late by
-up to 30-85 ms and its telemetry with it (line batch 6/10 landings; with the loop's companion
-threads raised 9/10; with the world raised too 10/10, overruns 395 -> 22)."""
+system allows it; :data:`flightctl.sitl.WORLD_PRIORITY`)."""
 
 
 def world_cpu_args(cfg: FlightConfig | None) -> tuple[str, ...]:

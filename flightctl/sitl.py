@@ -22,6 +22,14 @@ READY = re.compile(r"SITL ready on (udp://[\d.]+:(\d+))")
 SWARM_READY = re.compile(r"^SITL ready on (udp://[\d.]+:\d+) \(world (\d+) of \d+\)")
 MOCAP_READY = re.compile(r"mocap ready on (\w+://[\d.]+:\d+)")
 
+WORLD_PRIORITY = 5
+"""SCHED_FIFO priority a :class:`Sitl` asks for its world process (the loop's companion
+threads' priority): the world stands in for a drone, which no ground-station load can slow
+down. Refused without root or CAP_SYS_NICE: the world then runs normally and its report says
+so (``scheduling``). On a slow 2-core machine the normally scheduled world, 60-70 % of a core,
+was late by up to 30-85 ms and its telemetry with it (line batch 6/10 landings; with the
+loop's companion threads raised 9/10; with the world raised too 10/10, overruns 395 -> 22)."""
+
 STARVED_MAX_LATE_MS = 50.0
 """A world physics step run this long after its scheduled time [ms] means the host held the
 world's CPU long enough, with the radio's latency, to trip the loop's 100 ms stale-telemetry
@@ -45,13 +53,19 @@ def remove_report_listener(listener: ReportListener) -> None:
     _listeners.remove(listener)
 
 
+def ran_realtime(report: dict[str, Any] | None) -> bool:
+    """The world ran under SCHED_FIFO (its report's ``scheduling``)."""
+    return str((report or {}).get("scheduling", "")).startswith("SCHED_FIFO")
+
+
 def realtime_shortfall(report: dict[str, Any] | None) -> str | None:
     """Why the world did not run its physics in real time (host CPU starvation), or None.
 
     Judged on the world's own step lateness (wall-clock time of each 1 ms physics step minus
     its schedule): median above :data:`STARVED_P50_LATE_MS` or worst above
-    :data:`STARVED_MAX_LATE_MS`. The world is a separate process under SCHED_FIFO, so its
-    lateness measures the host, not the ground station's code.
+    :data:`STARVED_MAX_LATE_MS`. A world under SCHED_FIFO (:func:`ran_realtime`) is late only
+    when the host holds its CPU, so then its lateness measures the host, not the ground
+    station's code.
     """
     late = (report or {}).get("lateness_ms") or {}
     p50, worst = float(late.get("p50", 0.0)), float(late.get("max", 0.0))
@@ -74,16 +88,20 @@ class Sitl:
 
     ``count`` > 1 starts that many worlds (``python -m sim --count N``): their URIs in
     ``s.uris`` (world i first at index i), their reports in ``s.reports``; ``s.uri`` and
-    ``s.report`` are world 0's.
+    ``s.report`` are world 0's. The world asks for SCHED_FIFO at ``realtime`` (None: the
+    normal policy) unless ``args`` name a ``--realtime`` of their own.
     """
 
     def __init__(self, args: Sequence[str] = (), port: int = 0, startup_timeout_s: float = 20.0,
-                 python: str = sys.executable, count: int = 1) -> None:
+                 python: str = sys.executable, count: int = 1,
+                 realtime: int | None = WORLD_PRIORITY) -> None:
         self._tmp = tempfile.TemporaryDirectory(prefix="flightctl-sitl-")
         self.report_path = Path(self._tmp.name) / "report.json"
         self.count = count
         self.cmd = [python, "-m", "sim", "--port", str(port), "--report", str(self.report_path),
                     "--exit-with-parent", *args]
+        if realtime is not None and "--realtime" not in args:
+            self.cmd += ["--realtime", str(realtime)]
         if count > 1:
             self.cmd += ["--count", str(count)]
         self.startup_timeout_s = startup_timeout_s * max(1.0, count / 2)

@@ -10,6 +10,10 @@ session). If that attempt fails starved too, or the budget is spent, the test is
 the measured lateness and the failure it had, and the terminal summary lists it. A failure
 with every world in real time fails at once, as does any failure outside the SITL.
 
+Only a world that ran under SCHED_FIFO (as :class:`flightctl.sitl.Sitl` asks; the report's
+``scheduling``) is excused: such a world is late only when the host takes its CPU. A
+normally scheduled world's lateness may be the test's own CPU use, so its failure stands.
+
 The allowance has a ceiling: more than ``MAX_STARVED_SKIPS`` skips fail the run (a host that
 starves every world must not pass as green), and ``FLIGHTCTL_STRICT_REALTIME=1`` turns every
 skip into the failure it excused. A test that starts a world must carry the ``sitl`` marker
@@ -25,7 +29,12 @@ from typing import Any
 
 import pytest
 
-from flightctl.sitl import add_report_listener, realtime_shortfall, remove_report_listener
+from flightctl.sitl import (
+    add_report_listener,
+    ran_realtime,
+    realtime_shortfall,
+    remove_report_listener,
+)
 
 STARVED_RERUNS = 6
 MAX_STARVED_SKIPS = 3
@@ -45,7 +54,7 @@ def _attempt(fn: Any, kwargs: dict[str, Any], marked_sitl: bool = True
     def listen(report: dict[str, Any]) -> None:
         worlds[0] += 1
         why = realtime_shortfall(report)
-        if why:
+        if why and ran_realtime(report):
             shortfalls.append(why)
 
     add_report_listener(listen)

@@ -18,7 +18,8 @@ from cflib.localization.param_io import ParamFileManager
 from cflib.utils.param_file_helper import ParamFileHelper
 
 from flightctl.fly import DEFAULT_PARAMS
-from flightctl.sitl import Sitl
+from flightctl.realtime import realtime_priority
+from flightctl.sitl import WORLD_PRIORITY, Sitl, ran_realtime
 from flightctl.vehicle import load_vehicle
 from tests.integration.cfclient import (
     SUPERVISOR_FLYING_BIT,
@@ -70,6 +71,21 @@ def test_connect_fast_and_toc_cache_hit_on_second_connect(tmp_path):
     # Each cold connect fetched both TOCs item by item once; the warm one hit the cache.
     assert report["toc_item_requests"]["log"] == len(times) * report["log_variables"]
     assert report["toc_item_requests"]["param"] == len(times) * report["params"]
+
+
+def test_the_world_asks_for_real_time_scheduling_or_says_why_not():
+    with realtime_priority(WORLD_PRIORITY) as granted:
+        pass
+    with Sitl(["--platform-start", "1000"]) as s:
+        assert s.cmd.count("--realtime") == 1
+    assert s.report is not None
+    scheduling = s.report["scheduling"]
+    assert scheduling == f"SCHED_FIFO {WORLD_PRIORITY}" if granted.applied \
+        else scheduling.startswith("normal (SCHED_FIFO refused"), scheduling
+    assert ran_realtime(s.report) is granted.applied
+    # A world told its own priority keeps it; None asks for the normal policy.
+    assert Sitl(["--realtime", "7"]).cmd.count("--realtime") == 1
+    assert "--realtime" not in Sitl(realtime=None).cmd
 
 
 def test_sync_logger_10ms_block_delivers_at_least_95_per_second(sitl):

@@ -8,8 +8,9 @@ from tests import starved_host
 
 pytest_plugins = ["pytester"]
 
-HEALTHY = {"lateness_ms": {"p50": 0.06, "p99": 0.9, "max": 3.4}}
-STARVED = {"lateness_ms": {"p50": 6.4, "p99": 59.0, "max": 79.0}}
+HEALTHY = {"lateness_ms": {"p50": 0.06, "p99": 0.9, "max": 3.4}, "scheduling": "SCHED_FIFO 5"}
+STARVED = {"lateness_ms": {"p50": 6.4, "p99": 59.0, "max": 79.0}, "scheduling": "SCHED_FIFO 5"}
+STARVED_NORMAL = {**STARVED, "scheduling": "normal (SCHED_FIFO refused: Operation not permitted)"}
 
 INNER = '''
 import pytest
@@ -24,7 +25,12 @@ def world(report):
 
 HEALTHY = {healthy!r}
 STARVED = {starved!r}
+STARVED_NORMAL = {starved_normal!r}
 calls = {{"flaky": 0}}
+
+def test_fails_with_a_starved_normally_scheduled_world():
+    world(STARVED_NORMAL)
+    assert False, "late under the normal policy"
 
 def test_fails_with_a_starved_world():
     world(STARVED)
@@ -63,11 +69,13 @@ def test_only_failures_a_starved_world_explains_are_rerun_then_skipped(pytester,
     monkeypatch.setattr(starved_host, "_reruns_left", [starved_host.STARVED_RERUNS])
     pytester.makeconftest("from tests.starved_host import pytest_collection_modifyitems, "
                           "pytest_terminal_summary\n")
-    pytester.makepyfile(INNER.format(healthy=HEALTHY, starved=STARVED))
+    pytester.makepyfile(INNER.format(healthy=HEALTHY, starved=STARVED,
+                                     starved_normal=STARVED_NORMAL))
     result = pytester.runpytest_inprocess("-rs")
-    result.assert_outcomes(passed=2, failed=2, skipped=1)
+    result.assert_outcomes(passed=2, failed=3, skipped=1)
     out = result.stdout.str()
     assert "a real bug" in out and "a unit bug" in out
+    assert "late under the normal policy" in out
     assert "median step 6.4 ms late" in out and "drone froze" in out
     assert "tests the host starved" in out
     assert "test_starved_once_then_passes: passed on its rerun" in out
@@ -120,7 +128,8 @@ def test_strict_realtime_turns_the_skips_into_failures(pytester, monkeypatch):
 def test_an_unmarked_test_that_starts_a_world_fails(pytester, monkeypatch):
     monkeypatch.setattr(starved_host, "_starved", [])
     pytester.makeconftest("from tests.starved_host import pytest_collection_modifyitems\n")
-    pytester.makepyfile(INNER.format(healthy=HEALTHY, starved=STARVED).replace(
+    pytester.makepyfile(INNER.format(healthy=HEALTHY, starved=STARVED,
+                                     starved_normal=STARVED_NORMAL).replace(
         "pytestmark = pytest.mark.sitl", "") + "\ndef test_quiet_world():\n    world(HEALTHY)\n")
     result = pytester.runpytest_inprocess("-k", "quiet_world")
     result.assert_outcomes(failed=1)

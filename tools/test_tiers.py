@@ -1,0 +1,83 @@
+"""Run the whole test suite (``make test``), as two concurrent pytest sessions where the host
+allows it.
+
+The suite has two kinds of test: the real-time tier (``-m sitl``: a world process flown over
+cflib in real time) and everything else (unit, lock-step, fuzz), which depends on no clock.
+The real-time tier mostly waits on the world's clock, so on two or more CPUs the other tier
+runs beside it, at a lower CPU priority (nice 10). The worlds run under SCHED_FIFO (as
+:class:`flightctl.sitl.Sitl` asks), so that tier's load cannot slow a simulated drone; where
+SCHED_FIFO is refused (no root or CAP_SYS_NICE) or there is one CPU, the suite runs as one
+session instead, as it would with ``FLIGHTCTL_TEST_SERIAL=1``.
+
+The real-time tier prints as it runs; the other tier's output goes to
+``out/test-logs/not-sitl.log`` and is printed when both have finished. The exit code is the
+first non-zero one of the two sessions (pytest's own codes: 5, nothing collected, is a
+failure too).
+
+    python tools/test_tiers.py [PYTEST ARGS...]
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from flightctl.realtime import realtime_priority
+from flightctl.sitl import WORLD_PRIORITY
+
+REPO = Path(__file__).resolve().parents[1]
+LOG = REPO / "out" / "test-logs" / "not-sitl.log"
+SERIAL_ENV = "FLIGHTCTL_TEST_SERIAL"
+OTHER_TIER_NICE = 10
+
+
+def concurrent_tiers() -> tuple[bool, str]:
+    """Whether the two tiers may run at once here, and why not when they may not."""
+    if os.environ.get(SERIAL_ENV) == "1":
+        return False, f"{SERIAL_ENV}=1"
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    if (cpus or 1) < 2:
+        return False, "one CPU"
+    with realtime_priority(WORLD_PRIORITY) as outcome:
+        pass
+    if not outcome.applied:
+        return False, f"the worlds cannot run under SCHED_FIFO ({outcome.reason})"
+    return True, ""
+
+
+def _lower_priority() -> None:
+    os.nice(OTHER_TIER_NICE)
+
+
+def main(argv: list[str]) -> int:
+    pytest = [sys.executable, "-m", "pytest", "-q", *argv]
+    together, why = concurrent_tiers()
+    if not together:
+        print(f"test_tiers: one session ({why})", flush=True)
+        return subprocess.call(pytest, cwd=REPO)
+    LOG.parent.mkdir(parents=True, exist_ok=True)
+    print(f"test_tiers: the real-time tier here, the rest beside it (nice {OTHER_TIER_NICE}, "
+          f"output in {LOG.relative_to(REPO)} and below when done)", flush=True)
+    t0 = time.monotonic()
+    with LOG.open("w") as log:
+        other = subprocess.Popen([*pytest, "-m", "not sitl"], cwd=REPO, stdout=log,
+                                 stderr=subprocess.STDOUT, preexec_fn=_lower_priority)
+        try:
+            realtime_rc = subprocess.call([*pytest, "-m", "sitl"], cwd=REPO)
+            other_rc = other.wait()
+        except KeyboardInterrupt:
+            other.terminate()
+            other.wait()
+            raise
+    print(f"\n---- the other tier (not sitl), exit {other_rc} ----", flush=True)
+    sys.stdout.write(LOG.read_text())
+    print(f"test_tiers: real-time tier exit {realtime_rc}, other tier exit {other_rc}, "
+          f"{time.monotonic() - t0:.0f} s in all", flush=True)
+    return realtime_rc or other_rc
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

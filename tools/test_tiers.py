@@ -14,11 +14,12 @@ The real-time tier prints as it runs; the other tier's output goes to
 first non-zero one of the two sessions (pytest's own codes: 5, nothing collected, is a
 failure too).
 
-    python tools/test_tiers.py [PYTEST ARGS...]
+    python tools/test_tiers.py [--serial] [PYTEST ARGS...]
 """
 
 from __future__ import annotations
 
+import argparse
 import os
 import subprocess
 import sys
@@ -53,8 +54,16 @@ def _lower_priority() -> None:
 
 
 def main(argv: list[str]) -> int:
-    pytest = [sys.executable, "-m", "pytest", "-q", *argv]
-    together, why = concurrent_tiers()
+    parser = argparse.ArgumentParser(
+        prog="tools/test_tiers.py",
+        description="The whole test suite: the real-time (sitl) tier and the rest side by "
+                    "side where the worlds get SCHED_FIFO, else one pytest session. Other "
+                    "arguments go to pytest.")
+    parser.add_argument("--serial", action="store_true",
+                        help=f"one pytest session (as {SERIAL_ENV}=1)")
+    args, rest = parser.parse_known_args(argv)
+    pytest = [sys.executable, "-m", "pytest", "-q", *rest]
+    together, why = (False, "--serial") if args.serial else concurrent_tiers()
     if not together:
         print(f"test_tiers: one session ({why})", flush=True)
         return subprocess.call(pytest, cwd=REPO)

@@ -70,6 +70,10 @@ class FlightConfig:
     mission: MissionConfig = field(default_factory=MissionConfig)
     touchdown_window_s: float = 0.45
     """Deck acceleration look-ahead below the wait height."""
+    follow_memory_s: float = 3.0
+    """A vehicle short of climb (MissionConfig.turn_descent_min_climb_mps2) descends only
+    when the deck has not accelerated harder than it can follow for this long, nor is
+    predicted to over the descent [s]."""
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     actuation: Actuation = Actuation.ATTITUDE
     """What the loop sends: attitude setpoints (the real firmware's only path) or motor
@@ -137,6 +141,7 @@ class FlightConfig:
 
 
 _RANGES = (("max_duration_s", 0.0, 3600.0), ("touchdown_window_s", 0.0, 5.0),
+           ("follow_memory_s", 0.0, 60.0),
            ("telemetry_sigma_m", 0.0, 1.0), ("telemetry_sigma_mps", 0.0, 10.0),
            ("platform_sigma_m", 0.0, 10.0), ("platform_sigma_mps", 0.0, 10.0),
            ("command_delay_s", 0.0, 1.0), ("deck_length_m", 0.0, 10.0),

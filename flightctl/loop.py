@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from flightctl.control.attitude_mpc import TORQUE_MARGIN
 from flightctl.estimation.motor_pipeline import MotorPipeline
 from flightctl.estimation.pipeline import SetpointPipeline
 from flightctl.estimation.thrust_scale import ThrustScaleEstimator
@@ -117,6 +118,7 @@ class FlightLoop:
         self.mission: MissionState = initial_state(0.0)
         self.phases: list[tuple[str, float]] = [(self.mission.phase.name, 0.0)]
         self.aborts = 0
+        self._weak_said = False   # the descent_needs_calm_deck event is logged once
         self.landing: LandingEstimate | None = None
         self.preflight_gave_up_on: tuple[str, ...] = ()
         """The checks still failing when PREFLIGHT timed out (empty unless it did)."""
@@ -182,7 +184,15 @@ class FlightLoop:
         pos = tuple(x[0:3].tolist()) if x is not None else NAN3
         vel = tuple(x[3:6].tolist()) if x is not None else NAN3
         platform_ok = self.deck.fix is not None and plat_age < self.cfg.safety.platform_land_s
-        deck_acc = self.deck.deck_acc(t_state, pos[2] - float(pp[0][2]), self.mission.phase) \
+        climb, follow = self._thrust_margins()
+        weak = climb is not None and follow is not None \
+            and climb < self.cfg.mission.turn_descent_min_climb_mps2
+        if weak and not self._weak_said and climb is not None and follow is not None:
+            self._weak_said = True
+            self.event(now, "descent_needs_calm_deck", {
+                "climb_mps2": round(climb, 3), "follow_acc_mps2": round(follow, 3)})
+        deck_acc = self.deck.deck_acc(t_state, pos[2] - float(pp[0][2]), self.mission.phase,
+                                      descent_check=weak) \
             if platform_ok and pp is not None else None
         return MissionInputs(
             t_s=now, vehicle_pos_m=pos, vehicle_vel_mps=vel, position_std_m=std,
@@ -190,7 +200,20 @@ class FlightLoop:
             platform_vel_mps=tuple(pv[0].tolist()) if platform_ok else None,
             floor_z_m=self.cfg.floor_z_m, preflight_ok=not self.preflight_failed,
             demand=to_demand(action), airborne=airborne, deck_acc_mps2=deck_acc,
+            climb_mps2=climb, follow_acc_mps2=follow,
             platform_landing_ok=self.deck.fix is None or self.deck.fix.landing_ok)
+
+    def _thrust_margins(self) -> tuple[float | None, float | None]:
+        """(climb, follow) of :class:`~flightctl.mission.state.MissionInputs` from the learnt
+        thrust scale s: with r = s T_max / (m g) the thrust-to-weight, climb = g (margin r - 1)
+        (margin: the attitude MPC's TORQUE_MARGIN) and follow = g sqrt(r^2 - 1) [m/s^2];
+        (None, None) without the estimate (motor commands)."""
+        if self.thrust_scale is None:
+            return None, None
+        v = self.vehicle
+        ratio = self.thrust_scale.scale * v.max_collective_n / v.weight_n
+        return (v.gravity_mps2 * (TORQUE_MARGIN * ratio - 1.0),
+                v.gravity_mps2 * math.sqrt(max(0.0, ratio * ratio - 1.0)))
 
     def _solver_fails(self, now: float) -> bool:
         return self.faults is not None and self.faults.solver_fails(now)

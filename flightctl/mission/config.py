@@ -50,6 +50,12 @@ class MissionConfig:
     """Rate at which the reference height above the deck decreases in DESCEND [m/s]."""
     final_descend_speed_mps: float = 0.25
     """Descent rate below the wait height [m/s] (the touchdown's vertical speed)."""
+    turn_descent_min_climb_mps2: float = 0.25
+    """A vehicle with less climb than this left within the torque margin
+    (MissionInputs.climb_mps2) descends only over a deck it can follow: one whose observed and
+    predicted accelerations stay within its thrust (MissionInputs.follow_acc_mps2). Tilted
+    past its thrust in a turn it sinks, and without climb it cannot stop before the deck
+    [m/s^2]."""
     touchdown_height_m: float = 0.015
     """Vehicle height above the deck surface below which TOUCHDOWN starts [m]."""
     touchdown_max_deck_acc_mps2: float = 2.5

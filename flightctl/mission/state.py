@@ -34,8 +34,19 @@ class MissionInputs:
     airborne: bool
     """The vehicle supervisor says flying (false on the ground and after a stop)."""
     deck_acc_mps2: float | None = None
-    """Peak predicted horizontal deck acceleration over the touchdown window [m/s^2]; None
-    when unknown (then the deck is taken as calm)."""
+    """Peak horizontal deck acceleration [m/s^2]: in DESCEND and TOUCHDOWN predicted over the
+    touchdown window (None: unknown, the deck counts as calm); in APPROACH, for a vehicle short
+    of climb (MissionConfig.turn_descent_min_climb_mps2), the larger of the one observed over
+    FlightConfig.follow_memory_s and the one predicted over the whole descent (inf until that
+    long has been observed), else None."""
+    climb_mps2: float | None = None
+    """Vertical acceleration the vehicle can add to a level hover within the torque margin,
+    from the learnt thrust scale s: g (margin s T_max / (m g) - 1) [m/s^2]; None when
+    unknown."""
+    follow_acc_mps2: float | None = None
+    """Horizontal acceleration the vehicle can hold at full thrust without sinking,
+    g sqrt((s T_max / (m g))^2 - 1) [m/s^2]; None when unknown (any deck counts as one it
+    can follow)."""
     platform_landing_ok: bool = True
     """The platform source's fix quality allows a landing (a GPS fix: RTK fixed); tracking
     goes on without it, the descent does not."""

@@ -62,16 +62,29 @@ def deck_surface_z(state: MissionState, inputs: MissionInputs) -> float:
 
 
 def gates_ok(inputs: MissionInputs, config: MissionConfig) -> bool:
-    """All three DESCEND entry gates hold right now (False without a feed, on NaN, or on a
-    platform fix that is not landing grade)."""
+    """All three DESCEND entry gates hold right now (False without a feed, on NaN, on a
+    platform fix that is not landing grade, or over a deck the vehicle cannot follow down:
+    :func:`deck_followable`)."""
     if inputs.platform_pos_m is None or inputs.platform_vel_mps is None or \
-            not inputs.platform_landing_ok:
+            not inputs.platform_landing_ok or not deck_followable(inputs, config):
         return False
     return (horizontal_error(inputs.vehicle_pos_m, inputs.platform_pos_m)
             <= config.gate_horizontal_m
             and relative_speed(inputs.vehicle_vel_mps, inputs.platform_vel_mps)
             <= config.gate_rel_speed_mps
             and inputs.position_std_m <= config.gate_position_std_m)
+
+
+def deck_followable(inputs: MissionInputs, config: MissionConfig) -> bool:
+    """A vehicle with turn_descent_min_climb_mps2 of climb or more (or unknown) may descend
+    over any deck; a weaker one only while the deck's peak acceleration, observed over the
+    last while and predicted over the descent (APPROACH's deck_acc_mps2), stays within what it
+    can hold level at full thrust (follow_acc_mps2). Tilted past its thrust to chase a turn a
+    vehicle sinks; descending into one without climb left, it cannot stop before the deck."""
+    climb, acc, limit = inputs.climb_mps2, inputs.deck_acc_mps2, inputs.follow_acc_mps2
+    if climb is None or climb >= config.turn_descent_min_climb_mps2 or limit is None:
+        return True
+    return acc is not None and acc <= limit
 
 
 def _demand_is(demand: Demand) -> Predicate:

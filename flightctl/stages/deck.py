@@ -15,6 +15,7 @@ shift`), else predicts again. A lock-step tick fuses and predicts its own.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable
 from typing import Any
 
@@ -36,6 +37,7 @@ from flightctl.types import PlatformFix
 
 DECK_ACC_PHASES = (Phase.DESCEND, Phase.TOUCHDOWN)   # the phases that check the deck is calm
 DECK_ACC_STEP_S = 0.05   # the touchdown window's prediction step
+SEEN_GAP_S = 0.1         # a longer gap between descent checks restarts the observed record
 
 Preview = tuple[np.ndarray, np.ndarray, np.ndarray]
 
@@ -75,6 +77,9 @@ class DeckStage:
         self.fused_ahead = False
         self.prepared: tuple[float, np.ndarray, np.ndarray, np.ndarray] | None = None
         """(start time, pos, vel, acc): the preview :meth:`fuse_ahead` made for the next tick."""
+        self._seen: deque[tuple[float, float]] = deque()
+        """(time, |a_xy|) of the deck as estimated at each APPROACH descent check."""
+        self._seen_since = -math.inf
         self.prepared_deck: tuple[float, np.ndarray] | None = None
         """(start time, running peak of |a_xy| at 50 ms steps) made for the next tick's
         :meth:`deck_acc`."""
@@ -159,14 +164,20 @@ class DeckStage:
             else:
                 self.event(now, "platform_fix_rejected", {"t_s": fix.t_s, "pos": fix.pos})
 
-    def deck_acc(self, now: float, height_m: float, phase: Phase) -> float | None:
-        """Peak predicted horizontal deck acceleration over the touchdown window, only while
-        descending (it costs a longer prediction). The window is touchdown_window_s, or less
-        once the touchdown is nearer: the time left to sink from ``height_m`` (above the deck)
-        to the TOUCHDOWN height at the final descent rate, plus the motors' idle ramp. A drone
-        a few mm above the TOUCHDOWN height is down within a tick or two; climbing it back
-        because the deck turns 0.45 s later kept a noiseless lock-step ellipse from ever
-        landing (it reached the deck a tick after each calm window closed).
+    def deck_acc(self, now: float, height_m: float, phase: Phase,
+                 descent_check: bool = False) -> float | None:
+        """Peak predicted horizontal deck acceleration over a window ahead: in DESCEND and
+        TOUCHDOWN the touchdown window; in APPROACH, when ``descent_check`` asks (a vehicle
+        whose thrust bounds what it can follow), the whole descent from ``height_m`` above the
+        deck, (h - h_wait) / descend_speed_mps + (h_wait - h_touchdown) /
+        final_descend_speed_mps; otherwise None (it costs a longer prediction).
+
+        The touchdown window is touchdown_window_s, or less once the touchdown is nearer: the
+        time left to sink from ``height_m`` (above the deck) to the TOUCHDOWN height at the
+        final descent rate, plus the motors' idle ramp. A drone a few mm above the TOUCHDOWN
+        height is down within a tick or two; climbing it back because the deck turns 0.45 s
+        later kept a noiseless lock-step ellipse from ever landing (it reached the deck a tick
+        after each calm window closed).
 
         The running peaks over the whole window may come from :meth:`fuse_ahead`: used when
         they start where this window does, or (a continuous-time predictor) up to
@@ -174,9 +185,16 @@ class DeckStage:
         times the shift (0.1 m/s^2 at the 1 m/s ellipse's ends, ~50 m/s^3, against the 2.5
         m/s^2 calm-deck limit)."""
         prepared, self.prepared_deck = self.prepared_deck, None
+        mc = self.cfg.mission
+        if phase is Phase.APPROACH and descent_check:
+            if not math.isfinite(height_m):
+                return math.inf
+            window = max(0.0, height_m - mc.wait_height_m) / mc.descend_speed_mps \
+                + (mc.wait_height_m - mc.touchdown_height_m) / mc.final_descend_speed_mps
+            return self._observed_and_predicted_peak(
+                now, max(1, math.ceil(window / DECK_ACC_STEP_S)))
         if phase not in DECK_ACC_PHASES:
             return None
-        mc = self.cfg.mission
         left = max(0.0, height_m - mc.touchdown_height_m) / mc.final_descend_speed_mps \
             + mc.touchdown_idle_s if math.isfinite(height_m) else math.inf
         steps = max(1, round(min(self.cfg.touchdown_window_s, left) / DECK_ACC_STEP_S))
@@ -184,6 +202,24 @@ class DeckStage:
                 self.predictor.preview_start(now, DECK_ACC_STEP_S) - prepared[0]) <= MAX_SHIFT_S:
             return float(prepared[1][steps])
         return peak_horizontal_acc(self.predictor, now, steps, DECK_ACC_STEP_S)
+
+    def _observed_and_predicted_peak(self, now: float, steps: int) -> float:
+        """max |a_xy| of the deck over the last follow_memory_s (as estimated at each call:
+        APPROACH ticks) and predicted over ``steps`` of DECK_ACC_STEP_S ahead; inf until the
+        calls have covered follow_memory_s without a gap of more than SEEN_GAP_S. A predictor
+        blind to a coming turn (the turn and jerk models extrapolate) still says a deck that
+        turned hard a moment ago may do so again."""
+        norms = horizontal_acc_norms(self.predictor, now, steps, DECK_ACC_STEP_S)
+        seen, memory = self._seen, self.cfg.follow_memory_s
+        if not seen or now - seen[-1][0] > SEEN_GAP_S:
+            seen.clear()
+            self._seen_since = now
+        seen.append((now, float(norms[0])))
+        while seen[0][0] < now - memory:
+            seen.popleft()
+        if now - self._seen_since < memory - 1e-9:
+            return math.inf
+        return max(float(norms.max()), max(a for _, a in seen))
 
     def preview(self, now: float, steps: int | None = None) -> Preview:
         """The deck over the horizon (or ``steps``) from now, predicted by the platform model.

@@ -581,3 +581,23 @@ def test_the_final_gate_is_narrower_across_the_deck_than_along_it(deck_vel, offs
     pos = (DECK[0] + offset[0], DECK[1] + offset[1], DECK[2] + 0.05)
     inputs = _inputs(pos=pos, deck_vel=deck_vel, vel=deck_vel)
     assert final_descent_clear(inputs, CFG) is clear
+
+
+def test_a_vehicle_short_of_climb_descends_only_over_a_deck_it_can_follow():
+    gates_held_at = T0 + CFG.gate_hold_s + 0.05
+    approach = _state(P.APPROACH, gates_ok_since_s=T0)
+    strong = replace(_inputs(t=gates_held_at), climb_mps2=3.5, follow_acc_mps2=12.0,
+                     deck_acc_mps2=None)
+    _, _, tr = step(approach, strong, CFG)
+    assert tr is not None and tr.condition == "gates_held"   # any deck: it can climb out
+    weak = replace(strong, climb_mps2=CFG.turn_descent_min_climb_mps2 - 0.1,
+                   follow_acc_mps2=4.9)
+    for turning in (8.0, math.inf, None):     # a turn seen or ahead; not yet watched long
+        state, _, tr = step(approach, replace(weak, deck_acc_mps2=turning), CFG)
+        assert tr is None and state.gates_ok_since_s is None, turning
+    _, _, tr = step(approach, replace(weak, deck_acc_mps2=0.3), CFG)
+    assert tr is not None and tr.condition == "gates_held"
+    # Unknown thrust (motor commands): the gates are the ordinary ones.
+    unknown = replace(weak, climb_mps2=None, follow_acc_mps2=None, deck_acc_mps2=None)
+    _, _, tr = step(approach, unknown, CFG)
+    assert tr is not None and tr.condition == "gates_held"

@@ -1,8 +1,9 @@
 """Run the whole test suite (``make test``), as two concurrent pytest sessions where the host
 allows it.
 
-The suite has two kinds of test: the real-time tier (``-m sitl``: a world process flown over
-cflib in real time) and everything else (unit, lock-step, fuzz), which depends on no clock.
+The suite has two kinds of test: the real-time tier (``-m "sitl or realtime"``: a world
+process flown over cflib in real time, sockets and threads at their rates) and everything
+else (unit, lock-step, fuzz), which depends on no clock.
 The real-time tier mostly waits on the world's clock, so on two or more CPUs the other tier
 runs beside it, at a lower CPU priority (nice 10). The worlds run under SCHED_FIFO (as
 :class:`flightctl.sitl.Sitl` asks), so that tier's load cannot slow a simulated drone; where
@@ -10,7 +11,7 @@ SCHED_FIFO is refused (no root or CAP_SYS_NICE) or there is one CPU, the suite r
 session instead, as it would with ``FLIGHTCTL_TEST_SERIAL=1``.
 
 The real-time tier prints as it runs; the other tier's output goes to
-``out/test-logs/not-sitl.log`` and is printed when both have finished. The exit code is the
+``out/test-logs/not-realtime.log`` and is printed when both have finished. The exit code is the
 first non-zero one of the two sessions (pytest's own codes: 5, nothing collected, is a
 failure too).
 
@@ -30,9 +31,10 @@ from flightctl.realtime import realtime_priority
 from flightctl.sitl import WORLD_PRIORITY
 
 REPO = Path(__file__).resolve().parents[1]
-LOG = REPO / "out" / "test-logs" / "not-sitl.log"
+LOG = REPO / "out" / "test-logs" / "not-realtime.log"
 SERIAL_ENV = "FLIGHTCTL_TEST_SERIAL"
 OTHER_TIER_NICE = 10
+REALTIME = "sitl or realtime"   # the markers of the tier that runs at normal priority
 
 
 def concurrent_tiers() -> tuple[bool, str]:
@@ -72,16 +74,16 @@ def main(argv: list[str]) -> int:
           f"output in {LOG.relative_to(REPO)} and below when done)", flush=True)
     t0 = time.monotonic()
     with LOG.open("w") as log:
-        other = subprocess.Popen([*pytest, "-m", "not sitl"], cwd=REPO, stdout=log,
+        other = subprocess.Popen([*pytest, "-m", f"not ({REALTIME})"], cwd=REPO, stdout=log,
                                  stderr=subprocess.STDOUT, preexec_fn=_lower_priority)
         try:
-            realtime_rc = subprocess.call([*pytest, "-m", "sitl"], cwd=REPO)
+            realtime_rc = subprocess.call([*pytest, "-m", REALTIME], cwd=REPO)
             other_rc = other.wait()
         except KeyboardInterrupt:
             other.terminate()
             other.wait()
             raise
-    print(f"\n---- the other tier (not sitl), exit {other_rc} ----", flush=True)
+    print(f"\n---- the other tier (not {REALTIME}), exit {other_rc} ----", flush=True)
     sys.stdout.write(LOG.read_text())
     print(f"test_tiers: real-time tier exit {realtime_rc}, other tier exit {other_rc}, "
           f"{time.monotonic() - t0:.0f} s in all", flush=True)

@@ -26,6 +26,9 @@ from sim.beacon import BeaconConfig, SimBeacon
 from sim.paths import make_path
 from tests.integration.waiting import wait_for
 
+# Real UDP sockets and the bridge's reader thread on the wall clock (rates, a fix 0.8 s late).
+pytestmark = pytest.mark.realtime
+
 KEY = bytes(range(32))
 OTHER_KEY = bytes(range(1, 33))
 ORIGIN_LAT, ORIGIN_LON = 45.2745, 13.7213

@@ -31,6 +31,9 @@ from sim.mocap import (
 
 motioncapture = pytest.importorskip("motioncapture")
 
+# The server is serviced every millisecond on the wall clock and its frame rate is measured.
+pytestmark = pytest.mark.realtime
+
 
 def test_qtm_euler_angles_are_roll_pitch_yaw_about_rotated_axes():
     rng = np.random.default_rng(3)

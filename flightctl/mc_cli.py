@@ -65,6 +65,9 @@ def register(sub: Any) -> None:
                         "positioning deck the file does not know)")
     p.add_argument("--thrust-scale", type=float, default=1.0,
                    help="the simulated rotors' thrust / what the firmware's map promises")
+    p.add_argument("--friction", type=float, default=0.8, metavar="MU",
+                   help="friction coefficient of the drone's feet on the deck and the floor "
+                        "(default 0.8, a rubber foot)")
     p.add_argument("--actuation-delay-ms", type=float, default=0.0,
                    help="dead time every setpoint adds on top of the link latency, unknown to "
                         "the loop (an attitude loop slower than the one identified) [ms]")
@@ -145,7 +148,7 @@ def cmd_mc(args: argparse.Namespace) -> int:
                   firmware=args.firmware, mass_scale=args.mass_scale,
                   thrust_scale=args.thrust_scale,
                   actuation_delay_s=args.actuation_delay_ms / 1e3, plant=args.plant,
-                  attitude_loop=_attitude_loop(args.attitude_loop),
+                  friction_mu=args.friction, attitude_loop=_attitude_loop(args.attitude_loop),
                   qp_solver=args.qp_solver, **_beacon(args))
     if args.path:   # a bad path file fails here, in one line, not in every worker
         from sim.paths import make_path

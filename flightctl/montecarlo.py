@@ -44,7 +44,7 @@ ACTUATIONS = ("attitude", "motors")
 FIRMWARES = ("imitation", "real")
 PLANTS = ("sitl", "crazyflow:so_rpy", "crazyflow:so_rpy_rotor")
 RESULTS_FILE = "results.jsonl"
-SCHEMA = 2          # bump when a run's result for the same spec would change meaning
+SCHEMA = 3          # bump when a run's result for the same spec would change meaning
 SUCCESS_GOAL = 0.9  # the sweep reports the highest speed at or above this success rate
 VOLATILE_KEYS = ("wall_s", "cpu_s", "tick_cpu_ms")  # measurements, not results
 
@@ -68,6 +68,7 @@ class MCSpec:
     thrust_scale: float = 1.0
     actuation_delay_s: float = 0.0
     plant: str = "sitl"      # or crazyflow:so_rpy / crazyflow:so_rpy_rotor (attitude only)
+    friction_mu: float = 0.8  # the drone's feet on the deck and the floor
     # The flight's attitude-loop model (tau [s], dead time [s], DC gain) from a `flightctl
     # identify` file; None: the default model.
     attitude_loop: tuple[float, float, float] | None = None
@@ -104,6 +105,8 @@ class MCSpec:
             raise ConfigError(f"--plant {self.plant} brings its own attitude loop, mass and "
                               "thrust: only with --actuation attitude, no --firmware real, "
                               "no mass or thrust scale")
+        if not 0.0 <= self.friction_mu <= 100.0:
+            raise ConfigError(f"--friction must be within [0, 100], got {self.friction_mu:g}")
         if not 0.0 <= self.actuation_delay_s <= 0.5:
             raise ConfigError(f"--actuation-delay-ms must be within [0, 500], got "
                               f"{self.actuation_delay_s * 1e3:g}")
@@ -188,7 +191,7 @@ def run_one(job: tuple[MCSpec, int]) -> dict[str, Any]:
                            loss=spec.loss, wind_mps=spec.wind_mps, firmware=spec.firmware,
                            mass_scale=spec.mass_scale, thrust_scale=spec.thrust_scale,
                            actuation_delay_s=spec.actuation_delay_s, plant=spec.plant,
-                           **beacon_fields(spec))
+                           friction_mu=spec.friction_mu, **beacon_fields(spec))
     flight = FlightConfig().with_qp_solver(spec.qp_solver)
     if spec.platform_model is not None:
         flight = flight.with_(platform_model=PlatformModel(spec.platform_model))

@@ -21,6 +21,7 @@ from sim.impair import Impairments
 from sim.mocap import MocapConfig
 from sim.path_options import SPEED_HELP, platform_speed
 from sim.paths import SCENARIOS
+from sim.plant import DEFAULT_FRICTION_MU
 from sim.platform import DeckGeometry
 from sim.swarm import BOUND_PREFIX, MAX_WORLDS, SwarmLayout, run_swarm
 from sim.world import FAULT_KINDS, Fault, World, WorldConfig, install_signal_handlers
@@ -103,6 +104,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the deck waits this long [s] before moving")
     p.add_argument("--start-on-deck", action="store_true",
                    help="the vehicle starts resting on the deck's centre (flightctl align)")
+    p.add_argument("--friction", type=number(0.0, 100.0), default=DEFAULT_FRICTION_MU,
+                   metavar="MU", help="friction coefficient of the feet on the deck and the "
+                                      f"floor (default {DEFAULT_FRICTION_MU:g}, a rubber foot)")
     p.add_argument("--platform-frame", type=_platform_frame, default=(0.0, 0.0, 0.0, 0.0),
                    metavar="X,Y,Z,YAW_DEG",
                    help="the platform source's frame in the drone's: its positions are "
@@ -255,6 +259,7 @@ def main(argv: list[str] | None = None) -> int:
             deck=DeckGeometry(height_m=args.deck_height),
             start_xy_m=args.start, platform_start_s=args.platform_start,
             start_on_deck=args.start_on_deck, platform_frame=args.platform_frame,
+            friction_mu=args.friction,
             battery_soc=args.battery_soc, battery_capacity_mah=args.battery_capacity_mah,
             beacon_target=args.beacon, beacon=beacon_config(args, "beacon-", args.seed + 4),
             beacon_key=_beacon_key(args), vehicle_file=args.vehicle,

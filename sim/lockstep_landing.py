@@ -45,7 +45,7 @@ from sim.beacon import BeaconConfig, DelayedFixFeed
 from sim.crazyflie.commander import STOP, Mode, Setpoint
 from sim.lockstep import NOISE_PROFILES
 from sim.paths import PlatformPath
-from sim.plant import QuadrotorPlant, quat_to_euler_zyx
+from sim.plant import DEFAULT_FRICTION_MU, QuadrotorPlant, quat_to_euler_zyx
 from sim.platform import DeckGeometry, MovingPlatform
 from sim.touchdown import TouchdownTracker
 from sim.world import World, WorldConfig
@@ -87,6 +87,7 @@ class LandingRunConfig:
     actuation_delay_s: float = 0.0     # dead time setpoints add on top, unknown to the loop
     thrust_scale: float = 1.0          # through-firmware runs: true rotor thrust / the map's
     plant: str = "sitl"                # through-firmware runs: or crazyflow:so_rpy[_rotor]
+    friction_mu: float = DEFAULT_FRICTION_MU  # the feet on the deck and the floor (inf: no slip)
 
     def __post_init__(self) -> None:
         if self.latency_s < 0:
@@ -357,7 +358,7 @@ def run_landing(vehicle: Vehicle, path: PlatformPath, flight: FlightConfig,
     rng = np.random.default_rng(cfg.seed)
     platform = MovingPlatform(path, cfg.deck, cfg.platform_start_s)
     floor = float(path.sample(0.0).pos[2])
-    plant = QuadrotorPlant(vehicle, 0.001, floor_z_m=floor)
+    plant = QuadrotorPlant(vehicle, 0.001, floor_z_m=floor, friction_mu=cfg.friction_mu)
     pose = platform.pose(0.0)
     start = np.array([pose.pos[0] + cfg.start_xy_m[0], pose.pos[1] + cfg.start_xy_m[1],
                       floor + cfg.start_height_m])
@@ -485,7 +486,7 @@ def run_landing_firmware(vehicle: Vehicle, scenario: str, flight: FlightConfig,
                               start_xy_m=cfg.start_xy_m, platform_start_s=cfg.platform_start_s,
                               deck=cfg.deck, firmware=cfg.firmware,
                               mass_scale=cfg.mass_scale, thrust_scale=cfg.thrust_scale,
-                              plant=cfg.plant), vehicle)
+                              plant=cfg.plant, friction_mu=cfg.friction_mu), vehicle)
     world.fw.thrust_locked = False
     sp, sv = NOISE_PROFILES[cfg.noise]
     io = _FirmwareIO(world, vehicle, cfg)

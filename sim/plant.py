@@ -10,7 +10,13 @@ FLU vectors into the world, body rates w_b, and each motor's actual thrust f_i.
     f_i' = (f_cmd(u_i) - f_i) / tau_m                                    (motor lag)
 
 with f_cmd(u) = k1 u^2 + k2 u + k3, r_i the motor positions, s_i the spin signs.
-Ground contact: a flat floor (and any extra support surfaces) stop the fall, with friction.
+Ground contact: a flat floor (and any extra support surfaces) stop the fall. Resting on its
+feet (thrust below weight) the body feels Coulomb friction against the surface point under it:
+with N = m g - e3 . (R sum f_i e3 + F_ext) the normal force, the velocity relative to the
+surface v_r changes by at most mu N h / m in a step h; a v_r that small sticks (v_r = 0),
+a larger one slides, |v_r| reduced by that much. A deck accelerating harder than mu g
+therefore carries a resting drone along only in part (mu = 0.8, a rubber foot: 7.8 m/s^2;
+``friction_mu = inf`` holds it to the surface whatever the deck does).
 """
 
 from __future__ import annotations
@@ -31,6 +37,11 @@ def quat_to_euler_zyx(q: np.ndarray) -> tuple[float, float, float]:
     pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
     yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
     return roll, pitch, yaw
+
+
+DEFAULT_FRICTION_MU = 0.8
+"""Static and sliding friction coefficient of the feet on the deck and the floor (a rubber
+foot on a painted deck)."""
 
 
 @dataclass(frozen=True)
@@ -67,9 +78,13 @@ class QuadrotorPlant:
     """The nonlinear plant (see the module docstring), stepped by ``advance(u, dt)``."""
 
     def __init__(self, vehicle: Vehicle, dt_s: float = 0.001, state: PlantState | None = None,
-                 floor_z_m: float | None = None) -> None:
+                 floor_z_m: float | None = None, friction_mu: float = DEFAULT_FRICTION_MU
+                 ) -> None:
         if not 0 < dt_s <= 0.001:
             raise ValueError(f"plant step must be in (0, 1 ms] for >= 1 kHz, got {dt_s} s")
+        if not friction_mu >= 0:
+            raise ValueError(f"friction_mu must be >= 0 (inf: no sliding), got {friction_mu}")
+        self.friction_mu = float(friction_mu)
         self.vehicle = vehicle
         self.dt = dt_s
         self.state = state or PlantState()
@@ -197,13 +212,35 @@ class QuadrotorPlant:
             k4 = self._deriv([a + h * b for a, b in zip(y, k3, strict=True)], f_cmd)
             y = [a + (h / 6.0) * (b1 + 2 * b2 + 2 * b3 + b4)
                  for a, b1, b2, b3, b4 in zip(y, k1, k2, k3, k4, strict=True)]
-            y = self._ground(y)
+            y = self._ground(y, h)
             self.time_s += h
         self._unpack(y)
 
-    def _ground(self, y: list[float]) -> list[float]:
-        """Contact with the floor or a raised support: no penetration, no downward speed
-        relative to the surface, strong friction dragging the body to the surface's velocity."""
+    def _friction(self, y: list[float], svx: float, svy: float, total_n: float,
+                  h: float) -> None:
+        """The module docstring's Coulomb friction on the horizontal velocity in ``y``."""
+        if math.isinf(self.friction_mu):
+            y[3], y[4] = svx, svy
+            return
+        qw, qx, qy, qz = y[6:10]
+        n2 = qw * qw + qx * qx + qy * qy + qz * qz
+        up = total_n * (1.0 - 2.0 * (qx * qx + qy * qy) / n2) + self._ext[2]
+        normal = max(0.0, self.mass * self.g - up)
+        rvx, rvy = y[3] - svx, y[4] - svy
+        speed = math.hypot(rvx, rvy)
+        dv = self.friction_mu * normal * h / self.mass
+        if speed <= dv:
+            y[3], y[4] = svx, svy
+        else:
+            keep = 1.0 - dv / speed
+            y[3], y[4] = svx + keep * rvx, svy + keep * rvy
+
+    def _ground(self, y: list[float], h: float | None = None) -> list[float]:
+        """Contact with the floor or a raised support after a step of ``h`` [s] (default: the
+        plant's): no penetration, no downward speed relative to the surface; resting on its
+        feet, Coulomb friction (:meth:`_friction`); with more thrust than weight (lifting off)
+        a strong drag towards the surface's velocity."""
+        h = self.dt if h is None else h
         top, svx, svy, name = (self.floor_z, 0.0, 0.0, "floor") if self.floor_z is not None \
             else (-np.inf, 0.0, 0.0, "")
         if self.support is not None:
@@ -222,10 +259,9 @@ class QuadrotorPlant:
         y[2] = top
         if y[5] < 0:
             y[5] = 0.0
-        if sum(y[13:17]) < self.mass * self.g:
-            # Resting on its feet: static friction holds it to the surface (rubber feet on a
-            # deck: mu >= 0.8 covers the ellipse's 8 m/s^2), so it moves with the surface point.
-            y[3], y[4] = svx, svy
+        total = sum(y[13:17])
+        if total < self.mass * self.g:
+            self._friction(y, svx, svy, total, h)
             y[10] *= 0.9
             y[11] *= 0.9
             y[12] *= 0.9

@@ -38,7 +38,7 @@ from sim.independent.crazyflow_plant import CrazyflowPlant, model_of
 from sim.mocap import MocapConfig
 from sim.paramfile import read_stored_params
 from sim.paths import make_path
-from sim.plant import QuadrotorPlant
+from sim.plant import DEFAULT_FRICTION_MU, QuadrotorPlant
 from sim.platform import DeckGeometry, MovingPlatform
 from sim.touchdown import TouchdownTracker
 from sim.world_mocap import WorldMocap
@@ -148,6 +148,7 @@ class WorldConfig:
     deck: DeckGeometry = field(default_factory=DeckGeometry)
     start_xy_m: tuple[float, float] = (-1.1, 0.0)    # vehicle start, relative to deck start
     start_on_deck: bool = False      # the vehicle starts resting on the deck's centre
+    friction_mu: float = DEFAULT_FRICTION_MU   # feet on the deck and the floor (inf: no slip)
     # Where the platform source's frame lies in the world (the drone's frame): p_world =
     # R(yaw) p_source + (x, y, z). The beacon reports p_source = R(-yaw) (p_world - t), so a
     # ground station that assumes one frame misses the deck (flightctl align finds it).
@@ -217,10 +218,12 @@ class World:
             if cfg.mass_scale != 1.0 or cfg.thrust_scale != 1.0 or cfg.firmware != "imitation":
                 raise ValueError("the crazyflow plant brings its own mass, thrust and attitude "
                                  "loop: no mass or thrust scale, no --firmware real")
-            self.plant = CrazyflowPlant(self.independent, body, DT_S, floor_z_m=floor)
+            self.plant = CrazyflowPlant(self.independent, body, DT_S, floor_z_m=floor,
+                                        friction_mu=cfg.friction_mu)
             body = self.plant.vehicle
         else:
-            self.plant = QuadrotorPlant(body, DT_S, floor_z_m=floor)
+            self.plant = QuadrotorPlant(body, DT_S, floor_z_m=floor,
+                                        friction_mu=cfg.friction_mu)
         x0, y0, deck_z = self.deck_pose.pos
         self.plant.state.pos = np.array([x0, y0, deck_z]) if cfg.start_on_deck else \
             np.array([x0 + cfg.start_xy_m[0], y0 + cfg.start_xy_m[1], floor])

@@ -42,7 +42,7 @@ from flightctl.errors import ConfigError
 from flightctl.vehicle import Vehicle
 from sim.crazyflie.controller import AttitudeDemand
 from sim.crazyflie.thrust import F_MAX_N, F_MIN_N, PWM_MAX
-from sim.plant import QuadrotorPlant
+from sim.plant import DEFAULT_FRICTION_MU, QuadrotorPlant
 
 PYTHON_ENV = "FLIGHTCTL_CRAZYFLOW_PYTHON"
 MODELS = ("so_rpy", "so_rpy_rotor")
@@ -161,14 +161,15 @@ class CrazyflowPlant(QuadrotorPlant):
     (``state.thrusts`` holds a quarter of crazyflow's thrust state per motor)."""
 
     def __init__(self, model: str, vehicle: Vehicle, dt_s: float = 0.001,
-                 floor_z_m: float | None = None) -> None:
+                 floor_z_m: float | None = None, friction_mu: float = DEFAULT_FRICTION_MU
+                 ) -> None:
         if dt_s != 0.001:
             raise ValueError("the crazyflow plant steps at 1 kHz")
         self.server = _server(model)
         info = self.server.info
         self.model = model
         body = replace(vehicle, mass_kg=float(info["mass_kg"]))
-        super().__init__(body, dt_s, floor_z_m=floor_z_m)
+        super().__init__(body, dt_s, floor_z_m=floor_z_m, friction_mu=friction_mu)
         self._chunk: list[np.ndarray] = []
         self._key: tuple[float, ...] | None = None
 
@@ -176,6 +177,7 @@ class CrazyflowPlant(QuadrotorPlant):
         """One millisecond with the firmware's controller asking ``demand``."""
         cmd = command_for(demand)
         dist = tuple(float(v) for v in self.external_force)
+        self._ext = dist           # the contact's normal force counts it (_friction)
         key = (*cmd, *dist)
         if not self._chunk or key != self._key:
             s = self.state

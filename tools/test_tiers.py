@@ -5,8 +5,11 @@ The suite has two kinds of test: the real-time tier (``-m "sitl or realtime"``: 
 process flown over cflib in real time, sockets and threads at their rates) and everything
 else (unit, lock-step, fuzz), which depends on no clock.
 The real-time tier mostly waits on the world's clock, so on two or more CPUs the other tier
-runs beside it, at a lower CPU priority (nice 10). The worlds run under SCHED_FIFO (as
-:class:`flightctl.sitl.Sitl` asks), so that tier's load cannot slow a simulated drone; where
+runs beside it. The worlds and the flight loops run under SCHED_FIFO (as
+:class:`flightctl.sitl.Sitl` and ``fly`` ask), and the real-time tier's own process (the tests'
+cflib clients) at nice -10, so neither the other tier nor another load on the machine slows
+a simulated drone or its client, while the other tier shares the CPU with that load on equal
+terms (at nice 10, beside a 2-process load, it would get about a tenth of a core). Where
 SCHED_FIFO is refused (no root or CAP_SYS_NICE) or there is one CPU, the suite runs as one
 session instead, as it would with ``FLIGHTCTL_TEST_SERIAL=1``.
 
@@ -21,6 +24,7 @@ failure too).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import subprocess
 import sys
@@ -33,8 +37,8 @@ from flightctl.sitl import WORLD_PRIORITY
 REPO = Path(__file__).resolve().parents[1]
 LOG = REPO / "out" / "test-logs" / "not-realtime.log"
 SERIAL_ENV = "FLIGHTCTL_TEST_SERIAL"
-OTHER_TIER_NICE = 10
-REALTIME = "sitl or realtime"   # the markers of the tier that runs at normal priority
+REALTIME_TIER_NICE = -10
+REALTIME = "sitl or realtime"   # the markers of the raised tier
 
 
 def concurrent_tiers() -> tuple[bool, str]:
@@ -51,8 +55,9 @@ def concurrent_tiers() -> tuple[bool, str]:
     return True, ""
 
 
-def _lower_priority() -> None:
-    os.nice(OTHER_TIER_NICE)
+def _raise_priority() -> None:
+    with contextlib.suppress(OSError):   # refused: the tier runs at the normal priority
+        os.nice(REALTIME_TIER_NICE)
 
 
 def main(argv: list[str]) -> int:
@@ -70,14 +75,15 @@ def main(argv: list[str]) -> int:
         print(f"test_tiers: one session ({why})", flush=True)
         return subprocess.call(pytest, cwd=REPO)
     LOG.parent.mkdir(parents=True, exist_ok=True)
-    print(f"test_tiers: the real-time tier here, the rest beside it (nice {OTHER_TIER_NICE}, "
-          f"output in {LOG.relative_to(REPO)} and below when done)", flush=True)
+    print(f"test_tiers: the real-time tier here (nice {REALTIME_TIER_NICE}), the rest beside "
+          f"it (output in {LOG.relative_to(REPO)} and below when done)", flush=True)
     t0 = time.monotonic()
     with LOG.open("w") as log:
         other = subprocess.Popen([*pytest, "-m", f"not ({REALTIME})"], cwd=REPO, stdout=log,
-                                 stderr=subprocess.STDOUT, preexec_fn=_lower_priority)
+                                 stderr=subprocess.STDOUT)
         try:
-            realtime_rc = subprocess.call([*pytest, "-m", REALTIME], cwd=REPO)
+            realtime_rc = subprocess.call([*pytest, "-m", REALTIME], cwd=REPO,
+                                          preexec_fn=_raise_priority)
             other_rc = other.wait()
         except KeyboardInterrupt:
             other.terminate()

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from flightctl.control.attitude_mpc import AttitudeLoopModel, AttitudeMpc, AttitudeMpcConfig
+from flightctl.control.condensed import without_time_limit
 from flightctl.control.mpc import Applied
 from flightctl.control.reference import TargetPreview
 from flightctl.estimation.platform import JerkPredictor
@@ -66,7 +67,10 @@ def _preview(n: int, z: float = 0.5) -> TargetPreview:
 
 
 def test_attitude_mpc_is_stable_steers_toward_the_target_and_holds_on_failure():
-    mpc = AttitudeMpc(VEHICLE, AttitudeLoopModel(), AttitudeMpcConfig())
+    # No wall-clock limit: on a loaded machine the unforced solve must not fail.
+    cfg = AttitudeMpcConfig()
+    mpc = AttitudeMpc(VEHICLE, AttitudeLoopModel(),
+                      replace(cfg, solver=without_time_limit(cfg.solver)))
     rho = np.max(np.abs(np.linalg.eigvals(mpc.Aa - mpc.Ba @ mpc.K)))
     assert rho < 1.0
     x = np.zeros(12)

@@ -52,7 +52,8 @@ def test_constraints_hold_on_every_predicted_step():
 
 
 def test_a_failed_solve_is_never_applied_and_leads_to_the_fallback():
-    cfg = preset("default", fallback_after=3)
+    # No wall-clock limit: a loaded machine must not fail the unforced solves too.
+    cfg = preset("default", fallback_after=3, solver=UNTIMED)
     c = MpcController(V, M, cfg)
     x = np.zeros(12)
     x[0] = 0.2

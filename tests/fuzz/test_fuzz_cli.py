@@ -10,6 +10,7 @@ import argparse
 import contextlib
 import io
 
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -17,6 +18,8 @@ from flightctl.cli import build_parser, main
 from sim.__main__ import build_parser as world_parser
 from sim.beacon import build_parser as beacon_parser
 from tests.fuzz.support import FUZZ, time_limit
+
+pytestmark = pytest.mark.slow   # a search of thousands of cases: make test, not test-fast
 
 EDGE_VALUES = ("0", "-0", "1", "-1", "0.5", "nan", "-nan", "inf", "-inf", "1e308", "-1e308",
                "1e-320", "999999999999999999999", "abc", "", " ", "1,2", "1,2,3", "nan,0,0",

@@ -18,6 +18,7 @@ import struct
 import time
 
 import numpy as np
+import pytest
 from hypothesis import example, given
 from hypothesis import strategies as st
 
@@ -26,6 +27,8 @@ from sim.crazyflie.crtp import MAX_PAYLOAD, Port
 from sim.crazyflie.firmware import Sensors, SimulatedCrazyflie
 from sim.crazyflie.tables import default_params
 from tests.fuzz.support import FUZZ, time_limit
+
+pytestmark = pytest.mark.slow   # a search of thousands of cases: make test, not test-fast
 
 # ---- strategies ---------------------------------------------------------------------------
 IMPLEMENTED = (Port.PARAM, Port.COMMANDER, Port.MEM, Port.LOG, Port.LOCALIZATION,

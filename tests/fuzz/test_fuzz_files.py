@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 import yaml
 from hypothesis import example, given
 from hypothesis import strategies as st
@@ -32,6 +33,8 @@ from flightctl.vehicle import load_vehicle
 from sim.paramfile import read_stored_params
 from sim.paths import make_path
 from tests.fuzz.support import FUZZ, time_limit
+
+pytestmark = pytest.mark.slow   # a search of thousands of cases: make test, not test-fast
 
 REPO = Path(__file__).resolve().parents[2]
 WORK = Path(tempfile.mkdtemp(prefix="flightctl-fuzz-"))

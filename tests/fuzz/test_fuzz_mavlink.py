@@ -20,6 +20,7 @@ import struct
 import time
 from typing import Any
 
+import pytest
 from hypothesis import example, given
 from hypothesis import strategies as st
 from pymavlink.generator.mavcrc import x25crc
@@ -28,6 +29,8 @@ from flightctl.beacon.bridge import BeaconBridge, BeaconFix, BridgeConfig
 from flightctl.beacon.geodesy import DEFAULT_ORIGIN
 from flightctl.beacon.mavlink import Encoder, mavlink2, signing_timestamp
 from tests.fuzz.support import FUZZ, time_limit
+
+pytestmark = pytest.mark.slow   # a search of thousands of cases: make test, not test-fast
 
 KEY = bytes(range(32))
 SYSID, COMPID = 42, 220

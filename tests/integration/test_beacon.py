@@ -297,6 +297,7 @@ def test_monitor_cli_refuses_to_start_without_a_key_or_insecure():
     assert "signing is required" in out.stderr and "Traceback" not in out.stderr
 
 
+@pytest.mark.slow
 def test_car_track_replayed_through_the_bridge_turn_model_beats_constant_velocity():
     """The recorded car track as a signed 10 Hz beacon (first 150 s, through real sockets):
     on the turning segments the turn model predicts 0.5 s ahead better than constant

@@ -128,6 +128,7 @@ def test_the_attitude_loop_bench_times_the_attitude_mpc_ticks(monkeypatch):
     assert not steps   # the motor row never steps the attitude MPC
 
 
+@pytest.mark.slow
 def test_the_10hz_beacon_row_times_the_route_models_fix_ticks_apart(monkeypatch):
     # The GPS-beacon row must fly the route model in front of the turn UKF and learn the route
     # within its mission-long block (its refit is what that path's fix ticks carry), with

@@ -4,12 +4,15 @@ names the command, the commit and the machine."""
 import subprocess
 from pathlib import Path
 
+import pytest
+
 from flightctl.cli import main
 from flightctl.report import commit, machine
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
+@pytest.mark.slow
 def test_the_report_is_rerun_with_commands_commit_and_machine(tmp_path, capsys):
     out = tmp_path / "headline.md"
     assert main(["report", "--runs", "1", "--no-crazyflow", "--out", str(out)]) == 0

@@ -19,6 +19,7 @@ def test_the_machine_probes_are_gone_and_every_kept_tool_is_in_the_docs():
     assert [n for n in sorted(names) if f"tools/{n}" not in docs] == []
 
 
+@pytest.mark.slow   # a Python start-up per tool
 @pytest.mark.parametrize("tool", TOOLS, ids=lambda p: p.name)
 def test_the_tool_documents_its_usage(tool):
     out = subprocess.run([sys.executable, str(tool), "--help"], cwd=ROOT, capture_output=True,

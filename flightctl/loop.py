@@ -185,12 +185,11 @@ class FlightLoop:
         vel = tuple(x[3:6].tolist()) if x is not None else NAN3
         platform_ok = self.deck.fix is not None and plat_age < self.cfg.safety.platform_land_s
         climb, follow = self._thrust_margins()
-        weak = climb is not None and follow is not None \
-            and climb < self.cfg.mission.turn_descent_min_climb_mps2
-        if weak and not self._weak_said and climb is not None and follow is not None:
+        weak = climb is not None and climb < self.cfg.mission.turn_descent_min_climb_mps2
+        if weak and not self._weak_said:    # climb and follow are known together
             self._weak_said = True
             self.event(now, "descent_needs_calm_deck", {
-                "climb_mps2": round(climb, 3), "follow_acc_mps2": round(follow, 3)})
+                "climb_mps2": round(climb or 0.0, 3), "follow_acc_mps2": round(follow or 0.0, 3)})
         deck_acc = self.deck.deck_acc(t_state, pos[2] - float(pp[0][2]), self.mission.phase,
                                       descent_check=weak) \
             if platform_ok and pp is not None else None

@@ -63,9 +63,9 @@ def _raise_priority() -> None:
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(
         prog="tools/test_tiers.py",
-        description="The whole test suite: the real-time (sitl) tier and the rest side by "
-                    "side where the worlds get SCHED_FIFO, else one pytest session. Other "
-                    "arguments go to pytest.")
+        description="The whole test suite: the real-time tier (sitl, realtime) and the rest "
+                    "side by side where the worlds get SCHED_FIFO, else one pytest session. "
+                    "Other arguments go to pytest.")
     parser.add_argument("--serial", action="store_true",
                         help=f"one pytest session (as {SERIAL_ENV}=1)")
     args, rest = parser.parse_known_args(argv)

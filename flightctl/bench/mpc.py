@@ -31,7 +31,7 @@ import sys
 import time
 import warnings
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -166,13 +166,17 @@ class Solver:
 
 
 class OursSolver(Solver):
-    """Our controller's ``CondensedQP.solve`` on a fresh controller with the same config."""
+    """Our controller's ``CondensedQP.solve`` on a fresh controller with the same config, its
+    wall-clock limit lifted as in the recording: a solve the limit cut short on a loaded
+    machine would start the next from another warm start, and the replay would no longer be
+    the recorded sequence."""
 
     name = OURS
 
     def __init__(self, seq: QpSequence, vehicle: Vehicle,
                  clock: Callable[[], float] = time.perf_counter) -> None:
-        cfg = preset(seq.preset, horizon=seq.N)
+        timed = preset(seq.preset, horizon=seq.N)
+        cfg = replace(timed, solver=condensed.without_time_limit(timed.solver))
         self.qp = MpcController(vehicle, hover_model(vehicle, cfg.ts_s), cfg).qp
         self.seq, self.clock = seq, clock
         self.osqp_only_s: list[float] = []

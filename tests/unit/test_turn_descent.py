@@ -7,8 +7,6 @@ from __future__ import annotations
 
 import math
 
-import pytest
-
 from flightctl.flightconfig import FlightConfig, PlatformModel
 from flightctl.mission import Phase
 from flightctl.stages.deck import SEEN_GAP_S, DeckStage
@@ -33,12 +31,17 @@ class _PathFeed:
         return PlatformFix(self.seq, self.clock[0], tuple(s.pos), tuple(s.vel))  # type: ignore
 
 
+def _deck(scenario: str, clock: list[float],
+          model: PlatformModel = PlatformModel.JERK) -> DeckStage:
+    cfg = FlightConfig(platform_model=model, platform_sigma_m=0.01, platform_sigma_mps=0.01)
+    return DeckStage(_PathFeed(scenario, clock), cfg, 30, TS, LoopStats(),
+                     lambda t, kind, data: None)
+
+
 def _fly(scenario: str, seconds: float, check_from_s: float = 0.0,
          model: PlatformModel = PlatformModel.JERK) -> list[tuple[float, float | None]]:
     clock = [0.0]
-    cfg = FlightConfig(platform_model=model, platform_sigma_m=0.01, platform_sigma_mps=0.01)
-    deck = DeckStage(_PathFeed(scenario, clock), cfg, 30, TS, LoopStats(),
-                     lambda t, kind, data: None)
+    deck = _deck(scenario, clock, model)
     out = []
     for k in range(round(seconds / TS)):
         clock[0] = k * TS
@@ -70,11 +73,8 @@ def test_a_straight_deck_becomes_followable_once_watched_long_enough():
 
 def test_a_gap_in_the_checks_restarts_the_record():
     clock = [0.0]
-    cfg = FlightConfig(platform_model=PlatformModel.JERK, platform_sigma_m=0.01,
-                       platform_sigma_mps=0.01)
-    deck = DeckStage(_PathFeed("line", clock), cfg, 30, TS, LoopStats(),
-                     lambda t, kind, data: None)
-    memory = cfg.follow_memory_s
+    deck = _deck("line", clock)
+    memory = deck.cfg.follow_memory_s
     for k in range(round((3.0 + memory + 0.5) / TS)):
         clock[0] = k * TS
         deck.estimate(clock[0])
@@ -88,12 +88,8 @@ def test_a_gap_in_the_checks_restarts_the_record():
     assert deck.deck_acc(clock[0], HOVER, Phase.APPROACH) is None
 
 
-@pytest.mark.parametrize("scenario", ["line", "ellipse"])
-def test_the_window_covers_the_descent_from_the_height(scenario):
+def test_an_unknown_height_counts_as_a_deck_it_cannot_follow():
     clock = [0.0]
-    cfg = FlightConfig(platform_model=PlatformModel.JERK, platform_sigma_m=0.01,
-                       platform_sigma_mps=0.01)
-    deck = DeckStage(_PathFeed(scenario, clock), cfg, 30, TS, LoopStats(),
-                     lambda t, kind, data: None)
+    deck = _deck("line", clock)
     deck.estimate(0.0)
     assert deck.deck_acc(0.0, math.nan, Phase.APPROACH, descent_check=True) == math.inf
